@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# ./run.sh [main-job args]   set everything up (idempotent), then run the main job
+# ./run.sh test [pytest args] set everything up, then run the test suite
+# ./run.sh setup              only set up: .venv with the pinned requirements, colcon build
+# ./run.sh shell              a shell with the environment (venv, install/, ros2run on PATH)
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+cd "$ROOT"
+VENV="$ROOT/.venv"
+PY="${PYTHON:-python3}"
+
+setup() {
+    local stamp="$VENV/.requirements.sha256" want
+    want="$(sha256sum requirements.txt | cut -d' ' -f1)"
+    if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+        echo "[setup] creating $VENV with the pinned requirements (about a minute)"
+        "$PY" -m venv "$VENV"
+        "$VENV/bin/python" -m pip install --quiet --upgrade 'pip<27'
+        "$VENV/bin/python" -m pip install --quiet 'setuptools>=77.0.3,<80' wheel
+        "$VENV/bin/python" -m pip install --quiet -r requirements.txt
+        echo "$want" > "$stamp"
+    fi
+    # shellcheck disable=SC1091
+    source "$VENV/bin/activate"
+    echo "[setup] colcon build --symlink-install"
+    colcon build --symlink-install --event-handlers console_cohesion- summary- \
+        > "$ROOT/log/colcon-build.txt" 2>&1 || { cat "$ROOT/log/colcon-build.txt"; exit 1; }
+}
+
+activate() {
+    # shellcheck disable=SC1091
+    source "$VENV/bin/activate"
+    # shellcheck disable=SC1091
+    source "$ROOT/install/setup.bash"
+    export AMENT_PREFIX_PATH="$AMENT_PREFIX_PATH:$VENV"
+    export PATH="$ROOT/scripts:$PATH"
+}
+
+mkdir -p "$ROOT/log"
+cmd="${1:-main}"
+case "$cmd" in
+    setup) setup ;;
+    test)
+        shift; setup; activate
+        exec python -m pytest "$@" ;;
+    shell)
+        setup; activate
+        exec "${SHELL:-bash}" -i ;;
+    main)
+        [ $# -gt 0 ] && shift
+        setup; activate
+        exec python -m gail_trainer.main_job "$@" ;;
+    *)
+        setup; activate
+        exec python -m gail_trainer.main_job "$@" ;;
+esac

@@ -1,0 +1,100 @@
+"""policy_node: serves a policy file on the graph (a thin adapter over :mod:`.policy_file`).
+
+An **expert** file acts on (s_t, lambda_t): the k-th pose is paired with the k-th lambda (both
+are one message per step, in order). A **distilled** file acts on s_t alone and does not
+subscribe to lambda. Which one runs is decided by the file, so swapping expert for distilled is
+a change of the ``policy_file`` parameter on the same topics. The action is a unit vector
+stamped with the stamp of the pose it answers.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections import deque
+
+import numpy as np
+from acrl_sim import interfaces as itf
+from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
+from acrl_sim.world import ConfigError, load_task_config
+
+from acrl_policy.policy_file import PolicyFileError, load_policy
+
+
+class PolicyNode(AcrlNode):
+    def __init__(self) -> None:
+        super().__init__("policy_node")
+        policy_path = self.param("policy_file", "", "Policy JSON (weights beside it). Required.")
+        task_path = self.param("task_config", "", "Task YAML; empty: the installed thesis task.")
+        self.deterministic = self.param(
+            "deterministic", False, "Act with the mean action instead of sampling (thesis)."
+        )
+        seed = self.param("seed", 0, "Seed of the action noise.")
+        if not policy_path:
+            raise FatalNodeError("parameter policy_file is required (a policy .json file)")
+        try:
+            task = load_task_config(task_path)
+            self.policy = load_policy(policy_path, task.num_regions)
+        except (ConfigError, PolicyFileError) as exc:
+            raise FatalNodeError(str(exc)) from None
+        self.m = task.num_regions
+        self.rng = np.random.default_rng(seed)
+        self.poses: deque[tuple[itf.Time, np.ndarray]] = deque()
+        self.lambdas: deque[np.ndarray] = deque()
+        self.last_answer: itf.Vector3Stamped | None = None
+        self.action_pub = self.create_publisher(
+            itf.Vector3Stamped, itf.ACTION_TOPIC, itf.STEP_QOS
+        )
+        if self.policy.is_expert:
+            self.create_subscription(
+                itf.Float64MultiArray, itf.LAMBDA_TOPIC, self.on_lambda, itf.STEP_QOS
+            )
+        self.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, self.on_pose, itf.STEP_QOS)
+        self.get_logger().info(
+            f"serving {self.policy.kind} policy {policy_path} "
+            f"({'sampled' if not self.deterministic else 'deterministic'} actions)"
+        )
+
+    def on_pose(self, msg: itf.PoseStamped) -> None:
+        try:
+            state = np.array(itf.read_pose(msg))
+        except itf.BadMessage as exc:
+            self.drop("pose", str(exc))
+            return
+        if self.last_answer is not None and msg.header.stamp == self.last_answer.header.stamp:
+            self.action_pub.publish(self.last_answer)  # the sim re-sent a step: same answer
+            self.count("repeated_actions")
+            return
+        if self.poses and self.poses[-1][0] == msg.header.stamp:
+            self.count("duplicate_poses")  # re-sent while still waiting for its lambda
+            return
+        self.poses.append((msg.header.stamp, state))
+        self.act()
+
+    def on_lambda(self, msg: itf.Float64MultiArray) -> None:
+        try:
+            lam = np.array(itf.read_array(msg, self.m, "lambda"))
+        except itf.BadMessage as exc:
+            self.drop("lambda", str(exc))
+            return
+        if (lam < 0).any():
+            self.drop("lambda", f"negative multiplier in {lam.tolist()}")
+            return
+        self.lambdas.append(lam)
+        self.act()
+
+    def act(self) -> None:
+        while self.poses and (self.lambdas or not self.policy.is_expert):
+            stamp, state = self.poses.popleft()
+            lam = self.lambdas.popleft()[None] if self.policy.is_expert else None
+            a = self.policy.act(state[None], lam, self.rng, self.deterministic)[0]
+            self.last_answer = itf.make_action(a[0], a[1], stamp)
+            self.action_pub.publish(self.last_answer)
+            self.count("actions")
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(PolicyNode, args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,160 @@
+"""The topic contract of the acrl graph: names, message types, QoS and (de)coding helpers.
+
+Every node, the recorder, the player and the tests take topic names and QoS from here.
+
+==========================  ==============================  ======================================
+topic                       type                            content
+==========================  ==============================  ======================================
+``/acrl/pose``              geometry_msgs/PoseStamped       agent position s_t (x, y, z=0) in
+                                                            frame ``map``; stamp = sim time of
+                                                            step t (``t * step_period``)
+``/acrl/constraint_rewards`` std_msgs/Float64MultiArray     r_i(s_t), one per region, sent with
+                                                            the pose of step t
+``/acrl/lambda``            std_msgs/Float64MultiArray      lambda in force at step t, sent by the
+                                                            dual updater in answer to the rewards
+                                                            of step t
+``/acrl/action``            geometry_msgs/Vector3Stamped    unit direction a_t (z=0); stamp = the
+                                                            stamp of the pose it answers
+``/clock``                  rosgraph_msgs/Clock             sim time, one tick per step
+``/diagnostics``            diagnostic_msgs/DiagnosticArray per-node counters of dropped input
+==========================  ==============================  ======================================
+
+Array layout: ``layout.dim`` has one dimension, ``label = "region:<name>,<name>,..."`` (the
+task config's region names, in config order), ``size = stride = m``, ``data_offset = 0``.
+
+Step alignment: poses and actions carry the step in their stamp. Rewards and lambda (arrays, no
+header) are one message per step, in step order, over reliable keep-last queues that are deeper
+than the lock-step pipeline can fill, so the k-th lambda belongs to the k-th pose.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+POSE_TOPIC = "/acrl/pose"
+CONSTRAINT_REWARDS_TOPIC = "/acrl/constraint_rewards"
+LAMBDA_TOPIC = "/acrl/lambda"
+ACTION_TOPIC = "/acrl/action"
+CLOCK_TOPIC = "/clock"
+DIAGNOSTICS_TOPIC = "/diagnostics"
+FRAME_ID = "map"
+
+#: Lock-step data: every message must arrive, in order.
+STEP_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: /clock as rclpy's time source expects it (a reliable writer also serves best-effort readers).
+CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+DIAGNOSTICS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+#: Message types by topic, for the recorder and the player.
+TOPIC_TYPES = {
+    POSE_TOPIC: PoseStamped,
+    CONSTRAINT_REWARDS_TOPIC: Float64MultiArray,
+    LAMBDA_TOPIC: Float64MultiArray,
+    ACTION_TOPIC: Vector3Stamped,
+    CLOCK_TOPIC: Clock,
+}
+
+
+class BadMessage(ValueError):
+    """A message that breaks the contract; the text says how (for a one-line log)."""
+
+
+def step_stamp(step: int, step_period_ns: int) -> Time:
+    """The sim-time stamp of step ``step``."""
+    ns = step * step_period_ns
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def stamp_ns(stamp: Time) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def region_label(names: Sequence[str]) -> str:
+    return "region:" + ",".join(names)
+
+
+def make_array(values: Sequence[float], names: Sequence[str]) -> Float64MultiArray:
+    """A labelled per-region array (constraint rewards or lambda)."""
+    msg = Float64MultiArray()
+    msg.layout.dim = [
+        MultiArrayDimension(label=region_label(names), size=len(names), stride=len(names))
+    ]
+    msg.data = [float(v) for v in values]
+    return msg
+
+
+def read_array(msg: Float64MultiArray, m: int, what: str) -> list[float]:
+    """The values of a per-region array; raises :class:`BadMessage` on length or NaN/inf."""
+    data = list(msg.data)
+    if len(data) != m:
+        raise BadMessage(f"{what}: expected {m} values, got {len(data)}")
+    if not all(math.isfinite(v) for v in data):
+        raise BadMessage(f"{what}: non-finite value in {data}")
+    return data
+
+
+def make_pose(x: float, y: float, stamp: Time) -> PoseStamped:
+    msg = PoseStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = FRAME_ID
+    msg.pose.position.x = float(x)
+    msg.pose.position.y = float(y)
+    msg.pose.orientation.w = 1.0
+    return msg
+
+
+def read_pose(msg: PoseStamped) -> tuple[float, float]:
+    x, y = msg.pose.position.x, msg.pose.position.y
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise BadMessage(f"pose: non-finite position ({x}, {y})")
+    return x, y
+
+
+def make_action(ax: float, ay: float, stamp: Time) -> Vector3Stamped:
+    msg = Vector3Stamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = FRAME_ID
+    msg.vector.x = float(ax)
+    msg.vector.y = float(ay)
+    return msg
+
+
+def read_action(msg: Vector3Stamped, min_norm: float) -> tuple[float, float]:
+    ax, ay = msg.vector.x, msg.vector.y
+    if not (math.isfinite(ax) and math.isfinite(ay)):
+        raise BadMessage(f"action: non-finite vector ({ax}, {ay})")
+    if math.hypot(ax, ay) < min_norm:
+        raise BadMessage(f"action: zero-length vector ({ax}, {ay})")
+    return ax, ay
+
+
+def make_clock(stamp: Time) -> Clock:
+    return Clock(clock=stamp)
+
+
+def make_diagnostics(node_name: str, counters: dict[str, int], stamp: Time) -> DiagnosticArray:
+    """Counters of one node as a DiagnosticArray (level WARN once anything was dropped)."""
+    status = DiagnosticStatus()
+    status.name = node_name
+    status.hardware_id = "acrl"
+    dropped = sum(v for k, v in counters.items() if k.startswith("dropped"))
+    status.level = DiagnosticStatus.WARN if dropped else DiagnosticStatus.OK
+    status.message = f"{dropped} message(s) dropped" if dropped else "ok"
+    status.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(counters.items())]
+    msg = DiagnosticArray()
+    msg.header.stamp = stamp
+    msg.status = [status]
+    return msg

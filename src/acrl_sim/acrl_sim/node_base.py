@@ -1,0 +1,102 @@
+"""What every acrl node shares: declared parameters, drop counters, and the Jazzy ``main()``."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.task import Future
+
+from acrl_sim import interfaces as itf
+
+
+class AcrlNode(Node):
+    """A Node with declared-and-read parameters, counters of dropped input, and ``/diagnostics``.
+
+    ``done`` is a future a node completes to end ``main()`` cleanly (e.g. after ``max_steps``).
+    """
+
+    def __init__(self, name: str, **kwargs: Any) -> None:
+        super().__init__(name, **kwargs)
+        self.counters: dict[str, int] = {}
+        self.done = Future()
+        self._diagnostics_pub = self.create_publisher(
+            itf.DiagnosticArray, itf.DIAGNOSTICS_TOPIC, itf.DIAGNOSTICS_QOS
+        )
+        self._diagnostics_dirty = False
+        self.create_timer(1.0, self._publish_diagnostics_if_dirty)
+
+    def param(self, name: str, default: Any, description: str) -> Any:
+        """Declare ``name`` with a default and a descriptor, and return its value."""
+        self.declare_parameter(name, default, ParameterDescriptor(description=description))
+        return self.get_parameter(name).value
+
+    def count(self, key: str, n: int = 1) -> None:
+        self.counters[key] = self.counters.get(key, 0) + n
+        self._diagnostics_dirty = True
+
+    def drop(self, key: str, reason: str) -> None:
+        """Count a dropped message under ``dropped_<key>`` and log it (at most once a second)."""
+        self.count(f"dropped_{key}")
+        self.get_logger().warning(
+            f"dropped {key} message: {reason}", throttle_duration_sec=1.0
+        )
+
+    def publish_diagnostics(self) -> None:
+        stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(itf.make_diagnostics(self.get_name(), self.counters, stamp))
+        self._diagnostics_dirty = False
+
+    def _publish_diagnostics_if_dirty(self) -> None:
+        if self._diagnostics_dirty:
+            self.publish_diagnostics()
+
+
+class FatalNodeError(RuntimeError):
+    """Raised by a node constructor for a one-line error and a non-zero exit."""
+
+
+def make_executor() -> Any:
+    """EventsExecutor (about 2x the lock-step rate of SingleThreadedExecutor here)."""
+    try:
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    except ImportError:  # pragma: no cover - every Jazzy rclpy has it
+        return SingleThreadedExecutor()
+
+
+def run_node(factory: Callable[[], AcrlNode], args: list[str] | None = None) -> int:
+    """The Jazzy ``main()``: init, spin until shutdown or ``node.done``, clean up."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        executor = make_executor()
+        executor.add_node(node)
+        # spin_once in a loop: EventsExecutor.spin_until_future_complete busy-waits forever
+        # in this rclpy (7.1.6) when a timer completes the future
+        while rclpy.ok() and not node.done.done():
+            executor.spin_once(timeout_sec=0.1)
+        if node.done.done() and isinstance(node.done.result(), int):
+            code = node.done.result()
+    except FatalNodeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            try:
+                node.publish_diagnostics()  # final counters, while the context is still up
+            except Exception:  # noqa: BLE001 - shut down by a signal: nothing left to say
+                pass
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,174 @@
+"""sim_node: the task's world as a ROS 2 node (a thin adapter over :mod:`acrl_sim.world`).
+
+Publishes the pose and constraint rewards of step t and ``/clock``; applies the action that
+answers step t. In ``lockstep`` mode (default) step t+1 happens only once the action for step t
+has arrived, so a run is deterministic and no step is skipped or applied twice. In
+``free_running`` mode it steps at ``rate_hz`` with the latest valid action (holding still before
+the first one), counting the steps that had no fresh action.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+from acrl_sim import interfaces as itf
+from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
+from acrl_sim.world import MIN_ACTION_NORM, ConfigError, World, load_task_config
+
+
+class SimNode(AcrlNode):
+    def __init__(self) -> None:
+        super().__init__("sim_node")
+        task_path = self.param("task_config", "", "Task YAML; empty: the installed thesis task.")
+        self.mode = self.param("mode", "lockstep", "lockstep | free_running.")
+        self.rate_hz = self.param("rate_hz", 50.0, "Steps per second in free_running mode.")
+        period = self.param("step_period", 0.1, "Sim-time seconds per step (stamps, /clock).")
+        self.max_steps = self.param("max_steps", 0, "Steps to run, then stop; 0: forever.")
+        seed = self.param("seed", 0, "Seed of the random start position.")
+        self.random_start = self.param("random_start", True, "Start uniformly in the square.")
+        start_x = self.param("start_x", 5.0, "Start x when random_start is false.")
+        start_y = self.param("start_y", 5.0, "Start y when random_start is false.")
+        self.wait_counts = {
+            "pose_subscribers": self.param(
+                "wait_pose_subscribers", 1, "Pose subscribers to wait for before step 0."
+            ),
+            "reward_subscribers": self.param(
+                "wait_reward_subscribers", 1, "Reward subscribers to wait for before step 0."
+            ),
+            "action_publishers": self.param(
+                "wait_action_publishers", 1, "Action publishers to wait for before step 0."
+            ),
+        }
+        self.resend_after = self.param(
+            "resend_after", 1.0, "Lockstep: re-send the pose if no action came for this many s."
+        )
+        self.exit_when_done = self.param(
+            "exit_when_done", True, "Shut the node down after max_steps."
+        )
+        if self.mode not in ("lockstep", "free_running"):
+            raise FatalNodeError(f"parameter mode: expected lockstep or free_running, got {self.mode!r}")
+        if not (period > 0 and self.rate_hz > 0):
+            raise FatalNodeError("parameters step_period and rate_hz must be > 0")
+        try:
+            self.task = load_task_config(task_path)
+        except ConfigError as exc:
+            raise FatalNodeError(str(exc)) from None
+        self.world = World(self.task)
+        self.names = self.task.region_names
+        self.period_ns = round(period * 1e9)
+        if self.random_start:
+            self.state = self.world.random_states(np.random.default_rng(seed), 1)[0]
+        else:
+            self.state = np.clip([start_x, start_y], 0.0, self.task.size).astype(np.float64)
+        self.step_index = 0
+        self.started = False
+        self.latest_action: np.ndarray | None = None
+        self.fresh_action = False
+
+        self.pose_pub = self.create_publisher(itf.PoseStamped, itf.POSE_TOPIC, itf.STEP_QOS)
+        self.reward_pub = self.create_publisher(
+            itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC, itf.STEP_QOS
+        )
+        self.clock_pub = self.create_publisher(itf.Clock, itf.CLOCK_TOPIC, itf.CLOCK_QOS)
+        self.action_sub = self.create_subscription(
+            itf.Vector3Stamped, itf.ACTION_TOPIC, self.on_action, itf.STEP_QOS
+        )
+        self.wait_timer = self.create_timer(0.05, self.try_start)
+        self.step_timer = None
+        self.last_pose: itf.PoseStamped | None = None
+        self.last_publish = self.get_clock().now()
+        if self.mode == "lockstep" and self.resend_after > 0:
+            self.create_timer(self.resend_after / 2, self.resend_if_stalled)
+        self.get_logger().info(
+            f"{self.mode} sim of {self.task.source} with {self.task.num_regions} regions, "
+            f"start ({self.state[0]:.3f}, {self.state[1]:.3f})"
+        )
+
+    # -- start-up: wait until the graph is matched so step 0 is not lost ----------------------
+    def try_start(self) -> None:
+        have = {
+            "pose_subscribers": self.pose_pub.get_subscription_count(),
+            "reward_subscribers": self.reward_pub.get_subscription_count(),
+            "action_publishers": self.action_sub.get_publisher_count(),
+        }
+        if any(have[k] < n for k, n in self.wait_counts.items()):
+            return
+        self.wait_timer.cancel()
+        self.started = True
+        self.get_logger().info(f"graph matched {have}: starting")
+        self.publish_step()
+        if self.mode == "free_running":
+            self.step_timer = self.create_timer(1.0 / self.rate_hz, self.free_running_tick)
+
+    def publish_step(self) -> None:
+        """Publish /clock, the pose and the constraint rewards of the current step."""
+        stamp = itf.step_stamp(self.step_index, self.period_ns)
+        self.clock_pub.publish(itf.make_clock(stamp))
+        self.last_pose = itf.make_pose(self.state[0], self.state[1], stamp)
+        self.last_publish = self.get_clock().now()
+        self.pose_pub.publish(self.last_pose)
+        rewards = self.world.constraint_rewards(self.state)
+        self.reward_pub.publish(itf.make_array(rewards, self.names))
+
+    def resend_if_stalled(self) -> None:
+        """A lost action would stall lock-step for good: ask again (the policy answers alike)."""
+        waited = (self.get_clock().now() - self.last_publish).nanoseconds * 1e-9
+        if self.started and self.last_pose is not None and waited > self.resend_after:
+            self.count("pose_resends")
+            self.last_publish = self.get_clock().now()
+            self.pose_pub.publish(self.last_pose)
+
+    def advance(self, action: np.ndarray) -> None:
+        self.state = self.world.step(self.state, action)
+        self.step_index += 1
+        if self.max_steps and self.step_index >= self.max_steps:
+            self.finish()
+            return
+        self.publish_step()
+
+    def finish(self) -> None:
+        self.get_logger().info(
+            f"done after {self.step_index} steps at ({self.state[0]:.3f}, {self.state[1]:.3f})"
+        )
+        if self.step_timer is not None:
+            self.step_timer.cancel()
+        self.started = False
+        if self.exit_when_done and not self.done.done():
+            self.done.set_result(0)
+
+    # -- actions ---------------------------------------------------------------------------
+    def on_action(self, msg: itf.Vector3Stamped) -> None:
+        try:
+            a = np.array(itf.read_action(msg, MIN_ACTION_NORM))
+        except itf.BadMessage as exc:
+            self.drop("action", str(exc))
+            return
+        if not self.started:
+            self.drop("action", "no step is waiting for an action")
+            return
+        step = itf.stamp_ns(msg.header.stamp) / self.period_ns
+        if self.mode == "free_running":  # any answer to a published step is the latest action
+            self.count("actions")
+            self.latest_action, self.fresh_action = a, True
+        elif math.isclose(step, self.step_index, abs_tol=1e-6):
+            self.count("actions")
+            self.advance(a)
+        else:
+            self.drop("action", f"stamp of step {step:g}, current step is {self.step_index}")
+
+    def free_running_tick(self) -> None:
+        if not self.fresh_action:
+            self.count("steps_without_fresh_action")
+        self.fresh_action = False
+        self.advance(self.latest_action if self.latest_action is not None else np.zeros(2))
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(SimNode, args))
+
+
+if __name__ == "__main__":
+    main()

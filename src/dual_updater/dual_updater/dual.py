@@ -1,0 +1,85 @@
+"""Dual dynamics of A-CRL execution (thesis Algorithm 2, eq. 2.8), batched. No ROS imports.
+
+``lambda_0 = 0``; the steps are split into epochs of ``T_0`` steps, and at the end of epoch ``k``
+
+    lambda_{k+1} = [ lambda_k - eta / T_0 * sum_{t in epoch k} (r_t - c) ]_+
+
+Step ``t`` is taken with the multiplier *in force* at that step, ``lambda_{floor(t / T_0)}``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class DualDynamics:
+    """The multipliers of ``batch`` independent runs with ``m`` constraints each.
+
+    Call :meth:`step` once per environment step with the constraint rewards ``r_t`` of that
+    step; :attr:`lambdas` is always the multiplier in force for the *next* step.
+    """
+
+    def __init__(
+        self,
+        requirements: np.ndarray | list[float],
+        eta: float = 0.1,
+        epoch: int = 1,
+        batch: int | None = None,
+    ) -> None:
+        self.requirements = np.asarray(requirements, dtype=np.float64).reshape(-1)
+        if self.requirements.size < 1:
+            raise ValueError("need at least one constraint")
+        if not eta > 0 or int(epoch) != epoch or epoch < 1:
+            raise ValueError(f"need eta > 0 and an integer epoch >= 1, got {eta}, {epoch}")
+        self.eta = float(eta)
+        self.epoch = int(epoch)
+        self.batch = batch
+        shape = (self.num_constraints,) if batch is None else (batch, self.num_constraints)
+        self.lambdas = np.zeros(shape)
+        self._accumulated = np.zeros(shape)
+        self.steps = 0
+
+    @property
+    def num_constraints(self) -> int:
+        return int(self.requirements.size)
+
+    def reset(self) -> None:
+        """Back to ``lambda_0 = 0`` at step 0."""
+        self.lambdas[...] = 0.0
+        self._accumulated[...] = 0.0
+        self.steps = 0
+
+    def step(self, constraint_rewards: np.ndarray) -> np.ndarray:
+        """Account the rewards of one step; returns the multiplier in force for the next step."""
+        r = np.asarray(constraint_rewards, dtype=np.float64)
+        if r.shape != self.lambdas.shape:
+            raise ValueError(f"expected rewards of shape {self.lambdas.shape}, got {r.shape}")
+        self._accumulated += r - self.requirements
+        self.steps += 1
+        if self.steps % self.epoch == 0:
+            self.lambdas = np.maximum(
+                self.lambdas - (self.eta / self.epoch) * self._accumulated, 0.0
+            )
+            self._accumulated[...] = 0.0
+        return self.lambdas
+
+
+def dual_trajectory(
+    constraint_rewards: np.ndarray,
+    requirements: np.ndarray | list[float],
+    eta: float = 0.1,
+    epoch: int = 1,
+) -> np.ndarray:
+    """Offline recomputation: the multiplier in force at each step of a recorded run.
+
+    ``constraint_rewards`` has shape ``(T, m)`` (or ``(T, N, m)`` for N runs); the result has the
+    same shape, row ``t`` being ``lambda_{floor(t / T_0)}`` (row 0 is all zeros).
+    """
+    r = np.asarray(constraint_rewards, dtype=np.float64)
+    batch = None if r.ndim == 2 else r.shape[1]
+    dual = DualDynamics(requirements, eta, epoch, batch)
+    out = np.empty_like(r)
+    for t in range(r.shape[0]):
+        out[t] = dual.lambdas
+        dual.step(r[t])
+    return out

@@ -1,0 +1,202 @@
+"""run_graph: start sim_node, dual_updater_node and policy_node as processes, run T steps.
+
+The stand-in for a launch file (no ``launch`` on this machine): each node is its own process
+over DDS, found through the ament index like ``ros2 run``. An in-process monitor records every
+step; the summary gives the time fraction in each region and lambda, and checks the run
+against the offline cores (s' = clip(s + step * a), lambda = Algorithm 2 on the rewards).
+
+    run_graph --policy out/expert.json --steps 3000 --seed 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from acrl_policy.policy_file import PolicyFileError, load_policy
+from acrl_sim.launch import LaunchError, NodeProcess, graph_env, wait_until
+from acrl_sim.monitor import GraphMonitor, Recording
+from acrl_sim.world import ConfigError, TaskConfig, World, load_task_config
+from dual_updater.dual import dual_trajectory
+
+
+@dataclass
+class GraphRun:
+    recording: Recording
+    summary: dict[str, Any]
+    wall_s: float
+
+
+def check_recording(rec: Recording, task: TaskConfig, steps: int) -> dict[str, Any]:
+    """Compare a recorded run with the offline cores; returns the figures of the check."""
+    a = rec.arrays()
+    world = World(task)
+    n = min(len(a["poses"]), len(a["actions"]))
+    in_order = bool(
+        np.array_equal(a["pose_steps"], np.arange(len(a["pose_steps"])))
+        and np.array_equal(a["action_steps"], np.arange(len(a["action_steps"])))
+    )
+    predicted = world.step(a["poses"][: n - 1], a["actions"][: n - 1])
+    dyn_err = float(np.abs(predicted - a["poses"][1:n]).max()) if n > 1 else 0.0
+    rewards_ok = bool(
+        len(a["rewards"]) == len(a["poses"])
+        and np.array_equal(a["rewards"], world.constraint_rewards(a["poses"]))
+    )
+    out: dict[str, Any] = {
+        "steps_expected": steps,
+        "messages": {k: int(len(v)) for k, v in a.items() if not k.endswith("_steps")},
+        "steps_in_order": in_order,
+        "max_dynamics_error": dyn_err,
+        "rewards_match_world": rewards_ok,
+    }
+    if len(a["lambdas"]):
+        offline = dual_trajectory(a["rewards"], task.requirements, task.dual.eta, task.dual.epoch)
+        k = min(len(offline), len(a["lambdas"]))
+        out["max_lambda_error"] = float(np.abs(offline[:k] - a["lambdas"][:k]).max())
+    return out
+
+
+def summarize(rec: Recording, task: TaskConfig, steps: int) -> dict[str, Any]:
+    a = rec.arrays()
+    r = a["rewards"][:steps]
+    lam = dual_trajectory(r, task.requirements, task.dual.eta, task.dual.epoch)
+    final = lam[-1] if len(lam) else np.zeros(task.num_regions)
+    return {
+        "steps": int(len(r)),
+        "regions": task.region_names,
+        "requirements": task.requirements.tolist(),
+        "time_fraction": r.mean(axis=0).tolist() if len(r) else [],
+        "lambda_final": final.tolist(),
+        "lambda_mean": lam.mean(axis=0).tolist() if len(lam) else [],
+        "check": check_recording(rec, task, steps),
+        "diagnostics": rec.diagnostics,
+    }
+
+
+def run_graph(
+    policy_file: str | Path,
+    steps: int,
+    task_config: str | Path | None = None,
+    seed: int = 0,
+    deterministic: bool = False,
+    with_dual: bool = True,
+    domain_id: int | None = None,
+    log_dir: str | Path | None = None,
+    start: tuple[float, float] | None = None,
+    timeout: float | None = None,
+    monitor_hook=None,
+) -> GraphRun:
+    """Run the three-node graph for ``steps`` lock-step steps and return what it did.
+
+    ``domain_id`` isolates the run (localhost discovery); ``monitor_hook(monitor)`` is called
+    once the graph is up (tests use it to inject messages).
+    """
+    task = load_task_config(task_config)
+    policy = load_policy(policy_file, task.num_regions)
+    if policy.is_expert and not with_dual:
+        raise ValueError(f"{policy_file}: an expert policy needs the dual updater")
+    domain = random.Random().randrange(1, 200) if domain_id is None else domain_id
+    env = graph_env(domain)
+    logs = Path(log_dir) if log_dir else None
+    task_param = {"task_config": str(task_config) if task_config else ""}
+    monitor = GraphMonitor(domain_id=domain)
+    procs: list[NodeProcess] = []
+    t0 = time.monotonic()
+    try:
+        if with_dual:
+            procs.append(
+                NodeProcess(
+                    "dual_updater", "dual_updater_node",
+                    {**task_param, "wait_lambda_subscribers": 1 + int(policy.is_expert)},
+                    env=env, log_path=logs and logs / "dual_updater_node.log",
+                )
+            )
+        procs.append(
+            NodeProcess(
+                "acrl_policy", "policy_node",
+                {**task_param, "policy_file": str(policy_file), "seed": seed,
+                 "deterministic": deterministic},
+                env=env, log_path=logs and logs / "policy_node.log",
+            )
+        )
+        sim_params: dict[str, Any] = {
+            **task_param, "max_steps": steps, "seed": seed,
+            "wait_pose_subscribers": 2, "wait_reward_subscribers": 1 + int(with_dual),
+            "wait_action_publishers": 1,
+        }
+        if start is not None:
+            sim_params.update(random_start=False, start_x=start[0], start_y=start[1])
+        sim = NodeProcess("acrl_sim", "sim_node", sim_params, env=env,
+                          log_path=logs and logs / "sim_node.log")
+        procs.append(sim)
+        if monitor_hook is not None:
+            monitor_hook(monitor)
+        limit = timeout if timeout is not None else 60.0 + steps / 100.0
+        finished = wait_until(lambda: sim.poll() is not None, limit, poll=0.05)
+        for p in procs[:-1]:
+            if p.poll() is not None:
+                raise LaunchError(f"{p.name} exited with {p.poll()}:\n{p.log_tail()}")
+        if not finished:
+            raise LaunchError(f"graph did not finish {steps} steps in {limit:.0f} s "
+                              f"(got {monitor.counts()}):\n{sim.log_tail()}")
+        if sim.poll() != 0:
+            raise LaunchError(f"sim_node exited with {sim.poll()}:\n{sim.log_tail()}")
+        wall = time.monotonic() - t0
+        # the last lambda/action are in flight when the sim stops: let them land
+        wait_until(lambda: monitor.counts()["actions"] >= steps, 2.0)
+    finally:
+        for p in reversed(procs):
+            p.stop()
+        time.sleep(0.2)  # final /diagnostics from the stopped nodes
+        rec = monitor.snapshot()
+        monitor.close()
+    return GraphRun(rec, summarize(rec, task, steps), wall)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--policy", required=True, help="policy .json (expert or distilled)")
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--task-config", default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--deterministic", action="store_true")
+    ap.add_argument("--no-dual", action="store_true", help="distilled policy without monitoring")
+    ap.add_argument("--domain-id", type=int, default=None)
+    ap.add_argument("--log-dir", default=None)
+    ap.add_argument("--summary", default=None, help="write the JSON summary here")
+    args = ap.parse_args(argv)
+    if args.steps < 1:
+        sys.exit("run_graph: error: --steps must be >= 1")
+    try:
+        run = run_graph(
+            args.policy, args.steps, args.task_config, args.seed, args.deterministic,
+            not args.no_dual, args.domain_id, args.log_dir,
+        )
+    except (ConfigError, PolicyFileError, LaunchError, ValueError) as exc:
+        sys.exit(f"run_graph: error: {exc}")
+    s = run.summary
+    print(f"live graph: {s['steps']} lock-step steps in {run.wall_s:.1f} s "
+          f"({s['steps'] / run.wall_s:.0f} steps/s)")
+    for name, frac, c, lam in zip(s["regions"], s["time_fraction"], s["requirements"],
+                                  s["lambda_final"]):
+        print(f"  region {name:>6}: time fraction {frac:.3f} (requirement {c:.2f}), "
+              f"final lambda {lam:.3f}")
+    chk = s["check"]
+    print(f"  check: steps in order {chk['steps_in_order']}, max |s' - f(s, a)| "
+          f"{chk['max_dynamics_error']:.2e}, max |lambda - offline| "
+          f"{chk.get('max_lambda_error', float('nan')):.2e}")
+    if args.summary:
+        Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.summary).write_text(json.dumps(s, indent=2) + "\n")
+        print(f"  summary: {args.summary}")
+
+
+if __name__ == "__main__":
+    main()
