@@ -2,26 +2,31 @@ from glob import glob
 
 from setuptools import find_packages, setup
 
-package_name = 'gail_trainer'
+package_name = "gail_trainer"
 
 setup(
     name=package_name,
-    version='0.1.0',
-    packages=find_packages(exclude=['test']),
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
     data_files=[
-        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
-        ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
     ],
-    install_requires=['setuptools'],
+    install_requires=["setuptools"],
     zip_safe=True,
-    maintainer='acrl developers',
-    maintainer_email='acrl@example.com',
-    description='Offline trainers: the A-CRL expert (SAC) and its GAIL distillation, and the evaluation.',
-    license='Apache-2.0',
+    maintainer="acrl developers",
+    maintainer_email="acrl@example.com",
+    description=(
+        "Offline trainers: the A-CRL expert (SAC) and its GAIL distillation, and the evaluation."
+    ),
+    license="Apache-2.0",
     entry_points={
-        'console_scripts': [
-            'run_graph = gail_trainer.run_graph:main',
+        "console_scripts": [
+            "run_graph = gail_trainer.run_graph:main",
+            "train_expert = gail_trainer.train_expert:main",
+            "evaluate = gail_trainer.evaluate:main",
+            "main_job = gail_trainer.main_job:main",
         ],
     },
 )

@@ -1,1 +1,3 @@
-"""The policy file format (weights + JSON, no pickle) and the policy node serving expert or distilled policies."""
+"""The policy file format (weights + JSON, no pickle) and the policy node serving expert or
+distilled policies.
+"""

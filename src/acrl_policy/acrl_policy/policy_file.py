@@ -259,7 +259,9 @@ def load_policy(path: str | os.PathLike, num_regions: int | None = None) -> Poli
         if kind not in ("expert", "distilled"):
             raise PolicyFileError(f"kind {kind!r} is neither expert nor distilled")
         if arch.get("type") not in ARCHITECTURES or arch.get("activation") not in ACTIVATIONS:
-            raise PolicyFileError(f"unknown architecture {arch.get('type')}/{arch.get('activation')}")
+            raise PolicyFileError(
+                f"unknown architecture {arch.get('type')}/{arch.get('activation')}"
+            )
         if obs["layout"] != observation_layout(regions, kind == "expert"):
             raise PolicyFileError(f"observation layout {obs['layout']} does not match {kind}")
         if arch["obs_dim"] != len(obs["layout"]) or arch["action_dim"] != 2:

@@ -13,11 +13,11 @@ import sys
 from collections import deque
 
 import numpy as np
+
+from acrl_policy.policy_file import PolicyFileError, load_policy
 from acrl_sim import interfaces as itf
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
 from acrl_sim.world import ConfigError, load_task_config
-
-from acrl_policy.policy_file import PolicyFileError, load_policy
 
 
 class PolicyNode(AcrlNode):
@@ -29,6 +29,9 @@ class PolicyNode(AcrlNode):
             "deterministic", False, "Act with the mean action instead of sampling (thesis)."
         )
         seed = self.param("seed", 0, "Seed of the action noise.")
+        self.wait_subscribers = self.param(
+            "wait_action_subscribers", 1, "Hold actions back until this many subscribers match."
+        )
         if not policy_path:
             raise FatalNodeError("parameter policy_file is required (a policy .json file)")
         try:
@@ -41,14 +44,13 @@ class PolicyNode(AcrlNode):
         self.poses: deque[tuple[itf.Time, np.ndarray]] = deque()
         self.lambdas: deque[np.ndarray] = deque()
         self.last_answer: itf.Vector3Stamped | None = None
-        self.action_pub = self.create_publisher(
-            itf.Vector3Stamped, itf.ACTION_TOPIC, itf.STEP_QOS
-        )
+        self.action_pub = self.create_publisher(itf.Vector3Stamped, itf.ACTION_TOPIC, itf.STEP_QOS)
         if self.policy.is_expert:
             self.create_subscription(
                 itf.Float64MultiArray, itf.LAMBDA_TOPIC, self.on_lambda, itf.STEP_QOS
             )
         self.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, self.on_pose, itf.STEP_QOS)
+        self.create_timer(0.05, self.act)
         self.get_logger().info(
             f"serving {self.policy.kind} policy {policy_path} "
             f"({'sampled' if not self.deterministic else 'deterministic'} actions)"
@@ -83,6 +85,8 @@ class PolicyNode(AcrlNode):
         self.act()
 
     def act(self) -> None:
+        if self.action_pub.get_subscription_count() < self.wait_subscribers:
+            return  # an action published before the sim matches would be lost
         while self.poses and (self.lambdas or not self.policy.is_expert):
             stamp, state = self.poses.popleft()
             lam = self.lambdas.popleft()[None] if self.policy.is_expert else None

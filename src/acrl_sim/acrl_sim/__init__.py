@@ -1,1 +1,3 @@
-"""World model of the A-CRL navigation task, gymnasium environments, the simulator node, the topic contract and the graph launcher."""
+"""World model of the A-CRL navigation task, gymnasium environments, the simulator node, the
+topic contract and the graph launcher.
+"""

@@ -39,6 +39,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from acrl_sim.world import MIN_ACTION_NORM
+
 POSE_TOPIC = "/acrl/pose"
 CONSTRAINT_REWARDS_TOPIC = "/acrl/constraint_rewards"
 LAMBDA_TOPIC = "/acrl/lambda"
@@ -132,7 +134,7 @@ def make_action(ax: float, ay: float, stamp: Time) -> Vector3Stamped:
     return msg
 
 
-def read_action(msg: Vector3Stamped, min_norm: float) -> tuple[float, float]:
+def read_action(msg: Vector3Stamped, min_norm: float = MIN_ACTION_NORM) -> tuple[float, float]:
     ax, ay = msg.vector.x, msg.vector.y
     if not (math.isfinite(ax) and math.isfinite(ay)):
         raise BadMessage(f"action: non-finite vector ({ax}, {ay})")

@@ -53,7 +53,9 @@ def graph_env(domain_id: int | None = None, extra: dict[str, str] | None = None)
     return env
 
 
-def ros_args(params: dict[str, Any] | None = None, params_files: list[str] | None = None) -> list[str]:
+def ros_args(
+    params: dict[str, Any] | None = None, params_files: list[str] | None = None
+) -> list[str]:
     """``--ros-args --params-file F ... -p k:=v ...`` (parameters override the files)."""
     args = ["--ros-args"]
     for f in params_files or []:

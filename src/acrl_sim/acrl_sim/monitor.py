@@ -7,6 +7,7 @@ the offline cores. It spins in a background thread on its own rclpy context.
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,10 +42,34 @@ class Recording:
         }
 
 
-class GraphMonitor:
-    """Subscribe to pose, rewards, lambda, action and diagnostics; record them all."""
+def _executor(context: Context):
+    try:
+        from rclpy.experimental import EventsExecutor
 
-    def __init__(self, step_period: float = 0.1, domain_id: int | None = None) -> None:
+        return EventsExecutor(context=context)
+    except ImportError:  # pragma: no cover
+        return SingleThreadedExecutor(context=context)
+
+
+class GraphMonitor:
+    """Subscribe to pose, rewards, lambda, action and diagnostics; record the valid ones.
+
+    ``full=False`` records poses (and diagnostics) only: a lighter load for benchmarks.
+
+    Messages that break the contract (the same checks the nodes apply) are counted in
+    ``rejected`` instead of recorded, so injected bad input does not spoil the recording.
+    """
+
+    def __init__(
+        self,
+        num_regions: int,
+        step_period: float = 0.1,
+        domain_id: int | None = None,
+        full: bool = True,
+    ) -> None:
+        self.m = num_regions
+        self.rejected: dict[str, int] = {}
+        self.pose_times: list[float] = []  # monotonic arrival time of each recorded pose
         self.context = Context()
         kwargs = {} if domain_id is None else {"domain_id": domain_id}
         rclpy.init(context=self.context, **kwargs)
@@ -53,16 +78,20 @@ class GraphMonitor:
         self.rec = Recording()
         self.lock = threading.Lock()
         n = self.node
+        self.full = full
         n.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, self._pose, itf.STEP_QOS)
-        n.create_subscription(
-            itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC, self._rewards, itf.STEP_QOS
-        )
-        n.create_subscription(itf.Float64MultiArray, itf.LAMBDA_TOPIC, self._lambda, itf.STEP_QOS)
-        n.create_subscription(itf.Vector3Stamped, itf.ACTION_TOPIC, self._action, itf.STEP_QOS)
+        if full:
+            n.create_subscription(
+                itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC, self._rewards, itf.STEP_QOS
+            )
+            n.create_subscription(
+                itf.Float64MultiArray, itf.LAMBDA_TOPIC, self._lambda, itf.STEP_QOS
+            )
+            n.create_subscription(itf.Vector3Stamped, itf.ACTION_TOPIC, self._action, itf.STEP_QOS)
         n.create_subscription(
             itf.DiagnosticArray, itf.DIAGNOSTICS_TOPIC, self._diagnostics, itf.DIAGNOSTICS_QOS
         )
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = _executor(self.context)
         self.executor.add_node(n)
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
@@ -77,23 +106,47 @@ class GraphMonitor:
     def _step(self, stamp: itf.Time) -> int:
         return round(itf.stamp_ns(stamp) / self.period_ns)
 
+    def _reject(self, key: str) -> None:
+        self.rejected[key] = self.rejected.get(key, 0) + 1
+
     def _pose(self, msg: itf.PoseStamped) -> None:
         with self.lock:
-            self.rec.pose_steps.append(self._step(msg.header.stamp))
-            self.rec.poses.append((msg.pose.position.x, msg.pose.position.y))
+            try:
+                xy = itf.read_pose(msg)
+            except itf.BadMessage:
+                return self._reject("pose")
+            step = self._step(msg.header.stamp)
+            if self.rec.pose_steps and step <= self.rec.pose_steps[-1]:
+                return self._reject("pose_repeated")  # a lock-step re-send
+            self.rec.pose_steps.append(step)
+            self.rec.poses.append(xy)
+            self.pose_times.append(time.monotonic())
 
     def _rewards(self, msg: itf.Float64MultiArray) -> None:
         with self.lock:
-            self.rec.rewards.append(list(msg.data))
+            try:
+                self.rec.rewards.append(itf.read_array(msg, self.m, "rewards"))
+            except itf.BadMessage:
+                self._reject("rewards")
 
     def _lambda(self, msg: itf.Float64MultiArray) -> None:
         with self.lock:
-            self.rec.lambdas.append(list(msg.data))
+            try:
+                self.rec.lambdas.append(itf.read_array(msg, self.m, "lambda"))
+            except itf.BadMessage:
+                self._reject("lambda")
 
     def _action(self, msg: itf.Vector3Stamped) -> None:
         with self.lock:
-            self.rec.action_steps.append(self._step(msg.header.stamp))
-            self.rec.actions.append((msg.vector.x, msg.vector.y))
+            try:
+                a = itf.read_action(msg)
+            except itf.BadMessage:
+                return self._reject("action")
+            step = self._step(msg.header.stamp)
+            if self.rec.action_steps and step <= self.rec.action_steps[-1]:
+                return self._reject("action_repeated")  # the answer to a re-send
+            self.rec.action_steps.append(step)
+            self.rec.actions.append(a)
 
     def _diagnostics(self, msg: itf.DiagnosticArray) -> None:
         with self.lock:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -43,9 +44,7 @@ class AcrlNode(Node):
     def drop(self, key: str, reason: str) -> None:
         """Count a dropped message under ``dropped_<key>`` and log it (at most once a second)."""
         self.count(f"dropped_{key}")
-        self.get_logger().warning(
-            f"dropped {key} message: {reason}", throttle_duration_sec=1.0
-        )
+        self.get_logger().warning(f"dropped {key} message: {reason}", throttle_duration_sec=1.0)
 
     def publish_diagnostics(self) -> None:
         stamp = self.get_clock().now().to_msg()
@@ -93,10 +92,9 @@ def run_node(factory: Callable[[], AcrlNode], args: list[str] | None = None) -> 
         pass
     finally:
         if node is not None:
-            try:
-                node.publish_diagnostics()  # final counters, while the context is still up
-            except Exception:  # noqa: BLE001 - shut down by a signal: nothing left to say
-                pass
+            # final counters, while the context is still up (after a signal it is not)
+            with contextlib.suppress(Exception):
+                node.publish_diagnostics()
             node.destroy_node()
         rclpy.try_shutdown()
     return code

@@ -16,7 +16,7 @@ import numpy as np
 
 from acrl_sim import interfaces as itf
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
-from acrl_sim.world import MIN_ACTION_NORM, ConfigError, World, load_task_config
+from acrl_sim.world import ConfigError, World, load_task_config
 
 
 class SimNode(AcrlNode):
@@ -49,7 +49,9 @@ class SimNode(AcrlNode):
             "exit_when_done", True, "Shut the node down after max_steps."
         )
         if self.mode not in ("lockstep", "free_running"):
-            raise FatalNodeError(f"parameter mode: expected lockstep or free_running, got {self.mode!r}")
+            raise FatalNodeError(
+                f"parameter mode: expected lockstep or free_running, got {self.mode!r}"
+            )
         if not (period > 0 and self.rate_hz > 0):
             raise FatalNodeError("parameters step_period and rate_hz must be > 0")
         try:
@@ -106,12 +108,13 @@ class SimNode(AcrlNode):
     def publish_step(self) -> None:
         """Publish /clock, the pose and the constraint rewards of the current step."""
         stamp = itf.step_stamp(self.step_index, self.period_ns)
-        self.clock_pub.publish(itf.make_clock(stamp))
+        # rewards first: they start the longer path (sim -> dual_updater -> policy)
+        rewards = self.world.constraint_rewards(self.state)
+        self.reward_pub.publish(itf.make_array(rewards, self.names))
         self.last_pose = itf.make_pose(self.state[0], self.state[1], stamp)
         self.last_publish = self.get_clock().now()
         self.pose_pub.publish(self.last_pose)
-        rewards = self.world.constraint_rewards(self.state)
-        self.reward_pub.publish(itf.make_array(rewards, self.names))
+        self.clock_pub.publish(itf.make_clock(stamp))
 
     def resend_if_stalled(self) -> None:
         """A lost action would stall lock-step for good: ask again (the policy answers alike)."""
@@ -142,7 +145,7 @@ class SimNode(AcrlNode):
     # -- actions ---------------------------------------------------------------------------
     def on_action(self, msg: itf.Vector3Stamped) -> None:
         try:
-            a = np.array(itf.read_action(msg, MIN_ACTION_NORM))
+            a = np.array(itf.read_action(msg))
         except itf.BadMessage as exc:
             self.drop("action", str(exc))
             return

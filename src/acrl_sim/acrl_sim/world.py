@@ -214,9 +214,7 @@ def _task_config_from_dict(data: dict, source: str) -> TaskConfig:
     aug = AugmentationConfig(
         lambda_max=_take(au, "lambda_max", float, "augmentation", d.augmentation.lambda_max),
         lambda_scale=_take(au, "lambda_scale", float, "augmentation", d.augmentation.lambda_scale),
-        episode_steps=_take(
-            au, "episode_steps", int, "augmentation", d.augmentation.episode_steps
-        ),
+        episode_steps=_take(au, "episode_steps", int, "augmentation", d.augmentation.episode_steps),
     )
     if aug.lambda_max <= 0 or aug.lambda_scale <= 0 or aug.episode_steps < 1:
         raise ConfigError("augmentation: lambda_max, lambda_scale, episode_steps must be > 0")

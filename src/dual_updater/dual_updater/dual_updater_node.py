@@ -12,10 +12,10 @@ import sys
 from collections import deque
 
 import numpy as np
+
 from acrl_sim import interfaces as itf
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
 from acrl_sim.world import ConfigError, load_task_config
-
 from dual_updater.dual import DualDynamics
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from acrl_policy.policy_file import PolicyFileError, load_policy
 from acrl_sim.launch import LaunchError, NodeProcess, graph_env, wait_until
 from acrl_sim.monitor import GraphMonitor, Recording
@@ -31,7 +32,8 @@ from dual_updater.dual import dual_trajectory
 class GraphRun:
     recording: Recording
     summary: dict[str, Any]
-    wall_s: float
+    wall_s: float  #: from starting the processes to the sim's exit
+    steps_per_s: float  #: lock-step rate between the first and the last pose
 
 
 def check_recording(rec: Recording, task: TaskConfig, steps: int) -> dict[str, Any]:
@@ -65,6 +67,8 @@ def check_recording(rec: Recording, task: TaskConfig, steps: int) -> dict[str, A
 
 def summarize(rec: Recording, task: TaskConfig, steps: int) -> dict[str, Any]:
     a = rec.arrays()
+    if not len(a["rewards"]):  # a poses-only recording
+        return {"steps": int(len(a["poses"])), "regions": task.region_names}
     r = a["rewards"][:steps]
     lam = dual_trajectory(r, task.requirements, task.dual.eta, task.dual.epoch)
     final = lam[-1] if len(lam) else np.zeros(task.num_regions)
@@ -92,11 +96,13 @@ def run_graph(
     start: tuple[float, float] | None = None,
     timeout: float | None = None,
     monitor_hook=None,
+    full_record: bool = True,
 ) -> GraphRun:
     """Run the three-node graph for ``steps`` lock-step steps and return what it did.
 
     ``domain_id`` isolates the run (localhost discovery); ``monitor_hook(monitor)`` is called
-    once the graph is up (tests use it to inject messages).
+    once the graph is up (tests use it to inject messages). ``full_record=False`` records
+    poses only (benchmarks): the summary then has no reward-based figures.
     """
     task = load_task_config(task_config)
     policy = load_policy(policy_file, task.num_regions)
@@ -106,35 +112,49 @@ def run_graph(
     env = graph_env(domain)
     logs = Path(log_dir) if log_dir else None
     task_param = {"task_config": str(task_config) if task_config else ""}
-    monitor = GraphMonitor(domain_id=domain)
+    monitor = GraphMonitor(task.num_regions, domain_id=domain, full=full_record)
+    mon = int(full_record)
     procs: list[NodeProcess] = []
     t0 = time.monotonic()
     try:
         if with_dual:
             procs.append(
                 NodeProcess(
-                    "dual_updater", "dual_updater_node",
-                    {**task_param, "wait_lambda_subscribers": 1 + int(policy.is_expert)},
-                    env=env, log_path=logs and logs / "dual_updater_node.log",
+                    "dual_updater",
+                    "dual_updater_node",
+                    {**task_param, "wait_lambda_subscribers": mon + int(policy.is_expert)},
+                    env=env,
+                    log_path=logs and logs / "dual_updater_node.log",
                 )
             )
         procs.append(
             NodeProcess(
-                "acrl_policy", "policy_node",
-                {**task_param, "policy_file": str(policy_file), "seed": seed,
-                 "deterministic": deterministic},
-                env=env, log_path=logs and logs / "policy_node.log",
+                "acrl_policy",
+                "policy_node",
+                {
+                    **task_param,
+                    "policy_file": str(policy_file),
+                    "seed": seed,
+                    "deterministic": deterministic,
+                    "wait_action_subscribers": 1 + mon,
+                },
+                env=env,
+                log_path=logs and logs / "policy_node.log",
             )
         )
         sim_params: dict[str, Any] = {
-            **task_param, "max_steps": steps, "seed": seed,
-            "wait_pose_subscribers": 2, "wait_reward_subscribers": 1 + int(with_dual),
+            **task_param,
+            "max_steps": steps,
+            "seed": seed,
+            "wait_pose_subscribers": 2,
+            "wait_reward_subscribers": mon + int(with_dual),
             "wait_action_publishers": 1,
         }
         if start is not None:
             sim_params.update(random_start=False, start_x=start[0], start_y=start[1])
-        sim = NodeProcess("acrl_sim", "sim_node", sim_params, env=env,
-                          log_path=logs and logs / "sim_node.log")
+        sim = NodeProcess(
+            "acrl_sim", "sim_node", sim_params, env=env, log_path=logs and logs / "sim_node.log"
+        )
         procs.append(sim)
         if monitor_hook is not None:
             monitor_hook(monitor)
@@ -144,20 +164,25 @@ def run_graph(
             if p.poll() is not None:
                 raise LaunchError(f"{p.name} exited with {p.poll()}:\n{p.log_tail()}")
         if not finished:
-            raise LaunchError(f"graph did not finish {steps} steps in {limit:.0f} s "
-                              f"(got {monitor.counts()}):\n{sim.log_tail()}")
+            raise LaunchError(
+                f"graph did not finish {steps} steps in {limit:.0f} s "
+                f"(got {monitor.counts()}):\n{sim.log_tail()}"
+            )
         if sim.poll() != 0:
             raise LaunchError(f"sim_node exited with {sim.poll()}:\n{sim.log_tail()}")
         wall = time.monotonic() - t0
         # the last lambda/action are in flight when the sim stops: let them land
-        wait_until(lambda: monitor.counts()["actions"] >= steps, 2.0)
+        if full_record:
+            wait_until(lambda: monitor.counts()["actions"] >= steps, 2.0)
     finally:
         for p in reversed(procs):
             p.stop()
         time.sleep(0.2)  # final /diagnostics from the stopped nodes
         rec = monitor.snapshot()
+        times = list(monitor.pose_times)
         monitor.close()
-    return GraphRun(rec, summarize(rec, task, steps), wall)
+    rate = (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else 0.0
+    return GraphRun(rec, summarize(rec, task, steps), wall, rate)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -176,22 +201,35 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit("run_graph: error: --steps must be >= 1")
     try:
         run = run_graph(
-            args.policy, args.steps, args.task_config, args.seed, args.deterministic,
-            not args.no_dual, args.domain_id, args.log_dir,
+            args.policy,
+            args.steps,
+            args.task_config,
+            args.seed,
+            args.deterministic,
+            not args.no_dual,
+            args.domain_id,
+            args.log_dir,
         )
     except (ConfigError, PolicyFileError, LaunchError, ValueError) as exc:
         sys.exit(f"run_graph: error: {exc}")
     s = run.summary
-    print(f"live graph: {s['steps']} lock-step steps in {run.wall_s:.1f} s "
-          f"({s['steps'] / run.wall_s:.0f} steps/s)")
-    for name, frac, c, lam in zip(s["regions"], s["time_fraction"], s["requirements"],
-                                  s["lambda_final"]):
-        print(f"  region {name:>6}: time fraction {frac:.3f} (requirement {c:.2f}), "
-              f"final lambda {lam:.3f}")
+    print(
+        f"live graph: {s['steps']} lock-step steps in {run.wall_s:.1f} s with start-up "
+        f"({run.steps_per_s:.0f} steps/s once running)"
+    )
+    for name, frac, c, lam in zip(
+        s["regions"], s["time_fraction"], s["requirements"], s["lambda_final"], strict=True
+    ):
+        print(
+            f"  region {name:>6}: time fraction {frac:.3f} (requirement {c:.2f}), "
+            f"final lambda {lam:.3f}"
+        )
     chk = s["check"]
-    print(f"  check: steps in order {chk['steps_in_order']}, max |s' - f(s, a)| "
-          f"{chk['max_dynamics_error']:.2e}, max |lambda - offline| "
-          f"{chk.get('max_lambda_error', float('nan')):.2e}")
+    print(
+        f"  check: steps in order {chk['steps_in_order']}, max |s' - f(s, a)| "
+        f"{chk['max_dynamics_error']:.2e}, max |lambda - offline| "
+        f"{chk.get('max_lambda_error', float('nan')):.2e}"
+    )
     if args.summary:
         Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
         Path(args.summary).write_text(json.dumps(s, indent=2) + "\n")

@@ -1,0 +1,152 @@
+"""Lock-step rate of the project's graph against a bare rclpy 3-process ring, in one run.
+
+The ring is the least a 3-process lock-step loop can do: A -> B -> C -> A, each hop one
+std_msgs/Int64 on the same reliable QoS, the next message sent when the previous returned
+(3 hops a step, like sim -> dual_updater -> policy -> sim). It is measured with both rclpy
+executors; the graph's nodes use EventsExecutor.
+
+    python bench/graph_rate.py [--steps 5000] [--rounds 2]
+Goal: graph / bare ring (same executor) >= 0.5.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+RING = ["ring_a", "ring_b", "ring_c"]
+
+
+def ring_node(name: str, steps: int, executor_kind: str) -> None:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Int64
+
+    from acrl_sim.interfaces import STEP_QOS
+
+    rclpy.init()
+    node = rclpy.create_node(name)
+    i = RING.index(name)
+    pub = node.create_publisher(Int64, f"/ring/hop_{i}", STEP_QOS)
+    state = {"k": 0, "t0": 0.0}
+
+    def on_msg(msg: Int64) -> None:
+        if name != "ring_a":
+            pub.publish(msg)
+            return
+        state["k"] = msg.data + 1
+        if state["k"] == 1:
+            state["t0"] = time.perf_counter()
+        if state["k"] <= steps:
+            pub.publish(Int64(data=state["k"]))
+        else:
+            rate = (steps - 1) / (time.perf_counter() - state["t0"])
+            print(f"RATE {rate:.1f}", flush=True)
+            state["done"] = True
+
+    node.create_subscription(Int64, f"/ring/hop_{(i - 1) % 3}", on_msg, STEP_QOS)
+    if executor_kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        ex = EventsExecutor()
+    else:
+        ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    started = name != "ring_a"
+    end = time.monotonic() + 60 + steps / 100
+    from rclpy.executors import ExternalShutdownException
+
+    while rclpy.ok() and not state.get("done") and time.monotonic() < end:
+        if (
+            not started
+            and pub.get_subscription_count() >= 1
+            and node.count_publishers(f"/ring/hop_{(i - 1) % 3}") >= 1
+        ):
+            time.sleep(0.5)  # let the whole ring match
+            started = True
+            pub.publish(Int64(data=0))
+        try:
+            ex.spin_once(timeout_sec=0.05)
+        except ExternalShutdownException:  # terminated by the bench once A is done
+            break
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def bare_ring(steps: int, executor_kind: str, domain: int) -> float:
+    from acrl_sim.launch import graph_env
+
+    env = graph_env(domain)
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                __file__,
+                "--ring-node",
+                n,
+                "--steps",
+                str(steps),
+                "--executor",
+                executor_kind,
+            ],
+            env=env,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for n in reversed(RING)
+    ]
+    out = procs[-1].communicate(timeout=120 + steps / 100)[0]
+    for p in procs[:-1]:
+        p.terminate()
+        p.wait()
+    rates = [float(line.split()[1]) for line in out.splitlines() if line.startswith("RATE")]
+    if not rates:
+        raise RuntimeError(f"ring produced no rate ({executor_kind}): {out!r}")
+    return rates[0]
+
+
+def project_graph(steps: int, domain: int) -> float:
+    from acrl_policy.policy_file import random_policy, save_policy
+    from gail_trainer.run_graph import run_graph
+
+    with tempfile.TemporaryDirectory() as d:
+        pol = save_policy(random_policy(["red", "blue"], seed=1), os.path.join(d, "p.json"))
+        run = run_graph(pol, steps, seed=1, domain_id=domain, full_record=False)
+    got = run.recording.pose_steps
+    assert got == list(range(steps)), "graph lost or repeated a step"
+    return run.steps_per_s
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=5000)
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--ring-node", choices=RING)
+    ap.add_argument("--executor", default="events")
+    args = ap.parse_args()
+    if args.ring_node:
+        ring_node(args.ring_node, args.steps, args.executor)
+        return
+    results: dict[str, list[float]] = {"graph": [], "ring_events": [], "ring_single": []}
+    for r in range(args.rounds):  # interleaved, so drift of the machine hits all alike
+        results["ring_events"].append(bare_ring(args.steps, "events", 150 + r))
+        results["ring_single"].append(bare_ring(args.steps, "single", 160 + r))
+        results["graph"].append(project_graph(args.steps, 170 + r))
+    best = {k: max(v) for k, v in results.items()}
+    print(f"lock-step steps/s over {args.steps} steps, best of {args.rounds} rounds")
+    print(f"  bare ring, SingleThreadedExecutor : {best['ring_single']:8.0f}")
+    print(f"  bare ring, EventsExecutor         : {best['ring_events']:8.0f}")
+    print(f"  acrl graph (sim, dual, policy)    : {best['graph']:8.0f}")
+    print(
+        f"  ratio graph / ring (events)       : {best['graph'] / best['ring_events']:8.2f}"
+        "   goal >= 0.5"
+    )
+    print(f"  ratio graph / ring (single)       : {best['graph'] / best['ring_single']:8.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,144 @@
+"""The thesis's figures (matplotlib, PNG), each readable without its caption. No ROS imports.
+
+* :func:`action_field` -- fig. 5 (expert, one panel per lambda) and fig. 9 (distilled).
+* :func:`lambda_traces` -- fig. 6: running averages over one run, instant values at the end.
+* :func:`constraint_satisfaction` -- figs. 7 and 11: running time fraction per region over R
+  runs, the mean line and the band down to the worst run, the requirement drawn.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from acrl_policy.policy_file import Policy  # noqa: E402
+from acrl_sim.world import TaskConfig  # noqa: E402
+from matplotlib.patches import Circle  # noqa: E402
+
+COLORS = ["tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple"]
+
+
+def _color(i: int) -> str:
+    return COLORS[i % len(COLORS)]
+
+
+def draw_regions(ax, task: TaskConfig) -> None:
+    for i, reg in enumerate(task.regions):
+        ax.add_patch(Circle(reg.center, reg.radius, color=_color(i), alpha=0.18, lw=0))
+        ax.add_patch(Circle(reg.center, reg.radius, fill=False, color=_color(i), lw=1.5))
+        ax.annotate(f"{reg.name} (c={reg.requirement:g})", reg.center, ha="center",
+                    va="center", fontsize=8, color=_color(i))
+    ax.set_xlim(0, task.size)
+    ax.set_ylim(0, task.size)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+
+
+def _save(fig, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def action_field(
+    policy: Policy,
+    task: TaskConfig,
+    path: str | Path,
+    lambdas: Sequence[Sequence[float]] | None = None,
+    grid: int = 15,
+    title: str | None = None,
+) -> Path:
+    """Mean action directions on a grid; one panel per lambda for an expert."""
+    xs = (np.arange(grid) + 0.5) * task.size / grid
+    gx, gy = np.meshgrid(xs, xs)
+    states = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    panels = list(lambdas) if policy.is_expert else [None]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.4), squeeze=False)
+    for ax, lam in zip(axes[0], panels, strict=True):
+        lam_b = None if lam is None else np.tile(np.asarray(lam, dtype=float), (len(states), 1))
+        a = policy.act(states, lam_b, deterministic=True)
+        draw_regions(ax, task)
+        ax.quiver(states[:, 0], states[:, 1], a[:, 0], a[:, 1], angles="xy", scale_units="xy",
+                  scale=1.6, width=0.004, color="k")
+        if lam is None:
+            ax.set_title("mean action of pi(s)")
+        else:
+            ax.set_title("lambda = (" + ", ".join(f"{v:g}" for v in lam) + ")")
+    fig.suptitle(title or f"{policy.kind} policy: action field (mean direction)")
+    return _save(fig, path)
+
+
+def lambda_traces(lambdas: np.ndarray, task: TaskConfig, path: str | Path,
+                  last: int = 200) -> Path:
+    """``lambdas (T, m)`` of one run: running averages (left), the last ``last`` steps (right)."""
+    lam = np.asarray(lambdas, dtype=np.float64)
+    t = np.arange(1, len(lam) + 1)
+    running = np.cumsum(lam, axis=0) / t[:, None]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    for i, name in enumerate(task.region_names):
+        a1.plot(t, running[:, i], color=_color(i), label=f"lambda {name}")
+        a2.plot(t[-last:], lam[-last:, i], color=_color(i), label=f"lambda {name}")
+    a1.set_title(f"running average of lambda over one run of {len(lam)} steps")
+    a2.set_title(f"instant lambda, last {last} steps")
+    for ax in (a1, a2):
+        ax.set_xlabel("step")
+        ax.set_ylabel("lambda")
+        ax.legend()
+        ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def constraint_satisfaction(running: np.ndarray, task: TaskConfig, path: str | Path,
+                            title: str) -> Path:
+    """``running (T, R, m)`` running fractions: mean line, band to the worst run, requirement."""
+    t = np.arange(1, running.shape[0] + 1)
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for i, name in enumerate(task.region_names):
+        mean = running[:, :, i].mean(axis=1)
+        worst = running[:, :, i].min(axis=1)
+        ax.plot(t, mean, color=_color(i), label=f"{name}: mean over {running.shape[1]} runs")
+        ax.fill_between(t, worst, mean, color=_color(i), alpha=0.25,
+                        label=f"{name}: down to the worst run")
+        ax.axhline(task.requirements[i], color=_color(i), ls="--", lw=1,
+                   label=f"{name}: requirement {task.requirements[i]:g}")
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("step")
+    ax.set_ylabel("fraction of time in region so far")
+    ax.set_title(title)
+    ax.legend(fontsize=7, loc="upper right", ncol=2)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def comparison_bars(summaries: dict[str, dict], task: TaskConfig, path: str | Path,
+                    title: str) -> Path:
+    """Mean and worst-run time fraction per region for several policies, side by side."""
+    names = list(summaries)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    width = 0.8 / max(1, len(names))
+    for j, label in enumerate(names):
+        regs = summaries[label]["regions"]
+        x = np.arange(task.num_regions) + j * width
+        means = [regs[n]["mean"] for n in task.region_names]
+        worst = [regs[n]["worst"] for n in task.region_names]
+        ax.bar(x, means, width, label=f"{label}: mean", alpha=0.8)
+        ax.scatter(x, worst, color="k", marker="v", zorder=3,
+                   label="worst run" if j == 0 else None)
+    for i, c in enumerate(task.requirements):
+        ax.hlines(c, i - 0.1, i + 0.9, color="k", ls="--", lw=1)
+    ax.set_xticks(np.arange(task.num_regions) + 0.4 - width / 2)
+    ax.set_xticklabels(task.region_names)
+    ax.set_ylabel("time fraction")
+    ax.set_ylim(0, 1)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    return _save(fig, path)

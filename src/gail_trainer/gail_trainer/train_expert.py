@@ -1,0 +1,224 @@
+"""train_expert: the state-augmented A-CRL expert pi(s, lambda) with SB3 SAC (Algorithm 1).
+
+Reads top to bottom: profile -> batched augmented environment -> SAC -> periodic evaluation under
+the dual dynamics (stopping at the criterion if asked) -> export to the policy file format.
+
+Speed: SB3's SAC on one environment is bound by one gradient update per env step (about 70
+steps/s here). With ``num_envs`` agents stepped together by one numpy call, each update is
+amortised over ``num_envs / gradient_steps`` transitions, the networks are small, and torch uses
+the machine's 2 threads: the ``default`` profile meets the criterion in about a minute.
+
+    train_expert --out out/expert.json [--profile default] [--set seed=1 --set total_steps=...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from acrl_policy.policy_file import Policy, make_metadata, save_policy
+from acrl_sim.envs import RegionsVecEnv
+from acrl_sim.world import ConfigError, TaskConfig, load_task_config
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback
+
+from gail_trainer.evaluation import EXPERT_CRITERION, evaluate
+from gail_trainer.profiles import config_dir, content_hash, load_profile
+
+
+def sac_to_policy(
+    model: SAC, task: TaskConfig, extra: dict[str, Any] | None = None, expert: bool = True
+) -> Policy:
+    """The SAC actor as a :class:`Policy` (numpy weights, same observation scaling)."""
+    actor = model.policy.actor
+    linears = [m for m in actor.latent_pi if isinstance(m, torch.nn.Linear)]
+    weights = {}
+    for k, lin in enumerate(linears):
+        weights[f"hidden.{k}.weight"] = lin.weight.detach().cpu().numpy().astype(np.float64)
+        weights[f"hidden.{k}.bias"] = lin.bias.detach().cpu().numpy().astype(np.float64)
+    for head in ("mu", "log_std"):
+        lin = getattr(actor, head)
+        weights[f"{head}.weight"] = lin.weight.detach().cpu().numpy().astype(np.float64)
+        weights[f"{head}.bias"] = lin.bias.detach().cpu().numpy().astype(np.float64)
+    arch = {
+        "type": "squashed_gaussian_mlp",
+        "activation": "relu",
+        "hidden": [lin.out_features for lin in linears],
+        "obs_dim": 2 + (task.num_regions if expert else 0),
+        "action_dim": 2,
+    }
+    meta = make_metadata(
+        "expert" if expert else "distilled", task.region_names, arch, task.size, task.augmentation.lambda_scale,
+        {"task": task.to_dict(), **(extra or {})},
+    )
+    return Policy(meta, weights)
+
+
+class EvalCallback(BaseCallback):
+    """Evaluate every ``every`` transitions under the dual dynamics; log; stop at the criterion."""
+
+    def __init__(self, cfg: dict[str, Any], task: TaskConfig, log_path: Path | None,
+                 t_start: float, progress) -> None:
+        super().__init__()
+        self.cfg, self.task, self.progress, self.t_start = cfg, task, progress, t_start
+        self.next_eval = cfg["eval_every"]
+        self.history: list[dict[str, Any]] = []
+        self.reached_at: dict[str, Any] | None = None
+        self.log_file = open(log_path, "w", newline="") if log_path else None  # noqa: SIM115
+        self.writer = None
+
+    def evaluate_now(self) -> dict[str, Any]:
+        pol = sac_to_policy(self.model, self.task)
+        summary, _ = evaluate(pol, self.task, self.cfg["eval_runs"], self.cfg["eval_steps"],
+                              seed=10_000 + len(self.history),
+                              deterministic=self.cfg["eval_deterministic"])
+        row: dict[str, Any] = {
+            "env_steps": self.num_timesteps,
+            "wall_s": round(time.monotonic() - self.t_start, 2),
+            "updates": int(self.model._n_updates),
+            "meets_criterion": summary["meets_criterion"],
+        }
+        for name, r in summary["regions"].items():
+            row[f"{name}_mean"] = round(r["mean"], 4)
+            row[f"{name}_worst"] = round(r["worst"], 4)
+            row[f"{name}_lambda_final_mean"] = round(r["lambda_final_mean"], 3)
+        self.history.append(row)
+        if self.log_file:
+            if self.writer is None:
+                self.writer = csv.DictWriter(self.log_file, fieldnames=list(row))
+                self.writer.writeheader()
+            self.writer.writerow(row)
+            self.log_file.flush()
+        return row
+
+    def _on_step(self) -> bool:
+        if self.progress is not None:
+            self.progress.update(self.training_env.num_envs)
+        if self.num_timesteps < self.next_eval:
+            return True
+        self.next_eval += self.cfg["eval_every"]
+        row = self.evaluate_now()
+        if self.progress is not None:
+            worst = min(v for k, v in row.items() if k.endswith("_worst"))
+            mean = min(v for k, v in row.items() if k.endswith("_mean"))
+            self.progress.set_postfix(mean=f"{mean:.3f}", worst=f"{worst:.3f}")
+        margin = self.cfg["stop_margin"]
+        with_margin = all(
+            row[f"{n}_mean"] >= EXPERT_CRITERION["mean"] + margin
+            and row[f"{n}_worst"] >= EXPERT_CRITERION["worst"] + margin
+            for n in self.task.region_names
+        )
+        if with_margin and self.reached_at is None:
+            self.reached_at = row
+            if self.cfg["stop_on_criterion"]:
+                return False
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.log_file:
+            self.log_file.close()
+
+
+def train_expert(
+    cfg: dict[str, Any],
+    task: TaskConfig,
+    out: str | Path | None = None,
+    log_path: str | Path | None = None,
+    show_progress: bool = True,
+) -> tuple[Policy, dict[str, Any]]:
+    """Train with profile ``cfg``; returns the exported policy and a training report."""
+    torch.set_num_threads(cfg["torch_threads"])
+    torch.manual_seed(cfg["seed"])
+    env = RegionsVecEnv(cfg["num_envs"], task, augmented=True, seed=cfg["seed"],
+                        normalize_reward=cfg["normalize_reward"])
+    env.seed(cfg["seed"])
+    model = SAC(
+        "MlpPolicy", env,
+        learning_rate=cfg["learning_rate"],
+        buffer_size=cfg["buffer_size"],
+        learning_starts=cfg["learning_starts"],
+        batch_size=cfg["batch_size"],
+        gamma=cfg["gamma"],
+        train_freq=1,
+        gradient_steps=cfg["gradient_steps"],
+        policy_kwargs={"net_arch": list(cfg["net_arch"])},
+        seed=cfg["seed"],
+        device="cpu",
+        verbose=0,
+    )
+    progress = None
+    if show_progress:
+        from tqdm import tqdm
+
+        progress = tqdm(total=cfg["total_steps"], unit="step", desc="train_expert",
+                        dynamic_ncols=True, mininterval=1.0)
+    t0 = time.monotonic()
+    cb = EvalCallback(cfg, task, Path(log_path) if log_path else None, t0, progress)
+    try:
+        model.learn(cfg["total_steps"], callback=cb)
+    finally:
+        if progress is not None:
+            progress.close()
+    wall = time.monotonic() - t0
+    report = {
+        "algorithm": "SAC (stable-baselines3) on the lambda-augmented task, Algorithm 1",
+        "config": cfg,
+        "config_hash": content_hash(cfg, task.to_dict()),
+        "env_steps": int(model.num_timesteps),
+        "updates": int(model._n_updates),
+        "wall_s": round(wall, 2),
+        "env_steps_per_s": round(model.num_timesteps / wall, 1),
+        "criterion": EXPERT_CRITERION,
+        "reached_criterion_at": cb.reached_at,
+        "evaluations": cb.history,
+    }
+    policy = sac_to_policy(model, task, {"training": report})
+    if out is not None:
+        save_policy(policy, out)
+    return policy, report
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description="Train the A-CRL expert (SAC, Algorithm 1).")
+    ap.add_argument("--out", required=True, help="policy file to write (.json, .npz beside it)")
+    ap.add_argument("--profile", default="default", help="profile of the config file")
+    ap.add_argument("--config", default=None, help="profiles YAML (default: expert.yaml)")
+    ap.add_argument("--task-config", default=None, help="task YAML (default: thesis task)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--log", default=None, help="training log CSV (default: beside --out)")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    if out.suffix != ".json":
+        sys.exit(f"train_expert: error: --out {out} must end in .json")
+    try:
+        task = load_task_config(args.task_config)
+        cfg = load_profile(args.config or config_dir() / "expert.yaml", args.profile, args.set)
+    except ConfigError as exc:
+        sys.exit(f"train_expert: error: {exc}")
+    log = Path(args.log) if args.log else out.with_suffix(".train.csv")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _, report = train_expert(cfg, task, out, log, show_progress=not args.no_progress)
+    reached = report["reached_criterion_at"]
+    print(f"trained {report['env_steps']} env steps, {report['updates']} updates in "
+          f"{report['wall_s']:.1f} s ({report['env_steps_per_s']:.0f} env steps/s)")
+    if reached:
+        print(f"criterion met at {reached['env_steps']} env steps, {reached['wall_s']:.1f} s")
+    else:
+        print("criterion not met by the last evaluation")
+    last = report["evaluations"][-1] if report["evaluations"] else {}
+    print(json.dumps(last))
+    print(f"policy: {out}  log: {log}")
+    sys.exit(0 if os.path.exists(out) else 1)
+
+
+if __name__ == "__main__":
+    main()

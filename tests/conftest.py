@@ -1,0 +1,52 @@
+"""Shared fixtures: the colcon install for graph tests, and policy files."""
+
+import os
+import random
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def installed():
+    """The node executables must be found through the ament index (as ``ros2 run`` does)."""
+    from acrl_sim.launch import LaunchError, find_executable
+
+    try:
+        for pkg, exe in [
+            ("acrl_sim", "sim_node"),
+            ("dual_updater", "dual_updater_node"),
+            ("acrl_policy", "policy_node"),
+        ]:
+            find_executable(pkg, exe)
+    except LaunchError as exc:
+        pytest.fail(f"{exc}; run the tests with ./run.sh test")
+    return ROOT / "install"
+
+
+@pytest.fixture
+def domain_id():
+    """A ROS_DOMAIN_ID of the test's own (discovery on localhost only)."""
+    return random.Random(os.getpid() * 1000 + random.randrange(1000)).randrange(100, 230)
+
+
+@pytest.fixture(scope="session")
+def random_expert(tmp_path_factory):
+    from acrl_policy.policy_file import random_policy, save_policy
+
+    return save_policy(
+        random_policy(["red", "blue"], expert=True, seed=7),
+        tmp_path_factory.mktemp("pol") / "random_expert.json",
+    )
+
+
+@pytest.fixture(scope="session")
+def random_distilled(tmp_path_factory):
+    from acrl_policy.policy_file import random_policy, save_policy
+
+    return save_policy(
+        random_policy(["red", "blue"], expert=False, seed=8),
+        tmp_path_factory.mktemp("pol") / "random_distilled.json",
+    )

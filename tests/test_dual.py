@@ -1,0 +1,81 @@
+"""The dual update of Algorithm 2 against hand-computed values."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dual_updater.dual import DualDynamics, dual_trajectory
+
+
+def test_t0_1_by_hand():
+    d = DualDynamics([0.4, 0.4], eta=0.1, epoch=1)
+    assert d.lambdas.tolist() == [0.0, 0.0]
+    # outside both: lambda += 0.1 * 0.4
+    np.testing.assert_allclose(d.step([0.0, 0.0]), [0.04, 0.04])
+    # in region 1: lambda_1 -= 0.1 * 0.6 -> projected at 0; lambda_2 += 0.04
+    np.testing.assert_allclose(d.step([1.0, 0.0]), [0.0, 0.08])
+    np.testing.assert_allclose(d.step([0.0, 1.0]), [0.04, 0.02])
+    np.testing.assert_allclose(d.step([0.0, 1.0]), [0.08, 0.0])
+
+
+def test_projection_at_zero_is_not_a_running_sum():
+    d = DualDynamics([0.4], eta=1.0, epoch=1)
+    for _ in range(5):
+        d.step([1.0])  # each step would subtract 0.6
+    assert d.lambdas.tolist() == [0.0]
+    np.testing.assert_allclose(d.step([0.0]), [0.4])  # recovers at once from 0
+
+
+def test_epoch_t0_3_updates_once_per_epoch_with_the_epoch_mean():
+    d = DualDynamics([0.5], eta=0.3, epoch=3)
+    np.testing.assert_allclose(d.step([0.0]), [0.0])
+    np.testing.assert_allclose(d.step([0.0]), [0.0])
+    # epoch sum of (r - c) = -1.5 ; lambda = [0 - 0.3/3 * -1.5]_+ = 0.15
+    np.testing.assert_allclose(d.step([0.0]), [0.15])
+    d.step([1.0])
+    d.step([1.0])
+    # sum = 0.5 + 0.5 - 0.5 = 0.5 ; 0.15 - 0.1 * 0.5 = 0.10
+    np.testing.assert_allclose(d.step([0.0]), [0.10])
+
+
+def test_three_constraints_and_trajectory_rows_are_lambda_in_force():
+    r = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 0]], dtype=float)
+    c = [0.2, 0.3, 0.5]
+    lam = dual_trajectory(r, c, eta=0.5, epoch=1)
+    assert lam[0].tolist() == [0.0, 0.0, 0.0]
+    np.testing.assert_allclose(lam[1], [0.0, 0.15, 0.25])
+    np.testing.assert_allclose(lam[2], [0.1, 0.0, 0.5])
+
+
+def test_batched_equals_one_run_at_a_time():
+    rng = np.random.default_rng(3)
+    r = (rng.random((50, 4, 2)) < 0.4).astype(float)
+    batched = dual_trajectory(r, [0.4, 0.3], eta=0.2, epoch=4)
+    for i in range(4):
+        np.testing.assert_allclose(batched[:, i], dual_trajectory(r[:, i], [0.4, 0.3], 0.2, 4))
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError):
+        DualDynamics([0.4], eta=0.0)
+    with pytest.raises(ValueError):
+        DualDynamics([0.4], epoch=0)
+    with pytest.raises(ValueError, match="shape"):
+        DualDynamics([0.4, 0.4]).step([1.0])
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    rewards=st.lists(
+        st.lists(st.sampled_from([0.0, 1.0]), min_size=2, max_size=2), min_size=1, max_size=300
+    ),
+    eta=st.floats(0.01, 1.0),
+)
+def test_time_average_bound_holds_for_any_reward_sequence(rewards, eta):
+    """With T_0 = 1: lambda_T >= eta * sum(c - r), i.e. mean(r) >= c - lambda_T / (eta T)."""
+    r = np.array(rewards)
+    d = DualDynamics([0.4, 0.4], eta=eta, epoch=1)
+    for row in r:
+        d.step(row)
+    assert np.all(r.mean(axis=0) >= 0.4 - d.lambdas / (eta * len(r)) - 1e-9)

@@ -1,0 +1,67 @@
+"""Evaluation under the dual dynamics: agrees with the cores, and the time-average bound."""
+
+import numpy as np
+import pytest
+from acrl_policy.policy_file import random_policy
+from acrl_sim.world import TaskConfig, World
+from dual_updater.dual import dual_trajectory
+from gail_trainer.evaluation import evaluate, rollout
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+TASK = TaskConfig()
+
+
+def test_rollout_lambda_is_the_dual_core_on_the_recorded_rewards():
+    pol = random_policy(TASK.region_names, seed=2)
+    ro = rollout(pol, TASK, runs=6, steps=400, seed=1)
+    world = World(TASK)
+    assert np.array_equal(ro.rewards, world.constraint_rewards(ro.states.astype(np.float64)))
+    offline = dual_trajectory(ro.rewards.astype(np.float64), TASK.requirements, 0.1, 1)
+    np.testing.assert_allclose(ro.lambdas, offline, rtol=1e-6, atol=1e-5)  # stored as float32
+
+
+def test_epoch_and_eta_are_honoured():
+    pol = random_policy(TASK.region_names, seed=2)
+    ro = rollout(pol, TASK, runs=3, steps=90, seed=4, eta=0.5, epoch=3)
+    offline = dual_trajectory(ro.rewards.astype(np.float64), TASK.requirements, 0.5, 3)
+    np.testing.assert_allclose(ro.lambdas, offline, rtol=1e-6, atol=1e-5)
+
+
+def test_same_seed_same_figures():
+    pol = random_policy(TASK.region_names, expert=False, seed=1)
+    s1, _ = evaluate(pol, TASK, runs=10, steps=300, seed=3)
+    s2, _ = evaluate(pol, TASK, runs=10, steps=300, seed=3)
+    assert s1 == s2
+    assert not s1["meets_criterion"]  # random weights do not satisfy the constraints
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), expert=st.booleans(), eta=st.sampled_from([0.05, 0.1, 0.3]))
+def test_time_average_bound_for_any_policy(seed, expert, eta):
+    """mean_t r_i >= c_i - lambda_{i,T} / (eta T) for every run and region (T_0 = 1)."""
+    pol = random_policy(TASK.region_names, expert=expert, seed=seed, hidden=(8,))
+    steps = 300
+    ro = rollout(pol, TASK, runs=8, steps=steps, seed=seed, eta=eta)
+    bound = TASK.requirements - ro.final_lambdas / (eta * steps)
+    assert np.all(ro.time_fractions >= bound - 1e-9)
+
+
+def test_evaluate_r100_t5000_takes_seconds():
+    import time
+
+    pol = random_policy(TASK.region_names, seed=0)
+    t0 = time.perf_counter()
+    summary, ro = evaluate(pol, TASK, runs=100, steps=5000, seed=0)
+    assert time.perf_counter() - t0 < 30  # seconds, not minutes (about 1.5 s here)
+    assert ro.rewards.shape == (5000, 100, 2) and summary["runs"] == 100
+    assert set(summary["regions"]) == {"red", "blue"}
+    for r in summary["regions"].values():
+        assert r["worst"] <= r["mean"] <= r["best"]
+
+
+@pytest.mark.parametrize("deterministic", [True, False])
+def test_distilled_policy_tracks_lambda_for_reporting(deterministic):
+    pol = random_policy(TASK.region_names, expert=False, seed=5)
+    ro = rollout(pol, TASK, runs=4, steps=200, seed=0, deterministic=deterministic)
+    assert ro.lambdas.max() > 0

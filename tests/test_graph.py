@@ -1,0 +1,54 @@
+"""The live lock-step graph: three node processes over real DDS on an isolated domain."""
+
+import numpy as np
+import pytest
+
+from acrl_sim.world import TaskConfig, World
+from dual_updater.dual import dual_trajectory
+from gail_trainer.run_graph import run_graph
+
+pytestmark = pytest.mark.graph
+
+
+def test_three_processes_obey_the_dynamics_and_the_dual_update(
+    installed, random_expert, domain_id, tmp_path
+):
+    steps = 600
+    run = run_graph(random_expert, steps, seed=11, domain_id=domain_id, log_dir=tmp_path)
+    a = run.recording.arrays()
+    # every step exactly once, in order: no gap, no duplicate
+    assert a["pose_steps"].tolist() == list(range(steps))
+    assert a["action_steps"].tolist() == list(range(steps))
+    assert len(a["rewards"]) == steps and len(a["lambdas"]) == steps
+    # s' = clip(s + 0.5 a) with the published unit actions
+    world = World(TaskConfig())
+    np.testing.assert_allclose(np.linalg.norm(a["actions"], axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(
+        world.step(a["poses"][:-1], a["actions"][:-1]), a["poses"][1:], atol=1e-12
+    )
+    np.testing.assert_array_equal(a["rewards"], world.constraint_rewards(a["poses"]))
+    # lambda published by the dual updater == Algorithm 2 recomputed offline from the rewards
+    offline = dual_trajectory(a["rewards"], [0.4, 0.4], eta=0.1, epoch=1)
+    np.testing.assert_allclose(a["lambdas"], offline, atol=1e-12)
+    assert run.summary["time_fraction"] == pytest.approx(a["rewards"].mean(axis=0).tolist())
+
+
+def test_same_seed_same_run(installed, random_expert, domain_id):
+    r1 = run_graph(random_expert, 200, seed=5, domain_id=domain_id).recording.arrays()
+    r2 = run_graph(random_expert, 200, seed=5, domain_id=domain_id).recording.arrays()
+    np.testing.assert_array_equal(r1["poses"], r2["poses"])
+    np.testing.assert_array_equal(r1["lambdas"], r2["lambdas"])
+
+
+def test_distilled_policy_runs_on_the_same_topics_without_lambda(
+    installed, random_distilled, domain_id
+):
+    run = run_graph(random_distilled, 300, seed=2, domain_id=domain_id)
+    a = run.recording.arrays()
+    assert a["action_steps"].tolist() == list(range(300))
+    world = World(TaskConfig())
+    np.testing.assert_allclose(
+        world.step(a["poses"][:-1], a["actions"][:-1]), a["poses"][1:], atol=1e-12
+    )
+    # the dual updater keeps running for monitoring
+    assert run.summary["check"]["max_lambda_error"] == 0.0

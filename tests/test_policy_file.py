@@ -1,0 +1,74 @@
+"""The policy file: round trip, no pickle, and one-line errors for bad files."""
+
+import json
+
+import numpy as np
+import pytest
+
+from acrl_policy.policy_file import PolicyFileError, load_policy, random_policy, save_policy
+
+
+def test_round_trip_gives_the_same_actions(tmp_path):
+    pol = random_policy(["red", "blue"], expert=True, seed=3)
+    path = save_policy(pol, tmp_path / "p.json")
+    back = load_policy(path, num_regions=2)
+    assert back.is_expert and back.regions == ["red", "blue"]
+    s = np.array([[1.0, 2.0], [7.0, 3.0]])
+    lam = np.array([[0.0, 5.0], [3.0, 1.0]])
+    a1 = pol.act(s, lam, np.random.default_rng(0))
+    a2 = back.act(s, lam, np.random.default_rng(0))
+    np.testing.assert_allclose(a1, a2, atol=1e-5)  # stored as float32
+    np.testing.assert_allclose(np.linalg.norm(a2, axis=1), 1.0)
+    meta = json.loads(path.read_text())
+    assert meta["observation"]["layout"] == ["x", "y", "lambda:red", "lambda:blue"]
+
+
+def test_distilled_policy_needs_no_lambda(tmp_path):
+    pol = load_policy(save_policy(random_policy(["r", "b"], expert=False), tmp_path / "d.json"))
+    assert pol.kind == "distilled"
+    a = pol.act(np.array([[5.0, 5.0]]), None, deterministic=True)
+    assert a.shape == (1, 2)
+
+
+def test_region_count_mismatch_names_the_file(tmp_path):
+    path = save_policy(random_policy(["a", "b", "c"]), tmp_path / "three.json")
+    with pytest.raises(PolicyFileError, match=r"three\.json: policy is for 3 region"):
+        load_policy(path, num_regions=2)
+
+
+def test_truncated_weights_are_detected(tmp_path):
+    path = save_policy(random_policy(["a", "b"]), tmp_path / "p.json")
+    npz = tmp_path / "p.npz"
+    npz.write_bytes(npz.read_bytes()[:100])
+    with pytest.raises(PolicyFileError, match="sha256"):
+        load_policy(path)
+
+
+def test_pickled_weights_are_refused(tmp_path):
+    path = save_policy(random_policy(["a", "b"]), tmp_path / "p.json")
+    npz = tmp_path / "p.npz"
+    np.savez(npz, **{"hidden.0.weight": np.array([object()], dtype=object)})
+    meta = json.loads(path.read_text())
+    import hashlib
+
+    meta["weights"]["sha256"] = hashlib.sha256(npz.read_bytes()).hexdigest()
+    path.write_text(json.dumps(meta))
+    with pytest.raises(PolicyFileError, match="malformed"):
+        load_policy(path)
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("not json", "not a policy JSON"),
+        ('{"format": "other"}', "format is not"),
+        ('{"format": "acrl-policy", "version": 1}', "malformed"),
+    ],
+)
+def test_malformed_metadata(tmp_path, text, message):
+    p = tmp_path / "bad.json"
+    p.write_text(text)
+    with pytest.raises(PolicyFileError, match=message):
+        load_policy(p)
+    with pytest.raises(PolicyFileError, match="cannot read"):
+        load_policy(tmp_path / "missing.json")

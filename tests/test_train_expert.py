@@ -1,0 +1,76 @@
+"""A short A-CRL training beats random weights; exports load in the node format; CLI errors."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from acrl_policy.policy_file import load_policy, random_policy, save_policy
+from acrl_sim.world import TaskConfig
+from gail_trainer.evaluation import evaluate
+from gail_trainer.profiles import config_dir, load_profile
+from gail_trainer.train_expert import train_expert
+
+TASK = TaskConfig()
+
+
+@pytest.fixture(scope="module")
+def short_expert(tmp_path_factory):
+    cfg = load_profile(config_dir() / "expert.yaml", "default",
+                       ["total_steps=75000", "eval_every=1000000", "seed=0"])
+    out = tmp_path_factory.mktemp("expert") / "expert.json"
+    policy, report = train_expert(cfg, TASK, out, show_progress=False)
+    return out, policy, report
+
+
+def test_short_training_beats_random_weights(short_expert):
+    path, _, report = short_expert
+    trained = load_policy(path, 2)
+    assert trained.is_expert and report["env_steps"] >= 75000
+    s_trained, _ = evaluate(trained, TASK, runs=50, steps=2000, seed=1)
+    s_random, _ = evaluate(random_policy(TASK.region_names, seed=0), TASK, 50, 2000, seed=1)
+    for name in TASK.region_names:
+        t, r = s_trained["regions"][name], s_random["regions"][name]
+        assert t["mean"] > r["mean"] + 0.15, (t, r)
+        assert t["worst"] > r["worst"]
+        assert t["lambda_final_mean"] < r["lambda_final_mean"]
+
+
+def test_exported_file_is_the_trained_actor(short_expert):
+    path, policy, _ = short_expert
+    loaded = load_policy(path)
+    s = np.random.default_rng(0).uniform(0, 10, (20, 2))
+    lam = np.random.default_rng(1).uniform(0, 8, (20, 2))
+    np.testing.assert_allclose(loaded.act(s, lam, deterministic=True),
+                               policy.act(s, lam, deterministic=True), atol=1e-4)
+    meta = json.loads(path.read_text())
+    assert meta["training"]["config"]["normalize_reward"] is True
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_cli_errors_are_one_line_and_overwrite_nothing(tmp_path):
+    three = save_policy(random_policy(["a", "b", "c"]), tmp_path / "three.json")
+    good = save_policy(random_policy(["red", "blue"]), tmp_path / "good.json")
+    before = good.read_bytes(), good.with_suffix(".npz").read_bytes()
+    out_dir = tmp_path / "eval"
+    p = run_cli("gail_trainer.evaluate", "--policy", str(three), "--out-dir", str(out_dir))
+    assert p.returncode != 0 and "three.json: policy is for 3 region(s)" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and not out_dir.exists()
+    npz = tmp_path / "trunc.npz"
+    trunc = save_policy(random_policy(["red", "blue"]), tmp_path / "trunc.json")
+    npz.write_bytes(npz.read_bytes()[:50])
+    p = run_cli("gail_trainer.evaluate", "--policy", str(trunc), "--out-dir", str(out_dir))
+    assert p.returncode != 0 and "sha256" in p.stderr and not out_dir.exists()
+    p = run_cli("gail_trainer.train_expert", "--out", str(good), "--set", "learning_rat=1")
+    assert p.returncode != 0 and "unknown key" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+    cfg = tmp_path / "task.yaml"
+    cfg.write_text("world:\n  regions: 3\n")
+    p = run_cli("gail_trainer.train_expert", "--out", str(good), "--task-config", str(cfg))
+    assert p.returncode != 0 and "task.yaml: world.regions" in p.stderr
+    assert (good.read_bytes(), good.with_suffix(".npz").read_bytes()) == before
