@@ -20,18 +20,22 @@ setup() {
         "$VENV/bin/python" -m pip install --quiet -r requirements.txt
         echo "$want" > "$stamp"
     fi
+    set +u
     # shellcheck disable=SC1091
     source "$VENV/bin/activate"
+    set -u
     echo "[setup] colcon build --symlink-install"
     colcon build --symlink-install --event-handlers console_cohesion- summary- \
         > "$ROOT/log/colcon-build.txt" 2>&1 || { cat "$ROOT/log/colcon-build.txt"; exit 1; }
 }
 
 activate() {
+    set +u  # colcon's setup scripts read unset variables
     # shellcheck disable=SC1091
     source "$VENV/bin/activate"
     # shellcheck disable=SC1091
     source "$ROOT/install/setup.bash"
+    set -u
     export AMENT_PREFIX_PATH="$AMENT_PREFIX_PATH:$VENV"
     export PATH="$ROOT/scripts:$PATH"
 }

@@ -35,15 +35,25 @@ def main() -> None:
         fresh, _ = evaluate(policy, task, 100, 5000, seed=12345 + seed)
         rows.append((seed, rep, reached, fresh))
         regs = fresh["regions"]
-        print(f"seed {seed}: trained {rep['env_steps']} steps in {rep['wall_s']:.1f} s; "
-              f"criterion during training at "
-              f"{(str(reached['env_steps']) + ' steps, ' + str(reached['wall_s']) + ' s') if reached else 'never'}; "
-              f"fresh eval " + ", ".join(f"{n} mean {r['mean']:.4f} worst {r['worst']:.4f}"
-                                        for n, r in regs.items())
-              + f" -> {'MET' if fresh['meets_criterion'] else 'not met'}", flush=True)
-    thesis = load_profile(cfg_file, "thesis", [f"total_steps={args.thesis_steps}",
-                                               f"eval_every={10 * args.thesis_steps}",
-                                               "learning_starts=100"])
+        when = f"{reached['env_steps']} steps, {reached['wall_s']} s" if reached else "never"
+        figs = ", ".join(
+            f"{n} mean {r['mean']:.4f} worst {r['worst']:.4f}" for n, r in regs.items()
+        )
+        verdict = "MET" if fresh["meets_criterion"] else "not met"
+        print(
+            f"seed {seed}: trained {rep['env_steps']} steps in {rep['wall_s']:.1f} s; criterion "
+            f"during training at {when}; fresh eval {figs} -> {verdict}",
+            flush=True,
+        )
+    thesis = load_profile(
+        cfg_file,
+        "thesis",
+        [
+            f"total_steps={args.thesis_steps}",
+            f"eval_every={10 * args.thesis_steps}",
+            "learning_starts=100",
+        ],
+    )
     t0 = time.monotonic()
     _, trep = train_expert(thesis, task, show_progress=False)
     t_rate = trep["env_steps"] / (time.monotonic() - t0)
@@ -53,9 +63,11 @@ def main() -> None:
     met = sum(r[3]["meets_criterion"] for r in rows)
     if times:
         worst = max(times)
-        print(f"default profile: criterion reached in {', '.join(f'{t:.1f}' for t in times)} s "
-              f"(worst {worst:.1f} s); fresh evaluation met the criterion for {met}/{len(rows)} "
-              f"seeds; speed-up vs thesis 1M steps: {t_1m / worst:.0f}x (goal >= 200x, <= 60 s)")
+        print(
+            f"default profile: criterion reached in {', '.join(f'{t:.1f}' for t in times)} s "
+            f"(worst {worst:.1f} s); fresh evaluation met the criterion for {met}/{len(rows)} "
+            f"seeds; speed-up vs thesis 1M steps: {t_1m / worst:.0f}x (goal >= 200x, <= 60 s)"
+        )
     else:
         print("default profile: criterion never reached")
 

@@ -17,6 +17,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 RING = ["ring_a", "ring_b", "ring_c"]
 
@@ -110,15 +111,34 @@ def bare_ring(steps: int, executor_kind: str, domain: int) -> float:
 
 
 def project_graph(steps: int, domain: int) -> float:
-    from acrl_policy.policy_file import random_policy, save_policy
-    from gail_trainer.run_graph import run_graph
+    """The three nodes alone (no monitor): the rate the sim logs between step 0 and the end."""
+    import re
 
+    from acrl_policy.policy_file import random_policy, save_policy
+    from acrl_sim.launch import NodeProcess, graph_env
+
+    env = graph_env(domain)
     with tempfile.TemporaryDirectory() as d:
         pol = save_policy(random_policy(["red", "blue"], seed=1), os.path.join(d, "p.json"))
-        run = run_graph(pol, steps, seed=1, domain_id=domain, full_record=False)
-    got = run.recording.pose_steps
-    assert got == list(range(steps)), "graph lost or repeated a step"
-    return run.steps_per_s
+        dual = NodeProcess("dual_updater", "dual_updater_node", env=env)
+        policy = NodeProcess("acrl_policy", "policy_node", {"policy_file": str(pol)}, env=env)
+        sim = NodeProcess(
+            "acrl_sim",
+            "sim_node",
+            {"max_steps": steps, "seed": 1},
+            env=env,
+            log_path=os.path.join(d, "sim.log"),
+        )
+        try:
+            sim.wait(timeout=120 + steps / 100)
+        finally:
+            for p in (sim, policy, dual):
+                p.stop()
+        log = Path(d, "sim.log").read_text()
+    m = re.search(r"done after (\d+) steps .* ([0-9.]+) steps/s", log)
+    if not m or int(m.group(1)) != steps:
+        raise RuntimeError(f"graph did not finish: {log[-500:]}")
+    return float(m.group(2))
 
 
 def main() -> None:

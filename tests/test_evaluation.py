@@ -2,12 +2,13 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from acrl_policy.policy_file import random_policy
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import dual_trajectory
 from gail_trainer.evaluation import evaluate, rollout
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 TASK = TaskConfig()
 

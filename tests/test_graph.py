@@ -52,3 +52,23 @@ def test_distilled_policy_runs_on_the_same_topics_without_lambda(
     )
     # the dual updater keeps running for monitoring
     assert run.summary["check"]["max_lambda_error"] == 0.0
+
+
+def test_free_running_mode_steps_at_its_rate_with_the_latest_action(
+    installed, random_expert, domain_id
+):
+    steps = 300
+    run = run_graph(
+        random_expert,
+        steps,
+        seed=4,
+        domain_id=domain_id,
+        sim_params={"mode": "free_running", "rate_hz": 150.0},
+    )
+    a = run.recording.arrays()
+    assert a["pose_steps"].tolist() == list(range(steps))
+    moves = np.linalg.norm(np.diff(a["poses"], axis=0), axis=1)
+    assert np.all(moves <= 0.5 + 1e-9) and moves.max() > 0.49  # unit steps (or holding still)
+    assert run.steps_per_s == pytest.approx(150.0, rel=0.35)  # paced by the timer
+    diag = run.recording.diagnostics["sim_node"]
+    assert diag.get("steps_without_fresh_action", 0) < steps

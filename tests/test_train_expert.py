@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 import pytest
+
 from acrl_policy.policy_file import load_policy, random_policy, save_policy
 from acrl_sim.world import TaskConfig
 from gail_trainer.evaluation import evaluate
@@ -17,8 +18,11 @@ TASK = TaskConfig()
 
 @pytest.fixture(scope="module")
 def short_expert(tmp_path_factory):
-    cfg = load_profile(config_dir() / "expert.yaml", "default",
-                       ["total_steps=75000", "eval_every=1000000", "seed=0"])
+    cfg = load_profile(
+        config_dir() / "expert.yaml",
+        "default",
+        ["total_steps=75000", "eval_every=1000000", "seed=0"],
+    )
     out = tmp_path_factory.mktemp("expert") / "expert.json"
     policy, report = train_expert(cfg, TASK, out, show_progress=False)
     return out, policy, report
@@ -42,15 +46,17 @@ def test_exported_file_is_the_trained_actor(short_expert):
     loaded = load_policy(path)
     s = np.random.default_rng(0).uniform(0, 10, (20, 2))
     lam = np.random.default_rng(1).uniform(0, 8, (20, 2))
-    np.testing.assert_allclose(loaded.act(s, lam, deterministic=True),
-                               policy.act(s, lam, deterministic=True), atol=1e-4)
+    np.testing.assert_allclose(
+        loaded.act(s, lam, deterministic=True), policy.act(s, lam, deterministic=True), atol=1e-4
+    )
     meta = json.loads(path.read_text())
     assert meta["training"]["config"]["normalize_reward"] is True
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True,
-                          timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", *args], capture_output=True, text=True, timeout=120
+    )
 
 
 def test_cli_errors_are_one_line_and_overwrite_nothing(tmp_path):

@@ -65,10 +65,17 @@ class Policy:
     def __post_init__(self) -> None:
         arch = self.metadata["architecture"]
         n = len(arch["hidden"])
+        w = self.weights
+        # transposed once, so a forward pass is h @ W + b
         self._layers = [
-            (self.weights[f"hidden.{k}.weight"], self.weights[f"hidden.{k}.bias"]) for k in range(n)
+            (np.ascontiguousarray(w[f"hidden.{k}.weight"].T), w[f"hidden.{k}.bias"])
+            for k in range(n)
         ]
         self._act = ACTIVATIONS[arch["activation"]]
+        self._squashed = arch["type"] == "squashed_gaussian_mlp"
+        self._mu = (np.ascontiguousarray(w["mu.weight"].T), w["mu.bias"])
+        if self._squashed:
+            self._log_std = (np.ascontiguousarray(w["log_std.weight"].T), w["log_std.bias"])
         self.position_scale = float(self.metadata["observation"]["position_scale"])
         self.lambda_scale = float(self.metadata["observation"]["lambda_scale"])
 
@@ -97,11 +104,10 @@ class Policy:
         """Mean and log-std of the Gaussian (before any tanh squashing), batched."""
         h = np.asarray(obs, dtype=np.float64)
         for w, b in self._layers:
-            h = self._act(h @ w.T + b)
-        mu = h @ self.weights["mu.weight"].T + self.weights["mu.bias"]
-        if self.metadata["architecture"]["type"] == "squashed_gaussian_mlp":
-            log_std = h @ self.weights["log_std.weight"].T + self.weights["log_std.bias"]
-            log_std = np.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
+            h = self._act(h @ w + b)
+        mu = h @ self._mu[0] + self._mu[1]
+        if self._squashed:
+            log_std = np.clip(h @ self._log_std[0] + self._log_std[1], LOG_STD_MIN, LOG_STD_MAX)
         else:
             log_std = np.broadcast_to(self.weights["log_std"], mu.shape)
         return mu, log_std
@@ -112,9 +118,7 @@ class Policy:
         """The network's action (``rng`` draws the noise unless ``deterministic``)."""
         mu, log_std = self.distribution(obs)
         a = mu if deterministic else mu + np.exp(log_std) * rng.standard_normal(mu.shape)
-        if self.metadata["architecture"]["type"] == "squashed_gaussian_mlp":
-            a = np.tanh(a)
-        return a
+        return np.tanh(a) if self._squashed else a
 
     def act(
         self,
@@ -125,10 +129,12 @@ class Policy:
     ) -> np.ndarray:
         """Unit-length directions for a batch of positions (and lambda, for an expert)."""
         a = self.raw_action(self.observe(states, lambdas), rng, deterministic)
-        norm = np.linalg.norm(a, axis=-1, keepdims=True)
-        fallback = np.zeros_like(a)
-        fallback[..., 0] = 1.0  # a network output of exactly 0 has no direction: take +x
-        return np.where(norm > 1e-12, a / np.maximum(norm, 1e-12), fallback)
+        norm = np.sqrt((a * a).sum(axis=-1, keepdims=True))
+        zero = norm <= 1e-12
+        out = a / np.where(zero, 1.0, norm)
+        if zero.any():  # a network output of exactly 0 has no direction: take +x
+            out[zero[..., 0]] = (1.0, 0.0)
+        return out
 
 
 def make_metadata(

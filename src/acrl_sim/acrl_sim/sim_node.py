@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 
 import numpy as np
 
@@ -81,7 +82,7 @@ class SimNode(AcrlNode):
         self.wait_timer = self.create_timer(0.05, self.try_start)
         self.step_timer = None
         self.last_pose: itf.PoseStamped | None = None
-        self.last_publish = self.get_clock().now()
+        self.last_publish = time.monotonic()
         if self.mode == "lockstep" and self.resend_after > 0:
             self.create_timer(self.resend_after / 2, self.resend_if_stalled)
         self.get_logger().info(
@@ -100,6 +101,7 @@ class SimNode(AcrlNode):
             return
         self.wait_timer.cancel()
         self.started = True
+        self.t_started = time.perf_counter()
         self.get_logger().info(f"graph matched {have}: starting")
         self.publish_step()
         if self.mode == "free_running":
@@ -112,16 +114,16 @@ class SimNode(AcrlNode):
         rewards = self.world.constraint_rewards(self.state)
         self.reward_pub.publish(itf.make_array(rewards, self.names))
         self.last_pose = itf.make_pose(self.state[0], self.state[1], stamp)
-        self.last_publish = self.get_clock().now()
+        self.last_publish = time.monotonic()
         self.pose_pub.publish(self.last_pose)
         self.clock_pub.publish(itf.make_clock(stamp))
 
     def resend_if_stalled(self) -> None:
         """A lost action would stall lock-step for good: ask again (the policy answers alike)."""
-        waited = (self.get_clock().now() - self.last_publish).nanoseconds * 1e-9
+        waited = time.monotonic() - self.last_publish
         if self.started and self.last_pose is not None and waited > self.resend_after:
             self.count("pose_resends")
-            self.last_publish = self.get_clock().now()
+            self.last_publish = time.monotonic()
             self.pose_pub.publish(self.last_pose)
 
     def advance(self, action: np.ndarray) -> None:
@@ -133,8 +135,10 @@ class SimNode(AcrlNode):
         self.publish_step()
 
     def finish(self) -> None:
+        wall = time.perf_counter() - self.t_started
         self.get_logger().info(
-            f"done after {self.step_index} steps at ({self.state[0]:.3f}, {self.state[1]:.3f})"
+            f"done after {self.step_index} steps at ({self.state[0]:.3f}, {self.state[1]:.3f}), "
+            f"{self.step_index / wall:.1f} steps/s"
         )
         if self.step_timer is not None:
             self.step_timer.cancel()

@@ -20,7 +20,7 @@ default:
   eval_deterministic: false  # the thesis samples actions
   stop_on_criterion: true
   stop_margin: 0.005         # stop once mean >= 0.405 and worst >= 0.395 (fresh-seed safety)
-  torch_threads: 1           # tiny networks: one thread beats two (threading overhead)
+  torch_threads: 1           # measured here: 2 threads make SB3 SAC about 4x slower
   seed: 0
 thesis:
   total_steps: 1000000
@@ -39,5 +39,5 @@ thesis:
   eval_deterministic: false
   stop_on_criterion: false
   stop_margin: 0.0
-  torch_threads: 2
+  torch_threads: 1
   seed: 0

@@ -19,9 +19,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from acrl_policy.policy_file import Policy, PolicyFileError, load_policy
 from acrl_sim.world import ConfigError, TaskConfig, load_task_config
-
 from gail_trainer import figures
 from gail_trainer.evaluation import Rollout, evaluate
 
@@ -34,34 +34,52 @@ def write_json(path: Path, data: Any) -> None:
     tmp.replace(path)
 
 
-def write_report(policy: Policy, task: TaskConfig, summary: dict, ro: Rollout,
-                 out_dir: Path, label: str) -> dict[str, str]:
+def write_report(
+    policy: Policy, task: TaskConfig, summary: dict, ro: Rollout, out_dir: Path, label: str
+) -> dict[str, str]:
     """Summary JSON, running-fraction CSV and figures of one evaluation; returns the files."""
     out_dir.mkdir(parents=True, exist_ok=True)
     files: dict[str, str] = {}
     running = ro.running_fractions()
     cols = []
-    for i, name in enumerate(task.region_names):
+    for i in range(task.num_regions):
         cols += [running[:, :, i].mean(axis=1), running[:, :, i].min(axis=1)]
     header = ",".join(f"{n}_{k}" for n in task.region_names for k in ("mean", "worst"))
-    np.savetxt(out_dir / "running_fraction.csv", np.stack(cols, axis=1), delimiter=",",
-               header=header, comments="", fmt="%.5f")
+    np.savetxt(
+        out_dir / "running_fraction.csv",
+        np.stack(cols, axis=1),
+        delimiter=",",
+        header=header,
+        comments="",
+        fmt="%.5f",
+    )
     files["running_fraction"] = "running_fraction.csv"
     if policy.is_expert:
         lam_sets = [lam for lam in FIG5_LAMBDAS if len(lam) == task.num_regions] or [
             tuple([7.0] * task.num_regions)
         ]
-        figures.action_field(policy, task, out_dir / "action_field.png", lam_sets,
-                             title=f"{label}: expert action field pi(s, lambda) (thesis fig. 5)")
+        figures.action_field(
+            policy,
+            task,
+            out_dir / "action_field.png",
+            lam_sets,
+            title=f"{label}: expert action field pi(s, lambda) (thesis fig. 5)",
+        )
     else:
-        figures.action_field(policy, task, out_dir / "action_field.png",
-                             title=f"{label}: distilled action field pi(s) (thesis fig. 9)")
+        figures.action_field(
+            policy,
+            task,
+            out_dir / "action_field.png",
+            title=f"{label}: distilled action field pi(s) (thesis fig. 9)",
+        )
     files["action_field"] = "action_field.png"
     figures.lambda_traces(ro.lambdas[:, 0, :], task, out_dir / "lambda_traces.png")
     files["lambda_traces"] = "lambda_traces.png"
     fig_no = 7 if policy.is_expert else 11
     figures.constraint_satisfaction(
-        running, task, out_dir / "constraint_satisfaction.png",
+        running,
+        task,
+        out_dir / "constraint_satisfaction.png",
         f"{label}: running time fraction, {ro.rewards.shape[1]} runs x "
         f"{ro.rewards.shape[0]} steps (thesis fig. {fig_no})",
     )
@@ -93,8 +111,10 @@ def main(argv: list[str] | None = None) -> None:
     out_dir = Path(args.out_dir)
     write_report(policy, task, summary, ro, out_dir, args.label or policy.kind)
     for name, r in summary["regions"].items():
-        print(f"{name:>6}: mean {r['mean']:.4f}  worst {r['worst']:.4f}  "
-              f"final lambda mean {r['lambda_final_mean']:.3f} max {r['lambda_final_max']:.3f}")
+        print(
+            f"{name:>6}: mean {r['mean']:.4f}  worst {r['worst']:.4f}  "
+            f"final lambda mean {r['lambda_final_mean']:.3f} max {r['lambda_final_max']:.3f}"
+        )
     print(f"criterion {summary['criterion']}: {'met' if summary['meets_criterion'] else 'NOT met'}")
     print(f"summary and figures: {out_dir}")
 

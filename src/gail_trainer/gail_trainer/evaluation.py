@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
 from acrl_policy.policy_file import Policy
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import DualDynamics

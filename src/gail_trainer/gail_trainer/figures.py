@@ -16,9 +16,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.patches import Circle  # noqa: E402
+
 from acrl_policy.policy_file import Policy  # noqa: E402
 from acrl_sim.world import TaskConfig  # noqa: E402
-from matplotlib.patches import Circle  # noqa: E402
 
 COLORS = ["tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple"]
 
@@ -31,8 +32,14 @@ def draw_regions(ax, task: TaskConfig) -> None:
     for i, reg in enumerate(task.regions):
         ax.add_patch(Circle(reg.center, reg.radius, color=_color(i), alpha=0.18, lw=0))
         ax.add_patch(Circle(reg.center, reg.radius, fill=False, color=_color(i), lw=1.5))
-        ax.annotate(f"{reg.name} (c={reg.requirement:g})", reg.center, ha="center",
-                    va="center", fontsize=8, color=_color(i))
+        ax.annotate(
+            f"{reg.name} (c={reg.requirement:g})",
+            reg.center,
+            ha="center",
+            va="center",
+            fontsize=8,
+            color=_color(i),
+        )
     ax.set_xlim(0, task.size)
     ax.set_ylim(0, task.size)
     ax.set_aspect("equal")
@@ -67,8 +74,17 @@ def action_field(
         lam_b = None if lam is None else np.tile(np.asarray(lam, dtype=float), (len(states), 1))
         a = policy.act(states, lam_b, deterministic=True)
         draw_regions(ax, task)
-        ax.quiver(states[:, 0], states[:, 1], a[:, 0], a[:, 1], angles="xy", scale_units="xy",
-                  scale=1.6, width=0.004, color="k")
+        ax.quiver(
+            states[:, 0],
+            states[:, 1],
+            a[:, 0],
+            a[:, 1],
+            angles="xy",
+            scale_units="xy",
+            scale=1.6,
+            width=0.004,
+            color="k",
+        )
         if lam is None:
             ax.set_title("mean action of pi(s)")
         else:
@@ -77,8 +93,7 @@ def action_field(
     return _save(fig, path)
 
 
-def lambda_traces(lambdas: np.ndarray, task: TaskConfig, path: str | Path,
-                  last: int = 200) -> Path:
+def lambda_traces(lambdas: np.ndarray, task: TaskConfig, path: str | Path, last: int = 200) -> Path:
     """``lambdas (T, m)`` of one run: running averages (left), the last ``last`` steps (right)."""
     lam = np.asarray(lambdas, dtype=np.float64)
     t = np.arange(1, len(lam) + 1)
@@ -97,8 +112,9 @@ def lambda_traces(lambdas: np.ndarray, task: TaskConfig, path: str | Path,
     return _save(fig, path)
 
 
-def constraint_satisfaction(running: np.ndarray, task: TaskConfig, path: str | Path,
-                            title: str) -> Path:
+def constraint_satisfaction(
+    running: np.ndarray, task: TaskConfig, path: str | Path, title: str
+) -> Path:
     """``running (T, R, m)`` running fractions: mean line, band to the worst run, requirement."""
     t = np.arange(1, running.shape[0] + 1)
     fig, ax = plt.subplots(figsize=(7, 4.2))
@@ -106,10 +122,16 @@ def constraint_satisfaction(running: np.ndarray, task: TaskConfig, path: str | P
         mean = running[:, :, i].mean(axis=1)
         worst = running[:, :, i].min(axis=1)
         ax.plot(t, mean, color=_color(i), label=f"{name}: mean over {running.shape[1]} runs")
-        ax.fill_between(t, worst, mean, color=_color(i), alpha=0.25,
-                        label=f"{name}: down to the worst run")
-        ax.axhline(task.requirements[i], color=_color(i), ls="--", lw=1,
-                   label=f"{name}: requirement {task.requirements[i]:g}")
+        ax.fill_between(
+            t, worst, mean, color=_color(i), alpha=0.25, label=f"{name}: down to the worst run"
+        )
+        ax.axhline(
+            task.requirements[i],
+            color=_color(i),
+            ls="--",
+            lw=1,
+            label=f"{name}: requirement {task.requirements[i]:g}",
+        )
     ax.set_ylim(0, 1)
     ax.set_xlabel("step")
     ax.set_ylabel("fraction of time in region so far")
@@ -119,8 +141,9 @@ def constraint_satisfaction(running: np.ndarray, task: TaskConfig, path: str | P
     return _save(fig, path)
 
 
-def comparison_bars(summaries: dict[str, dict], task: TaskConfig, path: str | Path,
-                    title: str) -> Path:
+def comparison_bars(
+    summaries: dict[str, dict], task: TaskConfig, path: str | Path, title: str
+) -> Path:
     """Mean and worst-run time fraction per region for several policies, side by side."""
     names = list(summaries)
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -131,8 +154,7 @@ def comparison_bars(summaries: dict[str, dict], task: TaskConfig, path: str | Pa
         means = [regs[n]["mean"] for n in task.region_names]
         worst = [regs[n]["worst"] for n in task.region_names]
         ax.bar(x, means, width, label=f"{label}: mean", alpha=0.8)
-        ax.scatter(x, worst, color="k", marker="v", zorder=3,
-                   label="worst run" if j == 0 else None)
+        ax.scatter(x, worst, color="k", marker="v", zorder=3, label="worst run" if j == 0 else None)
     for i, c in enumerate(task.requirements):
         ax.hlines(c, i - 0.1, i + 0.9, color="k", ls="--", lw=1)
     ax.set_xticks(np.arange(task.num_regions) + 0.4 - width / 2)

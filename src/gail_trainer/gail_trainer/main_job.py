@@ -22,22 +22,41 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from acrl_policy.policy_file import PolicyFileError, load_policy
 from acrl_sim.world import ConfigError, load_task_config
-
+from gail_trainer import figures
 from gail_trainer.evaluate import write_json, write_report
 from gail_trainer.evaluation import evaluate
 from gail_trainer.profiles import config_dir, content_hash, load_profile
 
 #: Profiles of the main job: which expert profile, with which overrides, and the graph run.
 PROFILES: dict[str, dict[str, Any]] = {
-    "quick": {"expert": "default", "expert_set": [], "baseline_steps": 100_000,
-              "graph_steps": 3000, "eval_runs": 100, "eval_steps": 5000},
-    "tiny": {"expert": "default", "expert_set": ["total_steps=30000", "eval_every=10000",
-                                                 "eval_runs=20", "eval_steps=1000"],
-             "baseline_steps": 10_000, "graph_steps": 500, "eval_runs": 20, "eval_steps": 1000},
-    "thesis": {"expert": "thesis", "expert_set": [], "baseline_steps": 1_000_000,
-               "graph_steps": 5000, "eval_runs": 100, "eval_steps": 5000},
+    "quick": {
+        "expert": "default",
+        "expert_set": [],
+        "baseline_steps": 100_000,
+        "graph_steps": 3000,
+        "eval_runs": 100,
+        "eval_steps": 5000,
+    },
+    "tiny": {
+        "expert": "default",
+        "expert_set": ["total_steps=30000", "eval_every=10000", "eval_runs=20", "eval_steps=1000"],
+        "baseline_steps": 10_000,
+        "graph_steps": 500,
+        "eval_runs": 20,
+        "eval_steps": 1000,
+    },
+    "thesis": {
+        "expert": "thesis",
+        "expert_set": [],
+        "baseline_steps": 1_000_000,
+        "graph_steps": 5000,
+        "eval_runs": 100,
+        "eval_steps": 5000,
+    },
 }
 
 
@@ -88,8 +107,9 @@ def main(argv: list[str] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     try:
         task = load_task_config(args.task_config)
-        expert_cfg = load_profile(config_dir() / "expert.yaml", prof["expert"],
-                                  [*prof["expert_set"], f"seed={args.seed}"])
+        expert_cfg = load_profile(
+            config_dir() / "expert.yaml", prof["expert"], [*prof["expert_set"], f"seed={args.seed}"]
+        )
     except ConfigError as exc:
         sys.exit(f"main_job: error: {exc}")
     t_start = time.monotonic()
@@ -104,9 +124,14 @@ def main(argv: list[str] | None = None) -> None:
         with st:
             _, report = train_expert(expert_cfg, task, expert_path, out / "expert.train.csv")
             reached = report["reached_criterion_at"]
-            print(f"[expert] {report['env_steps']} env steps in {report['wall_s']:.1f} s; "
-                  + (f"criterion met at {reached['env_steps']} steps" if reached
-                     else "criterion not met during training"))
+            print(
+                f"[expert] {report['env_steps']} env steps in {report['wall_s']:.1f} s; "
+                + (
+                    f"criterion met at {reached['env_steps']} steps"
+                    if reached
+                    else "criterion not met during training"
+                )
+            )
     walls["expert"] = st.wall()
     try:
         expert = load_policy(expert_path, task.num_regions)
@@ -115,8 +140,7 @@ def main(argv: list[str] | None = None) -> None:
 
     # 2. evaluation ---------------------------------------------------------------------------
     eval_dir = out / "eval_expert"
-    st = Stage(out, "evaluate_expert", [st.hash, prof["eval_runs"], prof["eval_steps"]],
-               args.force)
+    st = Stage(out, "evaluate_expert", [st.hash, prof["eval_runs"], prof["eval_steps"]], args.force)
     if not st.done():
         with st:
             summary, ro = evaluate(expert, task, prof["eval_runs"], prof["eval_steps"], seed=0)
@@ -129,17 +153,36 @@ def main(argv: list[str] | None = None) -> None:
 
     base_path = out / "baseline.json"
     base_dir = out / "eval_baseline"
-    st_b = Stage(out, "baseline", [expert_cfg, prof["baseline_steps"], prof["eval_runs"],
-                                   prof["eval_steps"], task.to_dict()], args.force)
+    st_b = Stage(
+        out,
+        "baseline",
+        [expert_cfg, prof["baseline_steps"], prof["eval_runs"], prof["eval_steps"], task.to_dict()],
+        args.force,
+    )
     if not st_b.done():
         with st_b:
-            base, _ = train_primal_dual(expert_cfg, task, prof["baseline_steps"], base_path,
-                                        out / "baseline.train.csv")
-            summary, ro = evaluate(base, task, prof["eval_runs"], prof["eval_steps"], seed=0,
-                                   criterion=expert_eval["criterion"])
+            base, _ = train_primal_dual(
+                expert_cfg, task, prof["baseline_steps"], base_path, out / "baseline.train.csv"
+            )
+            summary, ro = evaluate(
+                base,
+                task,
+                prof["eval_runs"],
+                prof["eval_steps"],
+                seed=0,
+                criterion=expert_eval["criterion"],
+            )
             write_report(base, task, summary, ro, base_dir, "primal-dual baseline")
+            trace = np.loadtxt(out / "baseline.train.csv", delimiter=",", skiprows=1, ndmin=2)
+            figures.lambda_traces(trace, task, base_dir / "training_lambda.png")
     walls["baseline"] = st_b.wall()
     base_eval = json.loads((base_dir / "evaluation.json").read_text())
+    figures.comparison_bars(
+        {"A-CRL expert pi(s, lambda)": expert_eval, "primal-dual pi(s)": base_eval},
+        task,
+        out / "expert_vs_baseline.png",
+        f"time fraction per region, {expert_eval['runs']} runs x {expert_eval['steps']} steps",
+    )
 
     # 4. the live graph -------------------------------------------------------------------------
     from gail_trainer.run_graph import run_graph
@@ -148,10 +191,21 @@ def main(argv: list[str] | None = None) -> None:
     st = Stage(out, "graph_expert", [st.hash, prof["graph_steps"], args.seed], args.force)
     if not st.done():
         with st:
-            run = run_graph(expert_path, prof["graph_steps"], args.task_config, seed=args.seed,
-                            log_dir=out / "logs" / "graph_expert")
-            write_json(graph_json, {**run.summary, "wall_s": round(run.wall_s, 2),
-                                    "steps_per_s": round(run.steps_per_s, 1)})
+            run = run_graph(
+                expert_path,
+                prof["graph_steps"],
+                args.task_config,
+                seed=args.seed,
+                log_dir=out / "logs" / "graph_expert",
+            )
+            write_json(
+                graph_json,
+                {
+                    **run.summary,
+                    "wall_s": round(run.wall_s, 2),
+                    "steps_per_s": round(run.steps_per_s, 1),
+                },
+            )
     walls["graph_expert"] = st.wall()
     graph = json.loads(graph_json.read_text())
 
@@ -159,21 +213,31 @@ def main(argv: list[str] | None = None) -> None:
     print()
     print(f"acrl main job ({args.profile}), outputs in {out}/")
     for label, ev in (("A-CRL expert", expert_eval), ("primal-dual baseline", base_eval)):
-        print(f"  {label}: {ev['runs']} runs x {ev['steps']} steps, criterion "
-              f"{'met' if ev['meets_criterion'] else 'NOT met'}")
+        print(
+            f"  {label}: {ev['runs']} runs x {ev['steps']} steps, criterion "
+            f"{'met' if ev['meets_criterion'] else 'NOT met'}"
+        )
         for name, r in ev["regions"].items():
-            print(f"    {name:>6}: mean {r['mean']:.4f} worst {r['worst']:.4f} "
-                  f"final lambda {r['lambda_final_mean']:.2f}")
+            print(
+                f"    {name:>6}: mean {r['mean']:.4f} worst {r['worst']:.4f} "
+                f"final lambda {r['lambda_final_mean']:.2f}"
+            )
     chk = graph["check"]
-    print(f"  live graph, expert: {graph['steps']} lock-step steps at "
-          f"{graph['steps_per_s']:.0f} steps/s; in order {chk['steps_in_order']}, "
-          f"max lambda error {chk.get('max_lambda_error', float('nan')):.1e}")
-    for name, frac, lam in zip(graph["regions"], graph["time_fraction"],
-                               graph["lambda_final"], strict=True):
+    print(
+        f"  live graph, expert: {graph['steps']} lock-step steps at "
+        f"{graph['steps_per_s']:.0f} steps/s; in order {chk['steps_in_order']}, "
+        f"max lambda error {chk.get('max_lambda_error', float('nan')):.1e}"
+    )
+    for name, frac, lam in zip(
+        graph["regions"], graph["time_fraction"], graph["lambda_final"], strict=True
+    ):
         print(f"    {name:>6}: time fraction {frac:.3f}, final lambda {lam:.3f}")
-    print("  wall time per stage: " + ", ".join(f"{k} {v:.1f} s" for k, v in walls.items())
-          + f" (this run {time.monotonic() - t_start:.1f} s)")
-    print(f"  figures: {eval_dir}/*.png, {base_dir}/*.png")
+    print(
+        "  wall time per stage: "
+        + ", ".join(f"{k} {v:.1f} s" for k, v in walls.items())
+        + f" (this run {time.monotonic() - t_start:.1f} s)"
+    )
+    print(f"  figures: {eval_dir}/*.png, {base_dir}/*.png, {out}/expert_vs_baseline.png")
 
 
 if __name__ == "__main__":

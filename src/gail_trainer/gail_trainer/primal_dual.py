@@ -15,13 +15,13 @@ from typing import Any
 
 import numpy as np
 import torch
+from stable_baselines3 import SAC
+from stable_baselines3.common.vec_env import VecEnvWrapper
+
 from acrl_policy.policy_file import Policy, save_policy
 from acrl_sim.envs import RegionsVecEnv
 from acrl_sim.world import TaskConfig
 from dual_updater.dual import DualDynamics
-from stable_baselines3 import SAC
-from stable_baselines3.common.vec_env import VecEnvWrapper
-
 from gail_trainer.profiles import content_hash
 from gail_trainer.train_expert import sac_to_policy
 
@@ -62,10 +62,18 @@ def train_primal_dual(
     venv.seed(cfg["seed"])
     env = PrimalDualVecEnv(venv, task)
     model = SAC(
-        "MlpPolicy", env, learning_rate=cfg["learning_rate"], buffer_size=cfg["buffer_size"],
-        learning_starts=cfg["learning_starts"], batch_size=cfg["batch_size"],
-        gamma=cfg["gamma"], train_freq=1, gradient_steps=cfg["gradient_steps"],
-        policy_kwargs={"net_arch": list(cfg["net_arch"])}, seed=cfg["seed"], device="cpu",
+        "MlpPolicy",
+        env,
+        learning_rate=cfg["learning_rate"],
+        buffer_size=cfg["buffer_size"],
+        learning_starts=cfg["learning_starts"],
+        batch_size=cfg["batch_size"],
+        gamma=cfg["gamma"],
+        train_freq=1,
+        gradient_steps=cfg["gradient_steps"],
+        policy_kwargs={"net_arch": list(cfg["net_arch"])},
+        seed=cfg["seed"],
+        device="cpu",
     )
     t0 = time.monotonic()
     model.learn(total_steps)
@@ -75,13 +83,13 @@ def train_primal_dual(
         np.savetxt(log_path, trace, delimiter=",", header=header, comments="", fmt="%.4f")
     report = {
         "algorithm": "primal-dual SAC on s (lambda online during training, not observed)",
-        "config": cfg, "total_steps": total_steps,
+        "config": cfg,
+        "total_steps": total_steps,
         "config_hash": content_hash(cfg, total_steps, task.to_dict()),
         "wall_s": round(time.monotonic() - t0, 2),
         "lambda_final": trace[-1].tolist() if len(trace) else [],
     }
-    policy = sac_to_policy(model, task, {"task": task.to_dict(), "training": report},
-                           expert=False)
+    policy = sac_to_policy(model, task, {"task": task.to_dict(), "training": report}, expert=False)
     if out is not None:
         save_policy(policy, out)
     return policy, report

@@ -97,11 +97,13 @@ def run_graph(
     timeout: float | None = None,
     monitor_hook=None,
     full_record: bool = True,
+    sim_params: dict[str, Any] | None = None,
 ) -> GraphRun:
     """Run the three-node graph for ``steps`` lock-step steps and return what it did.
 
     ``domain_id`` isolates the run (localhost discovery); ``monitor_hook(monitor)`` is called
-    once the graph is up (tests use it to inject messages). ``full_record=False`` records
+    once the graph is up (tests use it to inject messages); ``sim_params`` override the sim's
+    parameters (e.g. ``mode=free_running``). ``full_record=False`` records
     poses only (benchmarks): the summary then has no reward-based figures.
     """
     task = load_task_config(task_config)
@@ -142,7 +144,8 @@ def run_graph(
                 log_path=logs and logs / "policy_node.log",
             )
         )
-        sim_params: dict[str, Any] = {
+        sim_extra = sim_params or {}
+        sim_params = {
             **task_param,
             "max_steps": steps,
             "seed": seed,
@@ -152,6 +155,7 @@ def run_graph(
         }
         if start is not None:
             sim_params.update(random_start=False, start_x=start[0], start_y=start[1])
+        sim_params.update(sim_extra)
         sim = NodeProcess(
             "acrl_sim", "sim_node", sim_params, env=env, log_path=logs and logs / "sim_node.log"
         )

@@ -24,12 +24,12 @@ from typing import Any
 
 import numpy as np
 import torch
-from acrl_policy.policy_file import Policy, make_metadata, save_policy
-from acrl_sim.envs import RegionsVecEnv
-from acrl_sim.world import ConfigError, TaskConfig, load_task_config
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 
+from acrl_policy.policy_file import Policy, make_metadata, save_policy
+from acrl_sim.envs import RegionsVecEnv
+from acrl_sim.world import ConfigError, TaskConfig, load_task_config
 from gail_trainer.evaluation import EXPERT_CRITERION, evaluate
 from gail_trainer.profiles import config_dir, content_hash, load_profile
 
@@ -56,7 +56,11 @@ def sac_to_policy(
         "action_dim": 2,
     }
     meta = make_metadata(
-        "expert" if expert else "distilled", task.region_names, arch, task.size, task.augmentation.lambda_scale,
+        "expert" if expert else "distilled",
+        task.region_names,
+        arch,
+        task.size,
+        task.augmentation.lambda_scale,
         {"task": task.to_dict(), **(extra or {})},
     )
     return Policy(meta, weights)
@@ -65,8 +69,9 @@ def sac_to_policy(
 class EvalCallback(BaseCallback):
     """Evaluate every ``every`` transitions under the dual dynamics; log; stop at the criterion."""
 
-    def __init__(self, cfg: dict[str, Any], task: TaskConfig, log_path: Path | None,
-                 t_start: float, progress) -> None:
+    def __init__(
+        self, cfg: dict[str, Any], task: TaskConfig, log_path: Path | None, t_start: float, progress
+    ) -> None:
         super().__init__()
         self.cfg, self.task, self.progress, self.t_start = cfg, task, progress, t_start
         self.next_eval = cfg["eval_every"]
@@ -77,9 +82,14 @@ class EvalCallback(BaseCallback):
 
     def evaluate_now(self) -> dict[str, Any]:
         pol = sac_to_policy(self.model, self.task)
-        summary, _ = evaluate(pol, self.task, self.cfg["eval_runs"], self.cfg["eval_steps"],
-                              seed=10_000 + len(self.history),
-                              deterministic=self.cfg["eval_deterministic"])
+        summary, _ = evaluate(
+            pol,
+            self.task,
+            self.cfg["eval_runs"],
+            self.cfg["eval_steps"],
+            seed=10_000 + len(self.history),
+            deterministic=self.cfg["eval_deterministic"],
+        )
         row: dict[str, Any] = {
             "env_steps": self.num_timesteps,
             "wall_s": round(time.monotonic() - self.t_start, 2),
@@ -137,11 +147,17 @@ def train_expert(
     """Train with profile ``cfg``; returns the exported policy and a training report."""
     torch.set_num_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
-    env = RegionsVecEnv(cfg["num_envs"], task, augmented=True, seed=cfg["seed"],
-                        normalize_reward=cfg["normalize_reward"])
+    env = RegionsVecEnv(
+        cfg["num_envs"],
+        task,
+        augmented=True,
+        seed=cfg["seed"],
+        normalize_reward=cfg["normalize_reward"],
+    )
     env.seed(cfg["seed"])
     model = SAC(
-        "MlpPolicy", env,
+        "MlpPolicy",
+        env,
         learning_rate=cfg["learning_rate"],
         buffer_size=cfg["buffer_size"],
         learning_starts=cfg["learning_starts"],
@@ -158,8 +174,13 @@ def train_expert(
     if show_progress:
         from tqdm import tqdm
 
-        progress = tqdm(total=cfg["total_steps"], unit="step", desc="train_expert",
-                        dynamic_ncols=True, mininterval=1.0)
+        progress = tqdm(
+            total=cfg["total_steps"],
+            unit="step",
+            desc="train_expert",
+            dynamic_ncols=True,
+            mininterval=1.0,
+        )
     t0 = time.monotonic()
     cb = EvalCallback(cfg, task, Path(log_path) if log_path else None, t0, progress)
     try:
@@ -208,8 +229,10 @@ def main(argv: list[str] | None = None) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     _, report = train_expert(cfg, task, out, log, show_progress=not args.no_progress)
     reached = report["reached_criterion_at"]
-    print(f"trained {report['env_steps']} env steps, {report['updates']} updates in "
-          f"{report['wall_s']:.1f} s ({report['env_steps_per_s']:.0f} env steps/s)")
+    print(
+        f"trained {report['env_steps']} env steps, {report['updates']} updates in "
+        f"{report['wall_s']:.1f} s ({report['env_steps_per_s']:.0f} env steps/s)"
+    )
     if reached:
         print(f"criterion met at {reached['env_steps']} env steps, {reached['wall_s']:.1f} s")
     else:
