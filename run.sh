@@ -15,9 +15,14 @@ setup() {
     if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
         echo "[setup] creating $VENV with the pinned requirements (about a minute)"
         "$PY" -m venv "$VENV"
-        "$VENV/bin/python" -m pip install --quiet --upgrade 'pip<27'
-        "$VENV/bin/python" -m pip install --quiet 'setuptools>=77.0.3,<80' wheel
-        "$VENV/bin/python" -m pip install --quiet -r requirements.txt
+        if ! { "$VENV/bin/python" -m pip install --upgrade 'pip<27' &&
+               "$VENV/bin/python" -m pip install 'setuptools>=77.0.3,<80' wheel &&
+               "$VENV/bin/python" -m pip install -r requirements.txt; } \
+               > "$ROOT/log/pip-install.txt" 2>&1; then
+            tail -n 30 "$ROOT/log/pip-install.txt"
+            echo "[setup] pip install failed (full log: log/pip-install.txt)" >&2
+            exit 1
+        fi
         echo "$want" > "$stamp"
     fi
     set +u
