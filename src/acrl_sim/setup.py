@@ -25,6 +25,8 @@ setup(
     entry_points={
         "console_scripts": [
             "sim_node = acrl_sim.sim_node:main",
+            "record = acrl_sim.recorder:main",
+            "play = acrl_sim.player:main",
         ],
     },
 )

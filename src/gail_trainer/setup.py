@@ -27,6 +27,7 @@ setup(
             "train_expert = gail_trainer.train_expert:main",
             "evaluate = gail_trainer.evaluate:main",
             "main_job = gail_trainer.main_job:main",
+            "generate_demos = gail_trainer.generate_demos:main",
         ],
     },
 )

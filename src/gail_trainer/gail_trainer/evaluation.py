@@ -37,6 +37,7 @@ class Rollout:
     lambdas: np.ndarray
     states: np.ndarray
     final_lambdas: np.ndarray
+    actions: np.ndarray | None = None  #: ``(T, R, 2)`` float64 when ``keep_actions``
 
     @property
     def time_fractions(self) -> np.ndarray:
@@ -60,6 +61,7 @@ def rollout(
     epoch: int | None = None,
     starts: np.ndarray | None = None,
     keep_states: bool = True,
+    keep_actions: bool = False,
 ) -> Rollout:
     """Run ``policy`` with the dual dynamics; ``starts (R, 2)`` overrides the random starts."""
     world = World(task)
@@ -68,8 +70,10 @@ def rollout(
     dual = DualDynamics(task.requirements, eta or task.dual.eta, epoch or task.dual.epoch, runs)
     m = task.num_regions
     rewards = np.empty((steps, runs, m), dtype=np.uint8)
-    lambdas = np.empty((steps, runs, m), dtype=np.float32)
-    states = np.empty((steps, runs, 2), dtype=np.float32) if keep_states else np.empty(0)
+    lambdas = np.empty((steps, runs, m), dtype=np.float64 if keep_actions else np.float32)
+    dtype = np.float64 if keep_actions else np.float32  # demos keep exact positions
+    states = np.empty((steps, runs, 2), dtype=dtype) if keep_states else np.empty(0)
+    actions = np.empty((steps, runs, 2)) if keep_actions else None
     for t in range(steps):
         r = world.constraint_rewards(s)
         rewards[t] = r
@@ -77,9 +81,11 @@ def rollout(
         if keep_states:
             states[t] = s
         a = policy.act(s, dual.lambdas if policy.is_expert else None, rng, deterministic)
+        if actions is not None:
+            actions[t] = a
         dual.step(r)
         s = world.step(s, a)
-    return Rollout(rewards, lambdas, states, dual.lambdas.copy())
+    return Rollout(rewards, lambdas, states, dual.lambdas.copy(), actions)
 
 
 def summarize(ro: Rollout, task: TaskConfig, criterion: dict[str, float]) -> dict[str, Any]:

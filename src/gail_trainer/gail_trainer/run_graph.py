@@ -98,12 +98,15 @@ def run_graph(
     monitor_hook=None,
     full_record: bool = True,
     sim_params: dict[str, Any] | None = None,
+    record_bag: str | Path | None = None,
+    storage: str = "mcap",
 ) -> GraphRun:
     """Run the three-node graph for ``steps`` lock-step steps and return what it did.
 
     ``domain_id`` isolates the run (localhost discovery); ``monitor_hook(monitor)`` is called
     once the graph is up (tests use it to inject messages); ``sim_params`` override the sim's
-    parameters (e.g. ``mode=free_running``). ``full_record=False`` records
+    parameters (e.g. ``mode=free_running``). ``record_bag`` also runs the recorder (``record``)
+    into that bag folder, matched before step 0 and closed after the last step. ``full_record=False`` records
     poses only (benchmarks): the summary then has no reward-based figures.
     """
     task = load_task_config(task_config)
@@ -116,15 +119,26 @@ def run_graph(
     task_param = {"task_config": str(task_config) if task_config else ""}
     monitor = GraphMonitor(task.num_regions, domain_id=domain, full=full_record)
     mon = int(full_record)
+    rec_n = int(record_bag is not None)
     procs: list[NodeProcess] = []
     t0 = time.monotonic()
     try:
+        if record_bag is not None:
+            procs.append(
+                NodeProcess(
+                    "acrl_sim",
+                    "record",
+                    {"output": str(record_bag), "storage": storage},
+                    env=env,
+                    log_path=logs and logs / "record.log",
+                )
+            )
         if with_dual:
             procs.append(
                 NodeProcess(
                     "dual_updater",
                     "dual_updater_node",
-                    {**task_param, "wait_lambda_subscribers": mon + int(policy.is_expert)},
+                    {**task_param, "wait_lambda_subscribers": mon + rec_n + int(policy.is_expert)},
                     env=env,
                     log_path=logs and logs / "dual_updater_node.log",
                 )
@@ -138,7 +152,7 @@ def run_graph(
                     "policy_file": str(policy_file),
                     "seed": seed,
                     "deterministic": deterministic,
-                    "wait_action_subscribers": 1 + mon,
+                    "wait_action_subscribers": 1 + mon + rec_n,
                 },
                 env=env,
                 log_path=logs and logs / "policy_node.log",
@@ -149,8 +163,8 @@ def run_graph(
             **task_param,
             "max_steps": steps,
             "seed": seed,
-            "wait_pose_subscribers": 2,
-            "wait_reward_subscribers": mon + int(with_dual),
+            "wait_pose_subscribers": 2 + rec_n,
+            "wait_reward_subscribers": mon + rec_n + int(with_dual),
             "wait_action_publishers": 1,
         }
         if start is not None:
@@ -178,6 +192,8 @@ def run_graph(
         # the last lambda/action are in flight when the sim stops: let them land
         if full_record:
             wait_until(lambda: monitor.counts()["actions"] >= steps, 2.0)
+        if record_bag is not None:
+            time.sleep(0.5)  # the recorder's last messages are as far behind as the monitor's
     finally:
         for p in reversed(procs):
             p.stop()

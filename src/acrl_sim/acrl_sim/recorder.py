@@ -1,0 +1,89 @@
+"""record: write the graph's topics to a bag as they arrive (ros2bag is not available here).
+
+Subscriptions are raw (no deserialisation): each message is written as received, logged at the
+sim time of its step (see :mod:`acrl_sim.bag`). A pose or action re-sent by the lock-step
+protocol (same stamp as the previous one) is recorded once. SIGINT/SIGTERM close the bag
+completely (metadata.yaml written). The summary counts go to the log.
+
+    ros2run acrl_sim record --ros-args -p output:=out/run1 [-p storage:=sqlite3]
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from acrl_sim import bag
+from acrl_sim import interfaces as itf
+from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
+
+
+class Recorder(AcrlNode):
+    def __init__(self) -> None:
+        super().__init__("recorder")
+        output = self.param("output", "", "Bag folder to create (must not exist). Required.")
+        storage = self.param("storage", "mcap", "mcap | sqlite3.")
+        period = self.param("step_period", 0.1, "The sim's step_period, seconds.")
+        if not output:
+            raise FatalNodeError("parameter output is required (a bag folder to create)")
+        if Path(output).exists():
+            raise FatalNodeError(f"{output}: exists already; the recorder never overwrites")
+        self.period_ns = round(period * 1e9)
+        try:
+            self.writer = bag.BagWriter(output, storage, self.period_ns)
+        except bag.BagError as exc:
+            raise FatalNodeError(str(exc)) from None
+        self.output = output
+        self.counts = dict.fromkeys(bag.SCHEMA, 0)
+        self.last_stamp: dict[str, bytes] = {}
+        self.run_base = 0  # global step of the current run's step 0 (for /clock)
+        for topic in bag.SCHEMA:
+            qos = itf.CLOCK_QOS if topic == itf.CLOCK_TOPIC else itf.STEP_QOS
+            self.create_subscription(
+                itf.TOPIC_TYPES[topic], topic, self._callback(topic), qos, raw=True
+            )
+        self.get_logger().info(f"recording {', '.join(bag.SCHEMA)} to {output} ({storage})")
+
+    def _callback(self, topic: str):
+        stamped = topic in (itf.POSE_TOPIC, itf.ACTION_TOPIC)
+
+        def on_message(raw: bytes) -> None:
+            if stamped:
+                stamp = bytes(raw[4:12])
+                if self.last_stamp.get(topic) == stamp:
+                    self.count(f"repeated_{topic.rsplit('/', 1)[-1]}")
+                    return
+                self.last_stamp[topic] = stamp
+                if topic == itf.POSE_TOPIC and bag.stamp_step(raw, self.period_ns) == 0:
+                    self.run_base = self.counts[topic]
+            if topic == itf.CLOCK_TOPIC:
+                step = self.run_base + bag.stamp_step(raw, self.period_ns)
+            else:
+                step = self.counts[topic]
+            self.writer.write(topic, step, raw)
+            self.counts[topic] += 1
+
+        return on_message
+
+    def close(self) -> None:
+        self.writer.close()
+        self.get_logger().info(f"closed {self.output}: {self.counts}")
+
+
+def main(args: list[str] | None = None) -> None:
+    holder: list[Recorder] = []
+
+    def factory() -> Recorder:
+        holder.append(Recorder())
+        return holder[0]
+
+    try:
+        code = run_node(factory, args)
+    finally:
+        if holder:
+            holder[0].close()
+    sys.exit(code)
+
+
+if __name__ == "__main__":
+    main()

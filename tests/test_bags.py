@@ -1,0 +1,176 @@
+"""Bags: record the live graph, read it back exactly, replay it, and generated demos."""
+
+import subprocess
+
+import numpy as np
+import pytest
+
+from acrl_policy.policy_file import load_policy
+from acrl_sim import bag
+from acrl_sim.launch import NodeProcess, find_executable, graph_env, ros_args, wait_until
+from acrl_sim.world import TaskConfig
+from dual_updater.dual import dual_trajectory
+from gail_trainer.generate_demos import generate_demos
+from gail_trainer.run_graph import run_graph
+
+TASK = TaskConfig()
+
+
+@pytest.fixture(scope="module")
+def recorded(installed, random_expert, tmp_path_factory):
+    d = tmp_path_factory.mktemp("rec")
+    steps = 1200
+    run = run_graph(
+        random_expert, steps, seed=9, domain_id=201, log_dir=d / "logs", record_bag=d / "run1"
+    )
+    return d / "run1", run, steps
+
+
+@pytest.mark.graph
+def test_recorded_bag_equals_what_the_nodes_produced(recorded):
+    path, run, steps = recorded
+    tr = bag.read_bag(path, 2)
+    a = run.recording.arrays()
+    assert len(tr) == steps and tr.run.tolist() == [0] * steps
+    assert tr.step.tolist() == list(range(steps))  # no gap, no duplicate
+    np.testing.assert_array_equal(tr.states, a["poses"])
+    np.testing.assert_array_equal(tr.actions, a["actions"])
+    np.testing.assert_array_equal(tr.rewards, a["rewards"])
+    np.testing.assert_array_equal(tr.lambdas, a["lambdas"])
+    np.testing.assert_allclose(tr.lambdas, dual_trajectory(tr.rewards, [0.4, 0.4]), atol=1e-12)
+    np.testing.assert_array_equal(tr.next_states[:-1], tr.states[1:])
+    assert tr.done.tolist() == [False] * (steps - 1) + [True]
+    assert tr.region_labels == ["red", "blue"]
+    assert (path / "metadata.yaml").exists()
+
+
+@pytest.mark.graph
+def test_played_bag_arrives_in_order_and_equal(recorded, installed, tmp_path):
+    path, _, steps = recorded
+    env = graph_env(202)
+    rec = NodeProcess(
+        "acrl_sim",
+        "record",
+        {"output": str(tmp_path / "replay")},
+        env=env,
+        log_path=tmp_path / "rec.log",
+    )
+    try:
+        cmd = [
+            str(find_executable("acrl_sim", "play")),
+            *ros_args({"bag": str(path), "wait_subscribers": 1}),
+        ]
+        p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+        assert p.returncode == 0, p.stderr
+    finally:
+        rec.stop()
+    a, b = bag.read_bag(path, 2), bag.read_bag(tmp_path / "replay", 2)
+    for field in ("states", "actions", "rewards", "lambdas", "step", "run"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+
+
+def test_generated_demos_read_back_as_runs(random_expert, tmp_path):
+    pol = load_policy(random_expert, 2)
+    rep = generate_demos(pol, TASK, tmp_path / "demos", runs=7, steps=150, seed=3)
+    tr = bag.read_bag(tmp_path / "demos", 2)
+    assert rep["transitions"] == len(tr) == 7 * 150
+    assert tr.run.max() == 6 and tr.done.sum() == 7
+    assert np.array_equal(tr.step[:150], np.arange(150))
+    for k in range(7):
+        seg = slice(k * 150, (k + 1) * 150)
+        np.testing.assert_allclose(
+            tr.lambdas[seg], dual_trajectory(tr.rewards[seg], [0.4, 0.4]), atol=1e-12
+        )
+    with pytest.raises(FileExistsError):
+        generate_demos(pol, TASK, tmp_path / "demos", runs=1, steps=1)
+
+
+@pytest.mark.graph
+def test_demo_generator_and_live_graph_make_the_same_trajectory(installed, random_expert, tmp_path):
+    start = (3.3, 6.1)
+    steps = 400
+    run_graph(
+        random_expert,
+        steps,
+        seed=0,
+        deterministic=True,
+        domain_id=203,
+        start=start,
+        record_bag=tmp_path / "live",
+    )
+    generate_demos(
+        load_policy(random_expert, 2),
+        TASK,
+        tmp_path / "gen",
+        runs=1,
+        steps=steps,
+        deterministic=True,
+        starts=np.array([start]),
+    )
+    live, gen = bag.read_bag(tmp_path / "live", 2), bag.read_bag(tmp_path / "gen", 2)
+    np.testing.assert_allclose(live.states, gen.states, atol=1e-9)
+    np.testing.assert_allclose(live.actions, gen.actions, atol=1e-9)
+    np.testing.assert_array_equal(live.rewards, gen.rewards)
+    np.testing.assert_allclose(live.lambdas, gen.lambdas, atol=1e-9)
+
+
+def test_bad_bags_give_one_line_errors(random_expert, tmp_path):
+    with pytest.raises(bag.BagError, match="not a readable rosbag2 folder"):
+        bag.read_bag(tmp_path / "nothing")
+    generate_demos(load_policy(random_expert, 2), TASK, tmp_path / "ok", runs=2, steps=50)
+    with pytest.raises(bag.BagError, match="the config has 3 regions"):
+        bag.read_bag(tmp_path / "ok", 3)
+    mcap = next((tmp_path / "ok").glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    with pytest.raises(bag.BagError) as exc:
+        bag.read_bag(tmp_path / "ok", 2)
+    assert "ok" in str(exc.value) and "\n" not in str(exc.value)
+
+
+@pytest.mark.graph
+def test_lockstep_replay_into_a_policy_node_reproduces_its_actions(
+    installed, random_expert, tmp_path
+):
+    """Recorded (pose, lambda) replayed step by step into a policy node give the same actions."""
+    from acrl_sim.monitor import GraphMonitor
+
+    steps = 300
+    run_graph(
+        random_expert,
+        steps,
+        seed=2,
+        deterministic=True,
+        domain_id=204,
+        record_bag=tmp_path / "orig",
+    )
+    orig = bag.read_bag(tmp_path / "orig", 2)
+    env = graph_env(205)
+    monitor = GraphMonitor(2, domain_id=205)
+    policy = NodeProcess(
+        "acrl_policy",
+        "policy_node",
+        {"policy_file": str(random_expert), "deterministic": True, "wait_action_subscribers": 2},
+        env=env,
+    )
+    try:
+        cmd = [
+            str(find_executable("acrl_sim", "play")),
+            *ros_args(
+                {
+                    "bag": str(tmp_path / "orig"),
+                    "lockstep": True,
+                    "wait_subscribers": 2,
+                    "topics": "['/acrl/pose','/acrl/lambda']",
+                }
+            ),
+        ]
+        p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+        assert p.returncode == 0, p.stderr
+        assert wait_until(lambda: monitor.counts()["actions"] >= steps, 10)
+    finally:
+        policy.stop()
+        rec = monitor.snapshot()
+        monitor.close()
+    replayed = rec.arrays()
+    assert replayed["action_steps"].tolist() == list(range(steps))
+    np.testing.assert_allclose(replayed["actions"], orig.actions, atol=1e-12)
