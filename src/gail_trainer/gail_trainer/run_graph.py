@@ -106,8 +106,9 @@ def run_graph(
     ``domain_id`` isolates the run (localhost discovery); ``monitor_hook(monitor)`` is called
     once the graph is up (tests use it to inject messages); ``sim_params`` override the sim's
     parameters (e.g. ``mode=free_running``). ``record_bag`` also runs the recorder (``record``)
-    into that bag folder, matched before step 0 and closed after the last step. ``full_record=False`` records
-    poses only (benchmarks): the summary then has no reward-based figures.
+    into that bag folder, matched before step 0 and closed after the last step.
+    ``full_record=False`` records poses only (benchmarks): the summary then has no reward-based
+    figures.
     """
     task = load_task_config(task_config)
     policy = load_policy(policy_file, task.num_regions)
