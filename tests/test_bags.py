@@ -174,3 +174,57 @@ def test_lockstep_replay_into_a_policy_node_reproduces_its_actions(
     replayed = rec.arrays()
     assert replayed["action_steps"].tolist() == list(range(steps))
     np.testing.assert_allclose(replayed["actions"], orig.actions, atol=1e-12)
+
+
+@pytest.mark.graph
+def test_sigkilled_recorder_bag_is_recovered_but_for_the_last_chunk(installed, random_expert,
+                                                                    tmp_path):
+    from acrl_sim.bag_recover import reindex
+
+    out = tmp_path / "killed"
+    killed_at = {}
+
+    def kill_recorder_mid_run(monitor):
+        assert wait_until(lambda: monitor.counts()["poses"] >= 4000, 60)
+        rec_pid = int(subprocess.check_output(["pgrep", "-f", f"output:={out}"]).split()[0])
+        subprocess.run(["kill", "-9", str(rec_pid)], check=True)
+        killed_at["steps"] = monitor.counts()["actions"]
+
+    run = run_graph(random_expert, 5000, seed=6, domain_id=206, record_bag=out,
+                    monitor_hook=kill_recorder_mid_run)
+    with pytest.raises(bag.BagError, match="not a readable rosbag2 folder"):
+        bag.read_bag(out, 2)
+    rep = reindex(out)
+    tr = bag.read_bag(out, 2)
+    a = run.recording.arrays()
+    n = len(tr)
+    assert n == rep["steps"]
+    # at most one chunk (1 MiB, about 1,400 steps of five messages) is lost
+    assert killed_at["steps"] - 1500 <= n <= killed_at["steps"] + 50
+    np.testing.assert_array_equal(tr.states, a["poses"][:n])
+    np.testing.assert_array_equal(tr.actions, a["actions"][:n])
+    np.testing.assert_array_equal(tr.lambdas, a["lambdas"][:n])
+    assert (tmp_path / "killed.orig").is_dir()
+
+
+def test_fast_mcap_reader_equals_the_message_by_message_decoder(random_expert, tmp_path,
+                                                                 monkeypatch):
+    pol = load_policy(random_expert, 2)
+    generate_demos(pol, TASK, tmp_path / "m", runs=30, steps=400, seed=5)  # several chunks
+    generate_demos(pol, TASK, tmp_path / "s", runs=30, steps=400, seed=5, storage="sqlite3")
+    slow = bag.read_bag(tmp_path / "s", 2)  # sqlite3: decoded message by message
+
+    def no_slow_path(*_):
+        raise AssertionError("the MCAP bag took the slow path")
+
+    monkeypatch.setattr(bag, "_read_slow", no_slow_path)
+    fast = bag.read_bag(tmp_path / "m", 2)
+    for field in ("states", "actions", "rewards", "lambdas", "run", "step", "done"):
+        np.testing.assert_array_equal(getattr(fast, field), getattr(slow, field), err_msg=field)
+    np.testing.assert_array_equal(fast.next_states[~fast.done], slow.next_states[~slow.done])
+    from rosbags.rosbag2 import Reader
+
+    with Reader(tmp_path / "m") as r:  # the bulk-written chunks are a valid bag for rosbags
+        assert r.message_count == 5 * 30 * 400
+        n = sum(1 for c, _, _ in r.messages() if c.topic == "/acrl/pose")
+    assert n == 30 * 400

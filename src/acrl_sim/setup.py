@@ -27,6 +27,7 @@ setup(
             "sim_node = acrl_sim.sim_node:main",
             "record = acrl_sim.recorder:main",
             "play = acrl_sim.player:main",
+            "reindex = acrl_sim.bag_recover:main",
         ],
     },
 )

@@ -37,6 +37,7 @@ from rosbags.interfaces import (
     QosTime,
 )
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_typestore
 
 REWARDS_TOPIC = "/acrl/constraint_rewards"
@@ -127,6 +128,62 @@ class BagWriter:
         )
         self.count += 1
 
+    def write_steps(self, msgs: dict[str, np.ndarray], first_step: int) -> None:
+        """Write n whole steps at once: ``msgs[topic]`` is ``(n, size)`` serialised messages
+        (from :class:`StepEncoder`) for global steps ``first_step ..``.
+
+        For MCAP the message records of about 1 MiB of steps are built in one numpy array and
+        handed to rosbags' MCAP writer as one chunk (its own chunk, index and statistics code
+        does the rest). This uses rosbags internals (pinned in requirements.txt); other
+        storages take the one-message-at-a-time path."""
+        order = [t for t, _ in sorted(SCHEMA.items(), key=lambda kv: kv[1][1])]
+        n = len(msgs[order[0]])
+        storage = getattr(self.writer, "storage", None)
+        if not isinstance(storage, McapWriter) or self.writer.compression_mode.name != "NONE":
+            for i in range(n):
+                for topic in order:
+                    self.write(topic, first_step + i, msgs[topic][i].data)
+            return
+        sizes = [31 + msgs[t].shape[1] for t in order]
+        step_bytes = sum(sizes)
+        per_chunk = max(1, 2**20 // step_bytes)
+        for s0 in range(0, n, per_chunk):
+            k = min(per_chunk, n - s0)
+            g = first_step + s0 + np.arange(k, dtype=np.int64)
+            block = np.empty((k, step_bytes), dtype=np.uint8)
+            base = storage.chunk.bio.tell()
+            col = 0
+            for topic, size in zip(order, sizes, strict=True):
+                conn = self.connections[topic]
+                ts = (g * self.step_period_ns + SCHEMA[topic][1]).astype("<u8")
+                head = np.zeros(k, dtype=[("op", "u1"), ("len", "<u8"), ("ch", "<u2"),
+                                          ("seq", "<u4"), ("log", "<u8"), ("pub", "<u8")])
+                head["op"], head["len"], head["ch"] = 0x05, size - 9, conn.id
+                head["log"], head["pub"] = ts, ts
+                block[:, col:col + 31] = head.view(np.uint8).reshape(k, 31)
+                block[:, col + 31:col + size] = msgs[topic][s0:s0 + k]
+                offsets = base + np.arange(k, dtype=np.int64) * step_bytes + col
+                storage.chunk.msgs[conn.id].extend(zip(ts.tolist(), offsets.tolist(),
+                                                       strict=True))
+                storage.channel_stats[conn.id] += k
+                self.writer.counts[conn.id] += k
+                col += size
+            storage.chunk.bio.write(block.tobytes())
+            t_min = int(g[0]) * self.step_period_ns
+            t_max = int(g[-1]) * self.step_period_ns + max(r for _, r in SCHEMA.values())
+            for obj in (storage, storage.chunk):
+                obj.message_start_time = min(obj.message_start_time, t_min)
+                obj.message_end_time = max(obj.message_end_time, t_max)
+            self.writer.min_timestamp = min(self.writer.min_timestamp, t_min)
+            self.writer.max_timestamp = max(self.writer.max_timestamp, t_max)
+            storage.close_chunk()
+            self.count += k * len(order)
+
+    def write_raw(self, topic: str, log_time_ns: int, raw: bytes | memoryview) -> None:
+        """Write at an explicit log time (recovery keeps the recorded ones)."""
+        self.writer.write(self.connections[topic], log_time_ns, raw)
+        self.count += 1
+
     def close(self) -> None:
         self.writer.close()
 
@@ -186,46 +243,16 @@ def read_bag(
             raise BagError(f"{p}: no poses")
         if len(set(counts.values())) != 1:
             raise BagError(f"{p}: steps are incomplete, messages per topic {counts}")
-        m = num_regions
-        states = np.empty((n, 2))
-        actions = np.empty((n, 2))
-        pose_steps = np.empty(n, dtype=np.int64)
-        arrays: dict[str, np.ndarray] = {}
-        labels: list[str] = []
-        seen = dict.fromkeys(needed, 0)
-        conns = [topics[t] for t in needed]
-        for conn, t_log, raw in reader.messages(connections=conns):
-            topic = conn.topic
-            k = (t_log - SCHEMA[topic][1]) // step_period_ns
-            if k != seen[topic]:
-                raise BagError(f"{p}: {topic} message {seen[topic]} is logged at step {k}")
-            seen[topic] += 1
-            msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
-            if topic == POSE_TOPIC:
-                states[k] = (msg.pose.position.x, msg.pose.position.y)
-                st = msg.header.stamp
-                pose_steps[k] = round((st.sec * 1_000_000_000 + st.nanosec) / step_period_ns)
-            elif topic == ACTION_TOPIC:
-                actions[k] = (msg.vector.x, msg.vector.y)
-            else:
-                data = np.asarray(msg.data, dtype=np.float64)
-                if m is None:
-                    m = len(data)
-                if len(data) != m:
-                    raise BagError(
-                        f"{p}: {topic} step {k} has {len(data)} values, the config has {m} regions"
-                    )
-                if topic not in arrays:
-                    arrays[topic] = np.empty((n, m))
-                    if msg.layout.dim:
-                        labels = _region_names(msg.layout.dim[0].label)
-                arrays[topic][k] = data
+        fields = _read_fast(reader, topics, n, num_regions, step_period_ns, p)
+        if fields is None:  # sqlite3, compressed or variable-size messages
+            fields = _read_slow(reader, topics, n, num_regions, step_period_ns, p)
     except BagError:
         raise
     except Exception as exc:  # noqa: BLE001 - a truncated or corrupt storage file
         raise BagError(f"{p}: corrupt bag ({exc.__class__.__name__}: {exc})") from None
     finally:
         reader.close()
+    states, actions, pose_steps = fields["states"], fields["actions"], fields["pose_steps"]
     run_start = pose_steps == 0
     if not run_start[0]:
         raise BagError(f"{p}: the first pose is not a run start (stamp step {pose_steps[0]})")
@@ -236,17 +263,8 @@ def read_bag(
     done = np.ones(n, dtype=bool)
     done[:-1] = run[1:] != run[:-1]
     next_states = np.where(done[:, None], np.nan, np.roll(states, -1, axis=0))
-    return Transitions(
-        states,
-        arrays[LAMBDA_TOPIC],
-        actions,
-        arrays[REWARDS_TOPIC],
-        next_states,
-        run,
-        step_in_run,
-        done,
-        labels,
-    )
+    return Transitions(states, fields["lambdas"], actions, fields["rewards"], next_states, run,
+                       step_in_run, done, fields["labels"])
 
 
 def _template(msgtype: str, fill) -> tuple[bytes, dict[str, int]]:
@@ -357,3 +375,136 @@ class StepEncoder:
                 self._put(buf, off[f"v{i}"], values[:, i], "<f8")
             out[topic] = buf
         return out
+
+
+_STEP_TOPICS = [POSE_TOPIC, REWARDS_TOPIC, LAMBDA_TOPIC, ACTION_TOPIC]
+
+
+def _read_slow(reader, topics, n, m, step_period_ns, p) -> dict:
+    """Decode message by message (any storage)."""
+    states = np.empty((n, 2))
+    actions = np.empty((n, 2))
+    pose_steps = np.empty(n, dtype=np.int64)
+    arrays: dict[str, np.ndarray] = {}
+    labels: list[str] = []
+    seen = dict.fromkeys(_STEP_TOPICS, 0)
+    for conn, t_log, raw in reader.messages(connections=[topics[t] for t in _STEP_TOPICS]):
+        topic = conn.topic
+        k = (t_log - SCHEMA[topic][1]) // step_period_ns
+        if k != seen[topic]:
+            raise BagError(f"{p}: {topic} message {seen[topic]} is logged at step {k}")
+        seen[topic] += 1
+        msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
+        if topic == POSE_TOPIC:
+            states[k] = (msg.pose.position.x, msg.pose.position.y)
+            st = msg.header.stamp
+            pose_steps[k] = round((st.sec * 1_000_000_000 + st.nanosec) / step_period_ns)
+        elif topic == ACTION_TOPIC:
+            actions[k] = (msg.vector.x, msg.vector.y)
+        else:
+            data = np.asarray(msg.data, dtype=np.float64)
+            if m is None:
+                m = len(data)
+            if len(data) != m:
+                raise BagError(f"{p}: {topic} step {k} has {len(data)} values, the config "
+                               f"has {m} regions")
+            if topic not in arrays:
+                arrays[topic] = np.empty((n, m))
+                if msg.layout.dim:
+                    labels = _region_names(msg.layout.dim[0].label)
+            arrays[topic][k] = data
+    return {"states": states, "actions": actions, "pose_steps": pose_steps,
+            "rewards": arrays[REWARDS_TOPIC], "lambdas": arrays[LAMBDA_TOPIC], "labels": labels}
+
+
+def _first(reader, conn) -> bytes:
+    for _, _, raw in reader.messages(connections=[conn]):
+        return bytes(raw)
+    raise BagError("empty topic")
+
+
+def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
+    """Vectorised decoding of uncompressed MCAP chunks through their message indexes.
+
+    Each topic's messages have one fixed size in this schema, so a field sits at a fixed offset
+    (found by serialising a template with the bag's frame id and region labels) and a chunk's
+    values are gathered with one numpy indexing per field. ``None``: use the slow path."""
+    storages = getattr(reader.storage, "storages", [])
+    if len(storages) != 1 or not hasattr(storages[0], "chunks"):
+        return None
+    mcap = storages[0]
+    if any(c.compression for c in mcap.chunks):
+        return None
+    first = {t: _first(reader, topics[t]) for t in _STEP_TOPICS}
+    pose0 = TYPESTORE.deserialize_cdr(first[POSE_TOPIC], SCHEMA[POSE_TOPIC][0])
+    lam0 = TYPESTORE.deserialize_cdr(first[LAMBDA_TOPIC], SCHEMA[LAMBDA_TOPIC][0])
+    if m is not None and len(lam0.data) != m:
+        raise BagError(f"{p}: {LAMBDA_TOPIC} step 0 has {len(lam0.data)} values, the config "
+                       f"has {m} regions")
+    m = len(lam0.data)
+    names = _region_names(lam0.layout.dim[0].label) if lam0.layout.dim else []
+    if len(names) != m:
+        return None
+    enc = StepEncoder(names, pose0.header.frame_id)
+    sizes = {t: len(enc.templates[t][0]) for t in _STEP_TOPICS}
+    if any(len(first[t]) != sizes[t] for t in _STEP_TOPICS):
+        return None
+    cid = {topics[t].id: t for t in _STEP_TOPICS}
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {t: [] for t in _STEP_TOPICS}
+    with open(mcap.path, "rb") as f:
+        for chunk in mcap.chunks:
+            f.seek(chunk.chunk_start_offset)
+            rec = f.read(chunk.chunk_length)
+            comp_len = struct.unpack_from("<I", rec, 9 + 28)[0]
+            buf = np.frombuffer(rec, dtype=np.uint8, offset=9 + 28 + 4 + comp_len + 8)
+            f.seek(min(chunk.message_index_offsets.values()))
+            index = f.read(chunk.message_index_length)
+            pos = 0
+            while pos + 15 <= len(index):
+                op, length = struct.unpack_from("<BQ", index, pos)
+                channel, nbytes = struct.unpack_from("<HI", index, pos + 9)
+                if op == 0x07 and channel in cid and nbytes:
+                    pairs = np.frombuffer(index, dtype="<u8", count=nbytes // 8,
+                                          offset=pos + 15).reshape(-1, 2)
+                    topic = cid[channel]
+                    if np.any(_gather(buf, pairs[:, 1] + 1, "<u8") - 22 != sizes[topic]):
+                        return None
+                    parts[topic].append((pairs[:, 0], _fields(buf, pairs[:, 1] + 31, topic,
+                                                              enc, m)))
+                pos += 9 + length
+    out: dict = {"labels": names}
+    for topic in _STEP_TOPICS:
+        logs = np.concatenate([x[0] for x in parts[topic]]).astype(np.int64)
+        vals = np.concatenate([x[1] for x in parts[topic]])
+        order = np.argsort(logs, kind="stable")
+        k = (logs[order] - SCHEMA[topic][1]) // step_period_ns
+        if len(k) != n or not np.array_equal(k, np.arange(n)):
+            raise BagError(f"{p}: {topic} steps are not 0..{n - 1} in order")
+        vals = vals[order]
+        if topic == POSE_TOPIC:
+            out["states"] = vals[:, :2]
+            out["pose_steps"] = np.rint(vals[:, 2] / step_period_ns).astype(np.int64)
+        elif topic == ACTION_TOPIC:
+            out["actions"] = vals[:, :2]
+        else:
+            out["rewards" if topic == REWARDS_TOPIC else "lambdas"] = vals
+    return out
+
+
+def _gather(buf: np.ndarray, at: np.ndarray, dtype: str) -> np.ndarray:
+    size = np.dtype(dtype).itemsize
+    idx = at.astype(np.int64)[:, None] + np.arange(size)
+    return np.ascontiguousarray(buf[idx]).view(dtype).reshape(-1)
+
+
+def _fields(buf: np.ndarray, data_at: np.ndarray, topic: str, enc: StepEncoder,
+            m: int) -> np.ndarray:
+    off = enc.templates[topic][1]
+    if topic in (POSE_TOPIC, ACTION_TOPIC):
+        cols = [_gather(buf, data_at + off["x"], "<f8"), _gather(buf, data_at + off["y"], "<f8")]
+        if topic == POSE_TOPIC:
+            sec = _gather(buf, data_at + off["sec"], "<i4").astype(np.int64)
+            nsec = _gather(buf, data_at + off["nanosec"], "<u4").astype(np.int64)
+            cols.append((sec * 1_000_000_000 + nsec).astype(np.float64))
+        return np.stack(cols, axis=1)
+    return np.stack([_gather(buf, data_at + off[f"v{i}"], "<f8") for i in range(m)], axis=1)

@@ -49,7 +49,6 @@ def generate_demos(
     world = World(task)
     rng = np.random.default_rng(seed)
     t0 = time.monotonic()
-    order = [(t, rank) for t, (_, rank) in sorted(bag.SCHEMA.items(), key=lambda kv: kv[1][1])]
     with bag.BagWriter(tmp, storage) as writer:
         done = 0
         while done < runs:
@@ -80,11 +79,7 @@ def generate_demos(
                 flat["rewards"].astype(np.float64),
                 flat["lambdas"],
             )
-            base = done * steps
-            for i in range(n * steps):
-                g = base + i
-                for topic, _ in order:
-                    writer.write(topic, g, msgs[topic][i].data)
+            writer.write_steps(msgs, done * steps)
             done += n
     tmp.rename(out)
     staging.rmdir()

@@ -180,7 +180,7 @@ def run_graph(
         limit = timeout if timeout is not None else 60.0 + steps / 100.0
         finished = wait_until(lambda: sim.poll() is not None, limit, poll=0.05)
         for p in procs[:-1]:
-            if p.poll() is not None:
+            if p.poll() is not None and p.name != "acrl_sim/record":  # reported in the summary
                 raise LaunchError(f"{p.name} exited with {p.poll()}:\n{p.log_tail()}")
         if not finished:
             raise LaunchError(
@@ -203,7 +203,10 @@ def run_graph(
         times = list(monitor.pose_times)
         monitor.close()
     rate = (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else 0.0
-    return GraphRun(rec, summarize(rec, task, steps), wall, rate)
+    summary = summarize(rec, task, steps)
+    if record_bag is not None:
+        summary["recorder"] = {"bag": str(record_bag), "exit_code": procs[0].proc.returncode}
+    return GraphRun(rec, summary, wall, rate)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,0 +1,128 @@
+"""reindex: make a bag readable again after its recorder was killed (SIGKILL, power loss).
+
+A killed recorder leaves an MCAP file with its complete chunks but no summary, no footer and no
+``metadata.yaml``; the chunk it was filling (at most 1 MiB) is lost. This scans the file record
+by record, keeps every message of the complete chunks (stopping at a truncated record), trims
+to the last step that has all four step topics, and writes a new bag in the same place. The
+original folder is kept beside it as ``BAG.orig`` (nothing is deleted).
+
+    ros2run acrl_sim reindex out/run1
+"""
+
+from __future__ import annotations
+
+import argparse
+import struct
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+from acrl_sim import bag
+
+MAGIC = b"\x89MCAP0\r\n"
+
+
+class _Cursor:
+    def __init__(self, data: bytes | memoryview, pos: int = 0) -> None:
+        self.data, self.pos = data, pos
+
+    def take(self, fmt: str):
+        vals = struct.unpack_from(fmt, self.data, self.pos)
+        self.pos += struct.calcsize(fmt)
+        return vals if len(vals) > 1 else vals[0]
+
+    def string(self) -> str:
+        n = self.take("<I")
+        s = bytes(self.data[self.pos:self.pos + n]).decode()
+        self.pos += n
+        return s
+
+
+def scan_mcap(path: Path) -> tuple[dict[int, str], list[tuple[int, int, bytes]], bool]:
+    """Channels ``{id: topic}`` and messages ``(channel, log_time, data)`` of the complete
+    chunks of an MCAP file; the flag says whether the file ended in a truncated record."""
+    data = memoryview(path.read_bytes())
+    if bytes(data[:8]) != MAGIC:
+        raise bag.BagError(f"{path}: not an MCAP file")
+    channels: dict[int, str] = {}
+    messages: list[tuple[int, int, bytes]] = []
+    pos, truncated = 8, False
+    while pos < len(data):
+        if pos + 9 > len(data):
+            truncated = True
+            break
+        op, length = struct.unpack_from("<BQ", data, pos)
+        body = pos + 9
+        if body + length > len(data):
+            truncated = True
+            break
+        if op == 0x06:  # chunk
+            c = _Cursor(data, body)
+            c.take("<QQQI")
+            compression = c.string()
+            if compression:
+                raise bag.BagError(f"{path}: compressed chunks ({compression}) not supported")
+            size = c.take("<Q")
+            _scan_records(data[c.pos:c.pos + size], channels, messages)
+        elif op in (0x02, 0x0F):  # footer / data end: the file was complete
+            break
+        pos = body + length
+    return channels, messages, truncated
+
+
+def _scan_records(records, channels, messages) -> None:
+    pos = 0
+    while pos + 9 <= len(records):
+        op, length = struct.unpack_from("<BQ", records, pos)
+        body = pos + 9
+        if op == 0x04:  # channel
+            c = _Cursor(records, body)
+            cid = c.take("<H")
+            c.take("<H")
+            channels[cid] = c.string()
+        elif op == 0x05:  # message
+            cid, _, log_time, _ = struct.unpack_from("<HIQQ", records, body)
+            messages.append((cid, log_time, bytes(records[body + 22:body + length])))
+        pos = body + length
+
+
+def reindex(path: str | Path, storage: str = "mcap") -> dict[str, int]:
+    """Rewrite the bag folder ``path`` from the complete chunks of its MCAP file."""
+    folder = Path(path)
+    files = sorted(folder.glob("*.mcap"))
+    if not files:
+        raise bag.BagError(f"{folder}: no .mcap file to recover")
+    channels, messages, truncated = scan_mcap(files[0])
+    by_topic: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
+    for cid, log_time, raw in messages:
+        by_topic[channels[cid]].append((log_time, raw))
+    step_topics = [bag.POSE_TOPIC, bag.REWARDS_TOPIC, bag.LAMBDA_TOPIC, bag.ACTION_TOPIC]
+    n = min(len(by_topic.get(t, [])) for t in step_topics)
+    keep_until = n * bag.DEFAULT_STEP_PERIOD_NS  # log times of steps < n
+    orig = folder.with_name(folder.name + ".orig")
+    if orig.exists():
+        raise bag.BagError(f"{orig}: exists already; move it away first")
+    folder.rename(orig)
+    writer = bag.BagWriter(folder, storage)
+    out = sorted((t, topic, raw) for topic, msgs in by_topic.items() for t, raw in msgs
+                 if t < keep_until and topic in bag.SCHEMA)
+    for t, topic, raw in out:
+        writer.write_raw(topic, t, raw)
+    writer.close()
+    return {"steps": n, "messages": len(out), "truncated_tail": int(truncated)}
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description="Recover a bag whose recorder was killed.")
+    ap.add_argument("bag")
+    args = ap.parse_args(argv)
+    try:
+        rep = reindex(args.bag)
+    except (bag.BagError, OSError) as exc:
+        sys.exit(f"reindex: error: {exc}")
+    print(f"{args.bag}: recovered {rep['steps']} complete steps ({rep['messages']} messages); "
+          f"original kept as {args.bag.rstrip('/')}.orig")
+
+
+if __name__ == "__main__":
+    main()
