@@ -228,3 +228,34 @@ def test_fast_mcap_reader_equals_the_message_by_message_decoder(random_expert, t
         assert r.message_count == 5 * 30 * 400
         n = sum(1 for c, _, _ in r.messages() if c.topic == "/acrl/pose")
     assert n == 30 * 400
+
+
+@pytest.mark.parametrize("normalize", [False, True])
+def test_relabelled_replay_rewards_are_r_lambda_of_the_next_state(random_expert, tmp_path,
+                                                                  normalize):
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    from acrl_sim.envs import RegionsVecEnv
+    from acrl_sim.world import World
+    from gail_trainer.relabel import fill_replay_buffer, relabel
+
+    generate_demos(load_policy(random_expert, 2), TASK, tmp_path / "d", runs=4, steps=100)
+    tr = bag.read_bag(tmp_path / "d", 2)
+    data = relabel(tr, TASK, np.random.default_rng(0), normalize)
+    assert len(data["obs"]) == len(tr) - 4  # the last step of each run has no s'
+    world = World(TASK)
+    keep = np.flatnonzero(~tr.done)
+    r_next = world.constraint_rewards(tr.next_states[keep])  # r(s') from the positions alone
+    lam = data["lambdas"]
+    expected = (lam * (r_next - 0.4)).sum(axis=1)  # r_0 = 0 in the thesis task
+    if normalize:
+        expected = expected / (lam.sum(axis=1) + 0.1)
+    np.testing.assert_allclose(data["rewards"], expected, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(data["obs"][:, 2:], lam / 10.0, rtol=1e-6)
+    assert len(np.unique(lam[:, 0])) == len(lam)  # fresh lambda for every transition
+    venv = RegionsVecEnv(8, TASK)
+    buf = ReplayBuffer(1000, venv.observation_space, venv.action_space, n_envs=8)
+    k = fill_replay_buffer(buf, data)
+    assert k == len(data["obs"]) // 8 * 8 and buf.pos == k // 8
+    np.testing.assert_array_equal(buf.rewards[: k // 8].reshape(-1), data["rewards"][:k])
+    np.testing.assert_array_equal(buf.observations[: k // 8].reshape(-1, 4), data["obs"][:k])

@@ -156,15 +156,23 @@ class BagWriter:
             for topic, size in zip(order, sizes, strict=True):
                 conn = self.connections[topic]
                 ts = (g * self.step_period_ns + SCHEMA[topic][1]).astype("<u8")
-                head = np.zeros(k, dtype=[("op", "u1"), ("len", "<u8"), ("ch", "<u2"),
-                                          ("seq", "<u4"), ("log", "<u8"), ("pub", "<u8")])
+                head = np.zeros(
+                    k,
+                    dtype=[
+                        ("op", "u1"),
+                        ("len", "<u8"),
+                        ("ch", "<u2"),
+                        ("seq", "<u4"),
+                        ("log", "<u8"),
+                        ("pub", "<u8"),
+                    ],
+                )
                 head["op"], head["len"], head["ch"] = 0x05, size - 9, conn.id
                 head["log"], head["pub"] = ts, ts
-                block[:, col:col + 31] = head.view(np.uint8).reshape(k, 31)
-                block[:, col + 31:col + size] = msgs[topic][s0:s0 + k]
+                block[:, col : col + 31] = head.view(np.uint8).reshape(k, 31)
+                block[:, col + 31 : col + size] = msgs[topic][s0 : s0 + k]
                 offsets = base + np.arange(k, dtype=np.int64) * step_bytes + col
-                storage.chunk.msgs[conn.id].extend(zip(ts.tolist(), offsets.tolist(),
-                                                       strict=True))
+                storage.chunk.msgs[conn.id].extend(zip(ts.tolist(), offsets.tolist(), strict=True))
                 storage.channel_stats[conn.id] += k
                 self.writer.counts[conn.id] += k
                 col += size
@@ -263,8 +271,17 @@ def read_bag(
     done = np.ones(n, dtype=bool)
     done[:-1] = run[1:] != run[:-1]
     next_states = np.where(done[:, None], np.nan, np.roll(states, -1, axis=0))
-    return Transitions(states, fields["lambdas"], actions, fields["rewards"], next_states, run,
-                       step_in_run, done, fields["labels"])
+    return Transitions(
+        states,
+        fields["lambdas"],
+        actions,
+        fields["rewards"],
+        next_states,
+        run,
+        step_in_run,
+        done,
+        fields["labels"],
+    )
 
 
 def _template(msgtype: str, fill) -> tuple[bytes, dict[str, int]]:
@@ -406,21 +423,22 @@ def _read_slow(reader, topics, n, m, step_period_ns, p) -> dict:
             if m is None:
                 m = len(data)
             if len(data) != m:
-                raise BagError(f"{p}: {topic} step {k} has {len(data)} values, the config "
-                               f"has {m} regions")
+                raise BagError(
+                    f"{p}: {topic} step {k} has {len(data)} values, the config has {m} regions"
+                )
             if topic not in arrays:
                 arrays[topic] = np.empty((n, m))
                 if msg.layout.dim:
                     labels = _region_names(msg.layout.dim[0].label)
             arrays[topic][k] = data
-    return {"states": states, "actions": actions, "pose_steps": pose_steps,
-            "rewards": arrays[REWARDS_TOPIC], "lambdas": arrays[LAMBDA_TOPIC], "labels": labels}
-
-
-def _first(reader, conn) -> bytes:
-    for _, _, raw in reader.messages(connections=[conn]):
-        return bytes(raw)
-    raise BagError("empty topic")
+    return {
+        "states": states,
+        "actions": actions,
+        "pose_steps": pose_steps,
+        "rewards": arrays[REWARDS_TOPIC],
+        "lambdas": arrays[LAMBDA_TOPIC],
+        "labels": labels,
+    }
 
 
 def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
@@ -435,7 +453,35 @@ def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
     mcap = storages[0]
     if any(c.compression for c in mcap.chunks):
         return None
-    first = {t: _first(reader, topics[t]) for t in _STEP_TOPICS}
+    cid = {topics[t].id: t for t in _STEP_TOPICS}
+    chunks = []  # (records buffer, {topic: (log_times, record offsets)}) per chunk
+    first: dict[str, bytes] = {}
+    with open(mcap.path, "rb") as f:
+        for chunk in mcap.chunks:
+            f.seek(chunk.chunk_start_offset)
+            rec = f.read(chunk.chunk_length)
+            comp_len = struct.unpack_from("<I", rec, 9 + 28)[0]
+            buf = np.frombuffer(rec, dtype=np.uint8, offset=9 + 28 + 4 + comp_len + 8)
+            f.seek(min(chunk.message_index_offsets.values()))
+            index = f.read(chunk.message_index_length)
+            entries = {}
+            pos = 0
+            while pos + 15 <= len(index):
+                op, length = struct.unpack_from("<BQ", index, pos)
+                channel, nbytes = struct.unpack_from("<HI", index, pos + 9)
+                if op == 0x07 and channel in cid and nbytes:
+                    pairs = np.frombuffer(index, dtype="<u8", count=nbytes // 8,
+                                          offset=pos + 15).reshape(-1, 2)
+                    topic = cid[channel]
+                    entries[topic] = (pairs[:, 0], pairs[:, 1].astype(np.int64))
+                    if topic not in first:
+                        at = int(pairs[0, 1])
+                        size = struct.unpack_from("<Q", buf, at + 1)[0] - 22
+                        first[topic] = bytes(buf[at + 31:at + 31 + size])
+                pos += 9 + length
+            chunks.append((buf, entries))
+    if set(first) != set(_STEP_TOPICS):
+        return None
     pose0 = TYPESTORE.deserialize_cdr(first[POSE_TOPIC], SCHEMA[POSE_TOPIC][0])
     lam0 = TYPESTORE.deserialize_cdr(first[LAMBDA_TOPIC], SCHEMA[LAMBDA_TOPIC][0])
     if m is not None and len(lam0.data) != m:
@@ -449,38 +495,22 @@ def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
     sizes = {t: len(enc.templates[t][0]) for t in _STEP_TOPICS}
     if any(len(first[t]) != sizes[t] for t in _STEP_TOPICS):
         return None
-    cid = {topics[t].id: t for t in _STEP_TOPICS}
     parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {t: [] for t in _STEP_TOPICS}
-    with open(mcap.path, "rb") as f:
-        for chunk in mcap.chunks:
-            f.seek(chunk.chunk_start_offset)
-            rec = f.read(chunk.chunk_length)
-            comp_len = struct.unpack_from("<I", rec, 9 + 28)[0]
-            buf = np.frombuffer(rec, dtype=np.uint8, offset=9 + 28 + 4 + comp_len + 8)
-            f.seek(min(chunk.message_index_offsets.values()))
-            index = f.read(chunk.message_index_length)
-            pos = 0
-            while pos + 15 <= len(index):
-                op, length = struct.unpack_from("<BQ", index, pos)
-                channel, nbytes = struct.unpack_from("<HI", index, pos + 9)
-                if op == 0x07 and channel in cid and nbytes:
-                    pairs = np.frombuffer(index, dtype="<u8", count=nbytes // 8,
-                                          offset=pos + 15).reshape(-1, 2)
-                    topic = cid[channel]
-                    if np.any(_gather(buf, pairs[:, 1] + 1, "<u8") - 22 != sizes[topic]):
-                        return None
-                    parts[topic].append((pairs[:, 0], _fields(buf, pairs[:, 1] + 31, topic,
-                                                              enc, m)))
-                pos += 9 + length
+    for buf, entries in chunks:
+        for topic, (logs, offsets) in entries.items():
+            if np.any(_gather(buf, offsets + 1, "<u8") - 22 != sizes[topic]):
+                return None
+            parts[topic].append((logs, _fields(buf, offsets + 31, topic, enc, m)))
     out: dict = {"labels": names}
     for topic in _STEP_TOPICS:
         logs = np.concatenate([x[0] for x in parts[topic]]).astype(np.int64)
         vals = np.concatenate([x[1] for x in parts[topic]])
-        order = np.argsort(logs, kind="stable")
-        k = (logs[order] - SCHEMA[topic][1]) // step_period_ns
+        if len(logs) > 1 and not np.all(logs[1:] > logs[:-1]):
+            order = np.argsort(logs, kind="stable")
+            logs, vals = logs[order], vals[order]
+        k = (logs - SCHEMA[topic][1]) // step_period_ns
         if len(k) != n or not np.array_equal(k, np.arange(n)):
             raise BagError(f"{p}: {topic} steps are not 0..{n - 1} in order")
-        vals = vals[order]
         if topic == POSE_TOPIC:
             out["states"] = vals[:, :2]
             out["pose_steps"] = np.rint(vals[:, 2] / step_period_ns).astype(np.int64)
@@ -492,8 +522,19 @@ def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
 
 
 def _gather(buf: np.ndarray, at: np.ndarray, dtype: str) -> np.ndarray:
+    """``buf`` read as ``dtype`` at the byte offsets ``at``. Evenly spaced offsets (chunks of
+    whole steps, as generate_demos writes them) are one strided view; others a fancy take."""
     size = np.dtype(dtype).itemsize
-    idx = at.astype(np.int64)[:, None] + np.arange(size)
+    at = at.astype(np.int64)
+    if len(at) > 1:
+        stride = int(at[1] - at[0])
+        if stride > 0 and at[-1] - at[0] == stride * (len(at) - 1) and np.all(
+            np.diff(at) == stride
+        ):
+            view = np.ndarray((len(at),), dtype=dtype, buffer=buf, offset=int(at[0]),
+                              strides=(stride,))
+            return view.copy()
+    idx = at[:, None] + np.arange(size)
     return np.ascontiguousarray(buf[idx]).view(dtype).reshape(-1)
 
 

@@ -33,7 +33,7 @@ class _Cursor:
 
     def string(self) -> str:
         n = self.take("<I")
-        s = bytes(self.data[self.pos:self.pos + n]).decode()
+        s = bytes(self.data[self.pos : self.pos + n]).decode()
         self.pos += n
         return s
 
@@ -63,7 +63,7 @@ def scan_mcap(path: Path) -> tuple[dict[int, str], list[tuple[int, int, bytes]],
             if compression:
                 raise bag.BagError(f"{path}: compressed chunks ({compression}) not supported")
             size = c.take("<Q")
-            _scan_records(data[c.pos:c.pos + size], channels, messages)
+            _scan_records(data[c.pos : c.pos + size], channels, messages)
         elif op in (0x02, 0x0F):  # footer / data end: the file was complete
             break
         pos = body + length
@@ -82,7 +82,7 @@ def _scan_records(records, channels, messages) -> None:
             channels[cid] = c.string()
         elif op == 0x05:  # message
             cid, _, log_time, _ = struct.unpack_from("<HIQQ", records, body)
-            messages.append((cid, log_time, bytes(records[body + 22:body + length])))
+            messages.append((cid, log_time, bytes(records[body + 22 : body + length])))
         pos = body + length
 
 
@@ -104,8 +104,12 @@ def reindex(path: str | Path, storage: str = "mcap") -> dict[str, int]:
         raise bag.BagError(f"{orig}: exists already; move it away first")
     folder.rename(orig)
     writer = bag.BagWriter(folder, storage)
-    out = sorted((t, topic, raw) for topic, msgs in by_topic.items() for t, raw in msgs
-                 if t < keep_until and topic in bag.SCHEMA)
+    out = sorted(
+        (t, topic, raw)
+        for topic, msgs in by_topic.items()
+        for t, raw in msgs
+        if t < keep_until and topic in bag.SCHEMA
+    )
     for t, topic, raw in out:
         writer.write_raw(topic, t, raw)
     writer.close()
@@ -120,8 +124,10 @@ def main(argv: list[str] | None = None) -> None:
         rep = reindex(args.bag)
     except (bag.BagError, OSError) as exc:
         sys.exit(f"reindex: error: {exc}")
-    print(f"{args.bag}: recovered {rep['steps']} complete steps ({rep['messages']} messages); "
-          f"original kept as {args.bag.rstrip('/')}.orig")
+    print(
+        f"{args.bag}: recovered {rep['steps']} complete steps ({rep['messages']} messages); "
+        f"original kept as {args.bag.rstrip('/')}.orig"
+    )
 
 
 if __name__ == "__main__":

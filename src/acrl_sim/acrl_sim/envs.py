@@ -53,6 +53,17 @@ def make_observation(
     return obs.astype(np.float32)
 
 
+def augmented_reward(
+    world: World, next_constraint_rewards: np.ndarray, lambdas: np.ndarray, normalize: bool
+) -> np.ndarray:
+    """The training reward of a transition that lands where ``r_i(s') = next_constraint_rewards``:
+    ``r_lambda`` (eq. 2.6), divided by ``sum(lambda) + LAMBDA_FLOOR`` when ``normalize``."""
+    rewards = world.lagrangian_rewards(next_constraint_rewards, lambdas)
+    if normalize:
+        rewards = rewards / (np.asarray(lambdas).sum(axis=-1) + LAMBDA_FLOOR)
+    return rewards
+
+
 class _RegionsEnv(gym.Env):
     metadata = {"render_modes": []}
     augmented = False
@@ -156,9 +167,7 @@ class RegionsVecEnv(VecEnv):
         r = self.world.constraint_rewards(self.states)
         self.t += 1
         if self.augmented:
-            rewards = self.world.lagrangian_rewards(r, self.lambdas)
-            if self.normalize_reward:
-                rewards = rewards / (self.lambdas.sum(axis=1) + LAMBDA_FLOOR)
+            rewards = augmented_reward(self.world, r, self.lambdas, self.normalize_reward)
         else:
             rewards = np.full(self.num_envs, self.task.objective_reward)
         dones = self.t >= self.episode_steps

@@ -28,10 +28,12 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 
 from acrl_policy.policy_file import Policy, make_metadata, save_policy
+from acrl_sim.bag import BagError, read_bag
 from acrl_sim.envs import RegionsVecEnv
 from acrl_sim.world import ConfigError, TaskConfig, load_task_config
 from gail_trainer.evaluation import EXPERT_CRITERION, evaluate
 from gail_trainer.profiles import config_dir, content_hash, load_profile
+from gail_trainer.relabel import fill_replay_buffer, relabel
 
 
 def sac_to_policy(
@@ -143,8 +145,12 @@ def train_expert(
     out: str | Path | None = None,
     log_path: str | Path | None = None,
     show_progress: bool = True,
+    bags: list[str | Path] | None = None,
 ) -> tuple[Policy, dict[str, Any]]:
-    """Train with profile ``cfg``; returns the exported policy and a training report."""
+    """Train with profile ``cfg``; returns the exported policy and a training report.
+
+    ``bags``: recorded transitions (any policy, any lambda) relabelled with fresh lambda fill
+    the replay buffer before online training starts (see :mod:`gail_trainer.relabel`)."""
     torch.set_num_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
     env = RegionsVecEnv(
@@ -170,6 +176,15 @@ def train_expert(
         device="cpu",
         verbose=0,
     )
+    prefilled = 0
+    for path in bags or []:
+        tr = read_bag(path, task.num_regions)
+        data = relabel(
+            tr, task, np.random.default_rng(cfg["seed"] + prefilled), cfg["normalize_reward"]
+        )
+        prefilled += fill_replay_buffer(model.replay_buffer, data)
+    if prefilled:
+        model.learning_starts = 0  # the buffer is already filled
     progress = None
     if show_progress:
         from tqdm import tqdm
@@ -194,6 +209,8 @@ def train_expert(
         "config": cfg,
         "config_hash": content_hash(cfg, task.to_dict()),
         "env_steps": int(model.num_timesteps),
+        "prefilled_transitions": prefilled,
+        "bags": [str(b) for b in bags or []],
         "updates": int(model._n_updates),
         "wall_s": round(wall, 2),
         "env_steps_per_s": round(model.num_timesteps / wall, 1),
@@ -215,6 +232,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--task-config", default=None, help="task YAML (default: thesis task)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--log", default=None, help="training log CSV (default: beside --out)")
+    ap.add_argument("--bag", action="append", default=[], help="prefill replay from a bag")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -223,11 +241,13 @@ def main(argv: list[str] | None = None) -> None:
     try:
         task = load_task_config(args.task_config)
         cfg = load_profile(args.config or config_dir() / "expert.yaml", args.profile, args.set)
-    except ConfigError as exc:
+        for b in args.bag:  # check every bag before training
+            read_bag(b, task.num_regions)
+    except (ConfigError, BagError) as exc:
         sys.exit(f"train_expert: error: {exc}")
     log = Path(args.log) if args.log else out.with_suffix(".train.csv")
     out.parent.mkdir(parents=True, exist_ok=True)
-    _, report = train_expert(cfg, task, out, log, show_progress=not args.no_progress)
+    _, report = train_expert(cfg, task, out, log, show_progress=not args.no_progress, bags=args.bag)
     reached = report["reached_criterion_at"]
     print(
         f"trained {report['env_steps']} env steps, {report['updates']} updates in "

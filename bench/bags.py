@@ -1,0 +1,94 @@
+"""Bag throughput: demo generation, the fast reader, against rosbags' own writer.
+
+1. ``generate_demos`` of the expert for R runs x T steps (thesis: 10,000 x 1,000) into an MCAP
+   bag: wall time (rollout, vectorised encoding and bulk chunk writing).
+2. ``read_bag`` of that bag: transitions/s.
+3. Baseline in the same run: rosbags ``Writer.write`` one message at a time for the same
+   pre-serialised messages (a slice of the steps), transitions/s, and the extrapolated time
+   for all R x T.
+
+    python bench/bags.py --policy out/quick/expert.json [--runs 10000 --steps 1000]
+Goals: generation <= 120 s for 10,000 x 1,000; reading >= 1M transitions/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from acrl_policy.policy_file import load_policy
+from acrl_sim import bag
+from acrl_sim.world import load_task_config
+from gail_trainer.evaluation import rollout
+from gail_trainer.generate_demos import generate_demos
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--policy", default="out/quick/expert.json")
+    ap.add_argument("--runs", type=int, default=10_000)
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--baseline-steps", type=int, default=100_000)
+    ap.add_argument("--dir", default=None, help="where to write (default: a temp dir)")
+    args = ap.parse_args()
+    task = load_task_config(None)
+    policy = load_policy(args.policy, task.num_regions)
+    root = Path(args.dir or tempfile.mkdtemp(prefix="acrl-bench-"))
+    try:
+        n = args.runs * args.steps
+        t0 = time.monotonic()
+        generate_demos(policy, task, root / "demos", args.runs, args.steps, seed=0)
+        gen = time.monotonic() - t0
+        size = sum(f.stat().st_size for f in (root / "demos").iterdir())
+        t0 = time.monotonic()
+        tr = bag.read_bag(root / "demos", task.num_regions)
+        read = time.monotonic() - t0
+        assert len(tr) == n
+        # baseline: rosbags writer, one pre-serialised message at a time
+        k = min(args.baseline_steps, n)
+        ro = rollout(
+            policy,
+            task,
+            runs=max(1, k // args.steps),
+            steps=min(k, args.steps),
+            seed=1,
+            keep_actions=True,
+        )
+        flat = [
+            x.transpose(1, 0, 2).reshape(-1, x.shape[-1])
+            for x in (ro.states, ro.actions, ro.rewards.astype(np.float64), ro.lambdas)
+        ]
+        steps_in_run = np.tile(np.arange(ro.rewards.shape[0]), ro.rewards.shape[1])
+        msgs = bag.StepEncoder(task.region_names).encode(steps_in_run, *flat)
+        order = [t for t, _ in sorted(bag.SCHEMA.items(), key=lambda kv: kv[1][1])]
+        rows = [[bytes(msgs[t][i]) for t in order] for i in range(len(steps_in_run))]
+        w = bag.BagWriter(root / "baseline")
+        t0 = time.monotonic()
+        for i, row in enumerate(rows):
+            for topic, raw in zip(order, row, strict=True):
+                w.writer.write(w.connections[topic], bag.log_time(i, topic), raw)
+        w.close()
+        base = time.monotonic() - t0
+        base_rate = len(rows) / base
+        print(
+            f"demo generation: {n} transitions ({args.runs} x {args.steps}) in {gen:.1f} s "
+            f"({n / gen:,.0f}/s, {size / 2**30:.2f} GiB)   goal <= 120 s for 10M"
+        )
+        print(f"reader: {n / read:,.0f} transitions/s ({read:.2f} s)   goal >= 1,000,000/s")
+        print(
+            f"rosbags Writer.write, pre-serialised: {base_rate:,.0f} transitions/s "
+            f"-> {n / base_rate:.1f} s for {n}; generation is {(n / gen) / base_rate:.1f}x "
+            f"its rate"
+        )
+    finally:
+        if not args.dir:
+            shutil.rmtree(root, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
