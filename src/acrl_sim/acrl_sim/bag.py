@@ -454,8 +454,11 @@ def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
     if any(c.compression for c in mcap.chunks):
         return None
     cid = {topics[t].id: t for t in _STEP_TOPICS}
-    chunks = []  # (records buffer, {topic: (log_times, record offsets)}) per chunk
+    pending = []  # chunks read before the first message of every topic was seen
     first: dict[str, bytes] = {}
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {t: [] for t in _STEP_TOPICS}
+    enc = None
+    names: list[str] = []
     with open(mcap.path, "rb") as f:
         for chunk in mcap.chunks:
             f.seek(chunk.chunk_start_offset)
@@ -479,28 +482,31 @@ def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
                         size = struct.unpack_from("<Q", buf, at + 1)[0] - 22
                         first[topic] = bytes(buf[at + 31:at + 31 + size])
                 pos += 9 + length
-            chunks.append((buf, entries))
-    if set(first) != set(_STEP_TOPICS):
+            pending.append((buf, entries))
+            if enc is None:
+                if set(first) != set(_STEP_TOPICS):
+                    continue
+                pose0 = TYPESTORE.deserialize_cdr(first[POSE_TOPIC], SCHEMA[POSE_TOPIC][0])
+                lam0 = TYPESTORE.deserialize_cdr(first[LAMBDA_TOPIC], SCHEMA[LAMBDA_TOPIC][0])
+                if m is not None and len(lam0.data) != m:
+                    raise BagError(f"{p}: {LAMBDA_TOPIC} step 0 has {len(lam0.data)} values, "
+                                   f"the config has {m} regions")
+                m = len(lam0.data)
+                names = _region_names(lam0.layout.dim[0].label) if lam0.layout.dim else []
+                if len(names) != m:
+                    return None
+                enc = StepEncoder(names, pose0.header.frame_id)
+                sizes = {t: len(enc.templates[t][0]) for t in _STEP_TOPICS}
+                if any(len(first[t]) != sizes[t] for t in _STEP_TOPICS):
+                    return None
+            for cbuf, centries in pending:  # decode now; the raw chunk is dropped after
+                for topic, (logs, offsets) in centries.items():
+                    if np.any(_gather(cbuf, offsets + 1, "<u8") - 22 != sizes[topic]):
+                        return None
+                    parts[topic].append((logs, _fields(cbuf, offsets + 31, topic, enc, m)))
+            pending = []
+    if enc is None:
         return None
-    pose0 = TYPESTORE.deserialize_cdr(first[POSE_TOPIC], SCHEMA[POSE_TOPIC][0])
-    lam0 = TYPESTORE.deserialize_cdr(first[LAMBDA_TOPIC], SCHEMA[LAMBDA_TOPIC][0])
-    if m is not None and len(lam0.data) != m:
-        raise BagError(f"{p}: {LAMBDA_TOPIC} step 0 has {len(lam0.data)} values, the config "
-                       f"has {m} regions")
-    m = len(lam0.data)
-    names = _region_names(lam0.layout.dim[0].label) if lam0.layout.dim else []
-    if len(names) != m:
-        return None
-    enc = StepEncoder(names, pose0.header.frame_id)
-    sizes = {t: len(enc.templates[t][0]) for t in _STEP_TOPICS}
-    if any(len(first[t]) != sizes[t] for t in _STEP_TOPICS):
-        return None
-    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {t: [] for t in _STEP_TOPICS}
-    for buf, entries in chunks:
-        for topic, (logs, offsets) in entries.items():
-            if np.any(_gather(buf, offsets + 1, "<u8") - 22 != sizes[topic]):
-                return None
-            parts[topic].append((logs, _fields(buf, offsets + 31, topic, enc, m)))
     out: dict = {"labels": names}
     for topic in _STEP_TOPICS:
         logs = np.concatenate([x[0] for x in parts[topic]]).astype(np.int64)
