@@ -28,8 +28,8 @@ def installed():
 
 @pytest.fixture
 def domain_id():
-    """A ROS_DOMAIN_ID of the test's own (discovery on localhost only)."""
-    return random.Random(os.getpid() * 1000 + random.randrange(1000)).randrange(100, 230)
+    """A ROS_DOMAIN_ID of the test's own in 100..199 (fixed ids 200+ are used by test_bags)."""
+    return random.Random(os.getpid() * 1000 + random.randrange(1000)).randrange(100, 200)
 
 
 @pytest.fixture(scope="session")

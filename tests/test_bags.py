@@ -177,8 +177,9 @@ def test_lockstep_replay_into_a_policy_node_reproduces_its_actions(
 
 
 @pytest.mark.graph
-def test_sigkilled_recorder_bag_is_recovered_but_for_the_last_chunk(installed, random_expert,
-                                                                    tmp_path):
+def test_sigkilled_recorder_bag_is_recovered_but_for_the_last_chunk(
+    installed, random_expert, tmp_path
+):
     from acrl_sim.bag_recover import reindex
 
     out = tmp_path / "killed"
@@ -190,8 +191,14 @@ def test_sigkilled_recorder_bag_is_recovered_but_for_the_last_chunk(installed, r
         subprocess.run(["kill", "-9", str(rec_pid)], check=True)
         killed_at["steps"] = monitor.counts()["actions"]
 
-    run = run_graph(random_expert, 5000, seed=6, domain_id=206, record_bag=out,
-                    monitor_hook=kill_recorder_mid_run)
+    run = run_graph(
+        random_expert,
+        5000,
+        seed=6,
+        domain_id=206,
+        record_bag=out,
+        monitor_hook=kill_recorder_mid_run,
+    )
     with pytest.raises(bag.BagError, match="not a readable rosbag2 folder"):
         bag.read_bag(out, 2)
     rep = reindex(out)
@@ -207,8 +214,9 @@ def test_sigkilled_recorder_bag_is_recovered_but_for_the_last_chunk(installed, r
     assert (tmp_path / "killed.orig").is_dir()
 
 
-def test_fast_mcap_reader_equals_the_message_by_message_decoder(random_expert, tmp_path,
-                                                                 monkeypatch):
+def test_fast_mcap_reader_equals_the_message_by_message_decoder(
+    random_expert, tmp_path, monkeypatch
+):
     pol = load_policy(random_expert, 2)
     generate_demos(pol, TASK, tmp_path / "m", runs=30, steps=400, seed=5)  # several chunks
     generate_demos(pol, TASK, tmp_path / "s", runs=30, steps=400, seed=5, storage="sqlite3")
@@ -231,8 +239,9 @@ def test_fast_mcap_reader_equals_the_message_by_message_decoder(random_expert, t
 
 
 @pytest.mark.parametrize("normalize", [False, True])
-def test_relabelled_replay_rewards_are_r_lambda_of_the_next_state(random_expert, tmp_path,
-                                                                  normalize):
+def test_relabelled_replay_rewards_are_r_lambda_of_the_next_state(
+    random_expert, tmp_path, normalize
+):
     from stable_baselines3.common.buffers import ReplayBuffer
 
     from acrl_sim.envs import RegionsVecEnv

@@ -473,14 +473,15 @@ def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
                 op, length = struct.unpack_from("<BQ", index, pos)
                 channel, nbytes = struct.unpack_from("<HI", index, pos + 9)
                 if op == 0x07 and channel in cid and nbytes:
-                    pairs = np.frombuffer(index, dtype="<u8", count=nbytes // 8,
-                                          offset=pos + 15).reshape(-1, 2)
+                    pairs = np.frombuffer(
+                        index, dtype="<u8", count=nbytes // 8, offset=pos + 15
+                    ).reshape(-1, 2)
                     topic = cid[channel]
                     entries[topic] = (pairs[:, 0], pairs[:, 1].astype(np.int64))
                     if topic not in first:
                         at = int(pairs[0, 1])
                         size = struct.unpack_from("<Q", buf, at + 1)[0] - 22
-                        first[topic] = bytes(buf[at + 31:at + 31 + size])
+                        first[topic] = bytes(buf[at + 31 : at + 31 + size])
                 pos += 9 + length
             pending.append((buf, entries))
             if enc is None:
@@ -489,8 +490,10 @@ def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
                 pose0 = TYPESTORE.deserialize_cdr(first[POSE_TOPIC], SCHEMA[POSE_TOPIC][0])
                 lam0 = TYPESTORE.deserialize_cdr(first[LAMBDA_TOPIC], SCHEMA[LAMBDA_TOPIC][0])
                 if m is not None and len(lam0.data) != m:
-                    raise BagError(f"{p}: {LAMBDA_TOPIC} step 0 has {len(lam0.data)} values, "
-                                   f"the config has {m} regions")
+                    raise BagError(
+                        f"{p}: {LAMBDA_TOPIC} step 0 has {len(lam0.data)} values, "
+                        f"the config has {m} regions"
+                    )
                 m = len(lam0.data)
                 names = _region_names(lam0.layout.dim[0].label) if lam0.layout.dim else []
                 if len(names) != m:
@@ -534,18 +537,22 @@ def _gather(buf: np.ndarray, at: np.ndarray, dtype: str) -> np.ndarray:
     at = at.astype(np.int64)
     if len(at) > 1:
         stride = int(at[1] - at[0])
-        if stride > 0 and at[-1] - at[0] == stride * (len(at) - 1) and np.all(
-            np.diff(at) == stride
+        if (
+            stride > 0
+            and at[-1] - at[0] == stride * (len(at) - 1)
+            and np.all(np.diff(at) == stride)
         ):
-            view = np.ndarray((len(at),), dtype=dtype, buffer=buf, offset=int(at[0]),
-                              strides=(stride,))
+            view = np.ndarray(
+                (len(at),), dtype=dtype, buffer=buf, offset=int(at[0]), strides=(stride,)
+            )
             return view.copy()
     idx = at[:, None] + np.arange(size)
     return np.ascontiguousarray(buf[idx]).view(dtype).reshape(-1)
 
 
-def _fields(buf: np.ndarray, data_at: np.ndarray, topic: str, enc: StepEncoder,
-            m: int) -> np.ndarray:
+def _fields(
+    buf: np.ndarray, data_at: np.ndarray, topic: str, enc: StepEncoder, m: int
+) -> np.ndarray:
     off = enc.templates[topic][1]
     if topic in (POSE_TOPIC, ACTION_TOPIC):
         cols = [_gather(buf, data_at + off["x"], "<f8"), _gather(buf, data_at + off["y"], "<f8")]

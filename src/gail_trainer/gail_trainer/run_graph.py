@@ -45,8 +45,11 @@ def check_recording(rec: Recording, task: TaskConfig, steps: int) -> dict[str, A
         np.array_equal(a["pose_steps"], np.arange(len(a["pose_steps"])))
         and np.array_equal(a["action_steps"], np.arange(len(a["action_steps"])))
     )
-    predicted = world.step(a["poses"][: n - 1], a["actions"][: n - 1])
-    dyn_err = float(np.abs(predicted - a["poses"][1:n]).max()) if n > 1 else 0.0
+    if n > 1:
+        predicted = world.step(a["poses"][: n - 1], a["actions"][: n - 1])
+        dyn_err = float(np.abs(predicted - a["poses"][1:n]).max())
+    else:
+        dyn_err = float("nan")  # nothing to check
     rewards_ok = bool(
         len(a["rewards"]) == len(a["poses"])
         and np.array_equal(a["rewards"], world.constraint_rewards(a["poses"]))
