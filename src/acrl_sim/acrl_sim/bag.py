@@ -58,29 +58,25 @@ STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 DEFAULT_STEP_PERIOD_NS = 100_000_000
 
 _INF = QosTime(0x7FFFFFFF, 0xFFFFFFFF)
+
+
+def _reliable_volatile(depth: int) -> Qos:
+    return Qos(
+        QosHistory.KEEP_LAST,
+        depth,
+        QosReliability.RELIABLE,
+        QosDurability.VOLATILE,
+        _INF,
+        _INF,
+        QosLiveliness.AUTOMATIC,
+        _INF,
+        False,
+    )
+
+
 #: the offered QoS stored with each connection (mirrors interfaces.STEP_QOS / CLOCK_QOS)
-STEP_QOS = Qos(
-    QosHistory.KEEP_LAST,
-    1000,
-    QosReliability.RELIABLE,
-    QosDurability.VOLATILE,
-    _INF,
-    _INF,
-    QosLiveliness.AUTOMATIC,
-    _INF,
-    False,
-)
-CLOCK_QOS = Qos(
-    QosHistory.KEEP_LAST,
-    1,
-    QosReliability.RELIABLE,
-    QosDurability.VOLATILE,
-    _INF,
-    _INF,
-    QosLiveliness.AUTOMATIC,
-    _INF,
-    False,
-)
+STEP_QOS = _reliable_volatile(1000)
+CLOCK_QOS = _reliable_volatile(1)
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 

@@ -221,16 +221,20 @@ def _task_config_from_dict(data: dict, source: str) -> TaskConfig:
     return TaskConfig(size, step, r0, regions, dual, aug, source)
 
 
+def read_yaml(path: Path, what: str = "config") -> Any:
+    """A YAML file's data; :class:`ConfigError` naming the file if unreadable or invalid."""
+    try:
+        return yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read {what} ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc.__class__.__name__})") from None
+
+
 def load_task_config(path: str | os.PathLike | None = None) -> TaskConfig:
     """Read a task config; ``None`` or ``""`` gives the installed thesis defaults."""
     p = Path(path) if path else default_task_config_path()
-    try:
-        data = yaml.safe_load(p.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read task config ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{p}: not valid YAML ({exc.__class__.__name__})") from None
-    return task_config_from_dict(data or {}, str(p))
+    return task_config_from_dict(read_yaml(p, "task config") or {}, str(p))
 
 
 class World:

@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from stable_baselines3 import SAC
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from acrl_policy.policy_file import Policy, save_policy
@@ -23,7 +22,7 @@ from acrl_sim.envs import RegionsVecEnv
 from acrl_sim.world import TaskConfig
 from dual_updater.dual import DualDynamics
 from gail_trainer.profiles import content_hash
-from gail_trainer.train_expert import sac_to_policy
+from gail_trainer.train_expert import make_sac, sac_to_policy
 
 
 class PrimalDualVecEnv(VecEnvWrapper):
@@ -61,20 +60,7 @@ def train_primal_dual(
     venv = RegionsVecEnv(cfg["num_envs"], task, augmented=False, seed=cfg["seed"])
     venv.seed(cfg["seed"])
     env = PrimalDualVecEnv(venv, task)
-    model = SAC(
-        "MlpPolicy",
-        env,
-        learning_rate=cfg["learning_rate"],
-        buffer_size=cfg["buffer_size"],
-        learning_starts=cfg["learning_starts"],
-        batch_size=cfg["batch_size"],
-        gamma=cfg["gamma"],
-        train_freq=1,
-        gradient_steps=cfg["gradient_steps"],
-        policy_kwargs={"net_arch": list(cfg["net_arch"])},
-        seed=cfg["seed"],
-        device="cpu",
-    )
+    model = make_sac(cfg, env)
     t0 = time.monotonic()
     model.learn(total_steps)
     trace = np.array(env.trace)

@@ -13,7 +13,7 @@ from typing import Any
 
 import yaml
 
-from acrl_sim.world import ConfigError
+from acrl_sim.world import ConfigError, read_yaml
 
 
 def config_dir() -> Path:
@@ -52,12 +52,7 @@ def load_profile(
 ) -> dict[str, Any]:
     """Profile ``name`` of ``path`` with ``overrides`` (``key=value``, value parsed as YAML)."""
     p = Path(path)
-    try:
-        data = yaml.safe_load(p.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{p}: not valid YAML ({exc.__class__.__name__})") from None
+    data = read_yaml(p, "profiles")
     if not isinstance(data, dict) or "default" not in data:
         raise ConfigError(f"{p}: expected profiles (a mapping with a 'default' profile)")
     if name not in data:

@@ -68,6 +68,25 @@ def sac_to_policy(
     return Policy(meta, weights)
 
 
+def make_sac(cfg: dict[str, Any], env) -> SAC:
+    """SB3 SAC with a profile's settings (one update schedule for the expert and the baseline)."""
+    return SAC(
+        "MlpPolicy",
+        env,
+        learning_rate=cfg["learning_rate"],
+        buffer_size=cfg["buffer_size"],
+        learning_starts=cfg["learning_starts"],
+        batch_size=cfg["batch_size"],
+        gamma=cfg["gamma"],
+        train_freq=1,
+        gradient_steps=cfg["gradient_steps"],
+        policy_kwargs={"net_arch": list(cfg["net_arch"])},
+        seed=cfg["seed"],
+        device="cpu",
+        verbose=0,
+    )
+
+
 class EvalCallback(BaseCallback):
     """Evaluate every ``every`` transitions under the dual dynamics; log; stop at the criterion."""
 
@@ -161,21 +180,7 @@ def train_expert(
         normalize_reward=cfg["normalize_reward"],
     )
     env.seed(cfg["seed"])
-    model = SAC(
-        "MlpPolicy",
-        env,
-        learning_rate=cfg["learning_rate"],
-        buffer_size=cfg["buffer_size"],
-        learning_starts=cfg["learning_starts"],
-        batch_size=cfg["batch_size"],
-        gamma=cfg["gamma"],
-        train_freq=1,
-        gradient_steps=cfg["gradient_steps"],
-        policy_kwargs={"net_arch": list(cfg["net_arch"])},
-        seed=cfg["seed"],
-        device="cpu",
-        verbose=0,
-    )
+    model = make_sac(cfg, env)
     prefilled = 0
     for path in bags or []:
         tr = read_bag(path, task.num_regions)
