@@ -2,8 +2,10 @@
 
 The ring is the least a 3-process lock-step loop can do: A -> B -> C -> A, each hop one
 std_msgs/Int64 on the same reliable QoS, the next message sent when the previous returned
-(3 hops a step, like sim -> dual_updater -> policy -> sim). It is measured with both rclpy
-executors; the graph's nodes use EventsExecutor.
+(3 hops a step). The graph moves five messages a step (rewards, pose, /clock, lambda, action);
+its critical path is sim -> policy -> sim, the dual updater sending lambda one step ahead. The
+ring is measured with both rclpy executors; the graph's nodes use EventsExecutor. The graph's
+rate is the one sim_node logs between step 0 and its last step (no monitor attached).
 
     python bench/graph_rate.py [--steps 5000] [--rounds 2]
 Goal: graph / bare ring (same executor) >= 0.5.

@@ -65,7 +65,9 @@ def test_bad_messages_are_dropped_counted_and_the_graph_carries_on(
     np.testing.assert_allclose(
         world.step(a["poses"][:-1], a["actions"][:-1]), a["poses"][1:], atol=1e-12
     )
-    np.testing.assert_allclose(a["lambdas"], dual_trajectory(a["rewards"], [0.4, 0.4]), atol=1e-12)
+    np.testing.assert_allclose(
+        a["lambdas"][:steps], dual_trajectory(a["rewards"], [0.4, 0.4]), atol=1e-12
+    )
     assert "dropped action message" in (tmp_path / "sim_node.log").read_text()
 
 

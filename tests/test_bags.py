@@ -36,7 +36,7 @@ def test_recorded_bag_equals_what_the_nodes_produced(recorded):
     np.testing.assert_array_equal(tr.states, a["poses"])
     np.testing.assert_array_equal(tr.actions, a["actions"])
     np.testing.assert_array_equal(tr.rewards, a["rewards"])
-    np.testing.assert_array_equal(tr.lambdas, a["lambdas"])
+    np.testing.assert_array_equal(tr.lambdas, a["lambdas"][:steps])
     np.testing.assert_allclose(tr.lambdas, dual_trajectory(tr.rewards, [0.4, 0.4]), atol=1e-12)
     np.testing.assert_array_equal(tr.next_states[:-1], tr.states[1:])
     assert tr.done.tolist() == [False] * (steps - 1) + [True]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from acrl_sim.world import TaskConfig, World
-from dual_updater.dual import dual_trajectory
+from dual_updater.dual import DualDynamics, dual_trajectory
 from gail_trainer.run_graph import run_graph
 
 pytestmark = pytest.mark.graph
@@ -19,7 +19,8 @@ def test_three_processes_obey_the_dynamics_and_the_dual_update(
     # every step exactly once, in order: no gap, no duplicate
     assert a["pose_steps"].tolist() == list(range(steps))
     assert a["action_steps"].tolist() == list(range(steps))
-    assert len(a["rewards"]) == steps and len(a["lambdas"]) == steps
+    # lambda_0 .. lambda_T: one per step, and the multiplier after the last step's rewards
+    assert len(a["rewards"]) == steps and len(a["lambdas"]) == steps + 1
     # s' = clip(s + 0.5 a) with the published unit actions
     world = World(TaskConfig())
     np.testing.assert_allclose(np.linalg.norm(a["actions"], axis=1), 1.0, atol=1e-12)
@@ -29,7 +30,12 @@ def test_three_processes_obey_the_dynamics_and_the_dual_update(
     np.testing.assert_array_equal(a["rewards"], world.constraint_rewards(a["poses"]))
     # lambda published by the dual updater == Algorithm 2 recomputed offline from the rewards
     offline = dual_trajectory(a["rewards"], [0.4, 0.4], eta=0.1, epoch=1)
-    np.testing.assert_allclose(a["lambdas"], offline, atol=1e-12)
+    np.testing.assert_allclose(a["lambdas"][:steps], offline, atol=1e-12)
+    dual = DualDynamics([0.4, 0.4])
+    for r in a["rewards"]:
+        dual.step(r)
+    np.testing.assert_allclose(a["lambdas"][steps], dual.lambdas, atol=1e-12)
+    assert run.summary["lambda_final"] == pytest.approx(dual.lambdas.tolist())
     assert run.summary["time_fraction"] == pytest.approx(a["rewards"].mean(axis=0).tolist())
 
 

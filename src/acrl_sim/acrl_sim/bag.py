@@ -245,7 +245,11 @@ def read_bag(
         n = counts[POSE_TOPIC]
         if n == 0:
             raise BagError(f"{p}: no poses")
-        if len(set(counts.values())) != 1:
+        # a recorded run also holds lambda_T, published after the last step's rewards
+        if any(counts[t] != n for t in needed if t != LAMBDA_TOPIC) or counts[LAMBDA_TOPIC] not in (
+            n,
+            n + 1,
+        ):
             raise BagError(f"{p}: steps are incomplete, messages per topic {counts}")
         fields = _read_fast(reader, topics, n, num_regions, step_period_ns, p)
         if fields is None:  # sqlite3, compressed or variable-size messages
@@ -404,6 +408,8 @@ def _read_slow(reader, topics, n, m, step_period_ns, p) -> dict:
     for conn, t_log, raw in reader.messages(connections=[topics[t] for t in _STEP_TOPICS]):
         topic = conn.topic
         k = (t_log - SCHEMA[topic][1]) // step_period_ns
+        if k >= n:  # lambda_T after the last step
+            continue
         if k != seen[topic]:
             raise BagError(f"{p}: {topic} message {seen[topic]} is logged at step {k}")
         seen[topic] += 1
@@ -514,6 +520,8 @@ def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
             order = np.argsort(logs, kind="stable")
             logs, vals = logs[order], vals[order]
         k = (logs - SCHEMA[topic][1]) // step_period_ns
+        if len(k) == n + 1 and topic == LAMBDA_TOPIC:  # lambda_T after the last step
+            k, vals = k[:n], vals[:n]
         if len(k) != n or not np.array_equal(k, np.arange(n)):
             raise BagError(f"{p}: {topic} steps are not 0..{n - 1} in order")
         if topic == POSE_TOPIC:

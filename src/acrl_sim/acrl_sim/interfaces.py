@@ -10,9 +10,9 @@ topic                       type                            content
                                                             step t (``t * step_period``)
 ``/acrl/constraint_rewards`` std_msgs/Float64MultiArray     r_i(s_t), one per region, sent with
                                                             the pose of step t
-``/acrl/lambda``            std_msgs/Float64MultiArray      lambda in force at step t, sent by the
-                                                            dual updater in answer to the rewards
-                                                            of step t
+``/acrl/lambda``            std_msgs/Float64MultiArray      lambda_0 at start-up, then lambda_{t+1}
+                                                            in answer to the rewards of step t:
+                                                            the k-th message is lambda of step k
 ``/acrl/action``            geometry_msgs/Vector3Stamped    unit direction a_t (z=0); stamp = the
                                                             stamp of the pose it answers
 ``/clock``                  rosgraph_msgs/Clock             sim time, one tick per step

@@ -1,9 +1,11 @@
 """dual_updater_node: Algorithm 2's dual dynamics as a ROS 2 node (adapter over :mod:`.dual`).
 
-For every constraint-reward message (step t) it publishes the multiplier in force at step t,
-then accounts the rewards; at the end of each epoch of T_0 steps the multiplier is updated, so
-the next message carries the new value. Messages are held back (in order) until ``/acrl/lambda``
-has ``wait_lambda_subscribers`` subscribers, so the policy never misses lambda_0.
+It publishes lambda_0 = 0 at start-up, and for every constraint-reward message (step t) the
+multiplier in force at step t + 1 (updated at the end of each epoch of T_0 steps, else
+unchanged): the k-th lambda message is the multiplier of step k. Publishing one step ahead
+takes the dual updater off the lock-step critical path (sim -> policy -> sim): lambda_{t+1} is
+on its way while the policy answers step t. Messages are held back (in order) until
+``/acrl/lambda`` has ``wait_lambda_subscribers`` subscribers, so the policy never misses one.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ class DualUpdaterNode(AcrlNode):
             raise FatalNodeError(f"dual dynamics: {exc}") from None
         self.names = task.region_names
         self.pending: deque[itf.Float64MultiArray] = deque()
+        self.pending.append(itf.make_array(self.dual.lambdas, self.names))  # lambda_0
         self.lambda_pub = self.create_publisher(
             itf.Float64MultiArray, itf.LAMBDA_TOPIC, itf.STEP_QOS
         )
@@ -58,8 +61,8 @@ class DualUpdaterNode(AcrlNode):
         except itf.BadMessage as exc:
             self.drop("rewards", str(exc))
             return
-        self.pending.append(itf.make_array(self.dual.lambdas, self.names))
         self.dual.step(rewards)
+        self.pending.append(itf.make_array(self.dual.lambdas, self.names))
         self.count("steps")
         self.flush()
 

@@ -25,7 +25,7 @@ from acrl_policy.policy_file import PolicyFileError, load_policy
 from acrl_sim.launch import LaunchError, NodeProcess, graph_env, wait_until
 from acrl_sim.monitor import GraphMonitor, Recording
 from acrl_sim.world import ConfigError, TaskConfig, World, load_task_config
-from dual_updater.dual import dual_trajectory
+from dual_updater.dual import DualDynamics, dual_trajectory
 
 
 @dataclass
@@ -74,7 +74,10 @@ def summarize(rec: Recording, task: TaskConfig, steps: int) -> dict[str, Any]:
         return {"steps": int(len(a["poses"])), "regions": task.region_names}
     r = a["rewards"][:steps]
     lam = dual_trajectory(r, task.requirements, task.dual.eta, task.dual.epoch)
-    final = lam[-1] if len(lam) else np.zeros(task.num_regions)
+    dual = DualDynamics(task.requirements, task.dual.eta, task.dual.epoch)
+    for row in r:
+        dual.step(row)
+    final = dual.lambdas  # after the last step's rewards
     return {
         "steps": int(len(r)),
         "regions": task.region_names,
