@@ -10,13 +10,16 @@ Stages (each skipped when its output exists and was made with the same config ha
 3. ``baseline``: the primal-dual baseline (SAC on s alone, lambda updated online while training)
    and its evaluation -> ``baseline.json``, ``eval_baseline/``
 4. ``graph_expert``: sim_node + dual_updater_node + policy_node as processes over DDS with the
-   expert file -> ``graph_expert.json`` (time fraction, final lambda, the offline check)
+   expert file, recorded -> ``graph_expert.json`` (time fraction, final lambda, the offline
+   check) and the bag ``bags/graph_expert``
+5. ``demos``: expert demonstrations under Algorithm 2 -> the bag ``bags/demos``
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -38,6 +41,8 @@ PROFILES: dict[str, dict[str, Any]] = {
         "expert_set": [],
         "baseline_steps": 100_000,
         "graph_steps": 3000,
+        "demo_runs": 200,
+        "demo_steps": 1000,
         "eval_runs": 100,
         "eval_steps": 5000,
     },
@@ -46,6 +51,8 @@ PROFILES: dict[str, dict[str, Any]] = {
         "expert_set": ["total_steps=30000", "eval_every=10000", "eval_runs=20", "eval_steps=1000"],
         "baseline_steps": 10_000,
         "graph_steps": 500,
+        "demo_runs": 20,
+        "demo_steps": 200,
         "eval_runs": 20,
         "eval_steps": 1000,
     },
@@ -54,6 +61,8 @@ PROFILES: dict[str, dict[str, Any]] = {
         "expert_set": [],
         "baseline_steps": 1_000_000,
         "graph_steps": 5000,
+        "demo_runs": 10_000,
+        "demo_steps": 1000,
         "eval_runs": 100,
         "eval_steps": 5000,
     },
@@ -61,10 +70,13 @@ PROFILES: dict[str, dict[str, Any]] = {
 
 
 class Stage:
-    """A resumable stage: ``done()`` when its marker holds the same config hash."""
+    """A resumable stage: ``done()`` when its marker holds the same config hash and its outputs
+    exist. The marker is written last, so an interrupted stage is redone."""
 
-    def __init__(self, out: Path, name: str, config: Any, force: bool) -> None:
-        self.name, self.out = name, out
+    def __init__(
+        self, out: Path, name: str, config: Any, force: bool, outputs: tuple[Path, ...] = ()
+    ) -> None:
+        self.name, self.out, self.outputs = name, out, outputs
         self.marker = out / f".{name}.done.json"
         self.hash = content_hash(config)
         self.force = force
@@ -72,6 +84,8 @@ class Stage:
 
     def done(self) -> bool:
         if self.force or not self.marker.exists():
+            return False
+        if not all(p.exists() for p in self.outputs):
             return False
         try:
             return json.loads(self.marker.read_text()).get("hash") == self.hash
@@ -119,7 +133,7 @@ def main(argv: list[str] | None = None) -> None:
     from gail_trainer.train_expert import train_expert
 
     expert_path = out / "expert.json"
-    st = Stage(out, "expert", [expert_cfg, task.to_dict()], args.force)
+    st = Stage(out, "expert", [expert_cfg, task.to_dict()], args.force, (expert_path,))
     if not st.done():
         with st:
             _, report = train_expert(expert_cfg, task, expert_path, out / "expert.train.csv")
@@ -140,7 +154,13 @@ def main(argv: list[str] | None = None) -> None:
 
     # 2. evaluation ---------------------------------------------------------------------------
     eval_dir = out / "eval_expert"
-    st = Stage(out, "evaluate_expert", [st.hash, prof["eval_runs"], prof["eval_steps"]], args.force)
+    st = Stage(
+        out,
+        "evaluate_expert",
+        [st.hash, prof["eval_runs"], prof["eval_steps"]],
+        args.force,
+        (eval_dir / "evaluation.json",),
+    )
     if not st.done():
         with st:
             summary, ro = evaluate(expert, task, prof["eval_runs"], prof["eval_steps"], seed=0)
@@ -158,6 +178,7 @@ def main(argv: list[str] | None = None) -> None:
         "baseline",
         [expert_cfg, prof["baseline_steps"], prof["eval_runs"], prof["eval_steps"], task.to_dict()],
         args.force,
+        (base_dir / "evaluation.json",),
     )
     if not st_b.done():
         with st_b:
@@ -188,15 +209,25 @@ def main(argv: list[str] | None = None) -> None:
     from gail_trainer.run_graph import run_graph
 
     graph_json = out / "graph_expert.json"
-    st = Stage(out, "graph_expert", [st.hash, prof["graph_steps"], args.seed], args.force)
+    graph_bag = out / "bags" / "graph_expert"
+    st = Stage(
+        out,
+        "graph_expert",
+        [st.hash, prof["graph_steps"], args.seed],
+        args.force,
+        (graph_json, graph_bag / "metadata.yaml"),
+    )
     if not st.done():
         with st:
+            shutil.rmtree(graph_bag, ignore_errors=True)  # redoing the stage: a new recording
+            graph_bag.parent.mkdir(parents=True, exist_ok=True)
             run = run_graph(
                 expert_path,
                 prof["graph_steps"],
                 args.task_config,
                 seed=args.seed,
                 log_dir=out / "logs" / "graph_expert",
+                record_bag=graph_bag,
             )
             write_json(
                 graph_json,
@@ -208,6 +239,28 @@ def main(argv: list[str] | None = None) -> None:
             )
     walls["graph_expert"] = st.wall()
     graph = json.loads(graph_json.read_text())
+
+    # 5. expert demonstrations ---------------------------------------------------------------
+    from acrl_sim.bag import read_bag
+    from gail_trainer.generate_demos import generate_demos
+
+    demos = out / "bags" / "demos"
+    st_d = Stage(
+        out,
+        "demos",
+        [st.hash, prof["demo_runs"], prof["demo_steps"], args.seed],
+        args.force,
+        (demos / "metadata.yaml",),
+    )
+    if not st_d.done():
+        with st_d:
+            shutil.rmtree(demos, ignore_errors=True)
+            generate_demos(
+                expert, task, demos, prof["demo_runs"], prof["demo_steps"], seed=args.seed
+            )
+    walls["demos"] = st_d.wall()
+    demo_tr = read_bag(demos, task.num_regions)
+    recorded = read_bag(graph_bag, task.num_regions)
 
     # summary -------------------------------------------------------------------------------
     print()
@@ -232,6 +285,13 @@ def main(argv: list[str] | None = None) -> None:
         graph["regions"], graph["time_fraction"], graph["lambda_final"], strict=True
     ):
         print(f"    {name:>6}: time fraction {frac:.3f}, final lambda {lam:.3f}")
+    occ = ", ".join(
+        f"{n} {v:.3f}" for n, v in zip(task.region_names, demo_tr.rewards.mean(0), strict=True)
+    )
+    print(
+        f"  bags: {graph_bag} ({len(recorded)} steps recorded from the live graph), {demos} "
+        f"({len(demo_tr)} demo transitions; time in regions {occ})"
+    )
     print(
         "  wall time per stage: "
         + ", ".join(f"{k} {v:.1f} s" for k, v in walls.items())
