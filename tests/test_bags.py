@@ -268,3 +268,14 @@ def test_relabelled_replay_rewards_are_r_lambda_of_the_next_state(
     assert k == len(data["obs"]) // 8 * 8 and buf.pos == k // 8
     np.testing.assert_array_equal(buf.rewards[: k // 8].reshape(-1), data["rewards"][:k])
     np.testing.assert_array_equal(buf.observations[: k // 8].reshape(-1, 4), data["obs"][:k])
+
+
+@pytest.mark.graph
+def test_recorder_keeps_the_clock(recorded):
+    path, _, steps = recorded
+    from rosbags.rosbag2 import Reader
+
+    with Reader(path) as r:
+        clock = [c for c in r.connections if c.topic == "/clock"][0]
+        # /clock is a depth-1 topic: a busy recorder may skip some, but it records them
+        assert 0 < clock.msgcount <= steps

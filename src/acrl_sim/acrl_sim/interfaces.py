@@ -49,15 +49,22 @@ CLOCK_TOPIC = "/clock"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 FRAME_ID = "map"
 
-#: Lock-step data: every message must arrive, in order.
+#: Lock-step data: every message must arrive, in order. Transient-local on both sides: DDS
+#: matches a writer and a reader on each side separately, and a volatile reader that matches
+#: its writer a moment after the writer matched it silently misses what was sent in between
+#: (seen here: a recorder that missed the first ~400 lambda messages). With transient-local
+#: the late side is served from the writer's history (the last ``depth`` messages). So start a
+#: graph as a whole: a node restarted mid-run would be served the last 1000 steps again.
 STEP_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=1000,
     reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 #: /clock as rclpy's time source expects it (a reliable writer also serves best-effort readers).
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+#: a recorder's reader of /clock: volatile like the writer, but a deep queue
+CLOCK_RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTICS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
 #: Message types by topic, for the recorder and the player.

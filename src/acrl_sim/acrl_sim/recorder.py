@@ -38,8 +38,9 @@ class Recorder(AcrlNode):
         self.last_stamp: dict[str, bytes] = {}
         self.run_base = 0  # global step of the current run's step 0 (for /clock)
         for topic in bag.SCHEMA:  # a deep queue for /clock too (rclpy's own reader keeps 1)
+            qos = itf.CLOCK_RECORD_QOS if topic == itf.CLOCK_TOPIC else itf.STEP_QOS
             self.create_subscription(
-                itf.TOPIC_TYPES[topic], topic, self._callback(topic), itf.STEP_QOS, raw=True
+                itf.TOPIC_TYPES[topic], topic, self._callback(topic), qos, raw=True
             )
         self.get_logger().info(f"recording {', '.join(bag.SCHEMA)} to {output} ({storage})")
 

@@ -197,8 +197,16 @@ def run_graph(
             raise LaunchError(f"sim_node exited with {sim.poll()}:\n{sim.log_tail()}")
         wall = time.monotonic() - t0
         # the last lambda/action are in flight when the sim stops: let them land
-        if full_record:
-            wait_until(lambda: monitor.counts()["actions"] >= steps, 2.0)
+        if full_record:  # everything the nodes sent must land in the monitor before stopping
+
+            def complete() -> bool:
+                c = monitor.counts()
+                return min(c["poses"], c["rewards"], c["actions"]) >= steps and (
+                    c["lambdas"] >= steps or not with_dual
+                )
+
+            if not wait_until(complete, 30.0):
+                raise LaunchError(f"the monitor received {monitor.counts()} of {steps} steps")
         if record_bag is not None:
             time.sleep(0.5)  # the recorder's last messages are as far behind as the monitor's
     finally:
