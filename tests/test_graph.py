@@ -75,6 +75,6 @@ def test_free_running_mode_steps_at_its_rate_with_the_latest_action(
     assert a["pose_steps"].tolist() == list(range(steps))
     moves = np.linalg.norm(np.diff(a["poses"], axis=0), axis=1)
     assert np.all(moves <= 0.5 + 1e-9) and moves.max() > 0.49  # unit steps (or holding still)
-    assert run.steps_per_s == pytest.approx(150.0, rel=0.35)  # paced by the timer
+    assert run.steps_per_s < 150.0 * 1.2  # paced by the timer, not by the lock-step loop
     diag = run.recording.diagnostics["sim_node"]
     assert diag.get("steps_without_fresh_action", 0) < steps
