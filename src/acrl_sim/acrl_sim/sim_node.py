@@ -14,6 +14,7 @@ import sys
 import time
 
 import numpy as np
+from rclpy.duration import Duration
 
 from acrl_sim import interfaces as itf
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
@@ -48,6 +49,9 @@ class SimNode(AcrlNode):
         )
         self.exit_when_done = self.param(
             "exit_when_done", True, "Shut the node down after max_steps."
+        )
+        self.exit_ack_timeout = self.param(
+            "exit_ack_timeout", 5.0, "Before exiting, wait this long for every subscriber's ack."
         )
         if self.mode not in ("lockstep", "free_running"):
             raise FatalNodeError(
@@ -143,6 +147,11 @@ class SimNode(AcrlNode):
         if self.step_timer is not None:
             self.step_timer.cancel()
         self.started = False
+        if self.exit_when_done:
+            # a slow subscriber (a recorder, a monitor) may still be catching up: a writer that
+            # exits takes its unacknowledged samples with it
+            for pub in (self.reward_pub, self.pose_pub):
+                pub.wait_for_all_acked(Duration(seconds=self.exit_ack_timeout))
         if self.exit_when_done and not self.done.done():
             self.done.set_result(0)
 

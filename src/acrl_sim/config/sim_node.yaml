@@ -15,3 +15,4 @@ sim_node:
     wait_action_publishers: 1  # policy_node
     resend_after: 1.0
     exit_when_done: true
+    exit_ack_timeout: 5.0      # before exiting, wait for every subscriber to have the last steps
