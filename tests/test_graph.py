@@ -63,7 +63,7 @@ def test_distilled_policy_runs_on_the_same_topics_without_lambda(
 def test_free_running_mode_steps_at_its_rate_with_the_latest_action(
     installed, random_expert, domain_id
 ):
-    steps = 300
+    steps = 600  # 4 s: the policy may match a moment late (the sim holds still until then)
     run = run_graph(
         random_expert,
         steps,

@@ -198,11 +198,14 @@ def run_graph(
         wall = time.monotonic() - t0
         # the last lambda/action are in flight when the sim stops: let them land
         if full_record:  # everything the nodes sent must land in the monitor before stopping
+            lockstep = sim_params.get("mode", "lockstep") == "lockstep"
 
-            def complete() -> bool:
+            def complete() -> bool:  # free-running steps need not all have had an answer
                 c = monitor.counts()
-                return min(c["poses"], c["rewards"], c["actions"]) >= steps and (
-                    c["lambdas"] >= steps or not with_dual
+                return (
+                    min(c["poses"], c["rewards"]) >= steps
+                    and (c["actions"] >= steps or not lockstep)
+                    and (c["lambdas"] >= steps or not with_dual)
                 )
 
             if not wait_until(complete, 30.0):
