@@ -21,6 +21,11 @@ lambda_i / lambda_scale ...]`` in layout order. Architectures:
   ``log_std.*`` (state dependent, clipped to [-20, 2]); action ``tanh(mu + std * eps)``.
 * ``gaussian_mlp`` (SB3 PPO actor): ``hidden.K.*``, ``mu.*`` and a state-free ``log_std``
   vector; action ``mu + std * eps``.
+* ``categorical_direction_mlp`` (the GAIL learner, SB3 PPO with a ``Discrete(K)`` action):
+  ``hidden.K.*`` and ``logits.*`` over ``directions`` = K angular bins; the action is bin k with
+  probability softmax(logits)_k, at an angle uniform within the bin,
+  ``theta = (k + u) * 2 pi / K``, u ~ U[0, 1) (``deterministic``: the most likely bin's centre).
+  A distribution over directions can be multimodal, which a Gaussian cannot: see ``gail.py``.
 
 Either way the 2-d output is a direction; :meth:`Policy.act` returns it at unit length, as the
 simulator applies it. Inference is numpy only (no torch needed to serve a policy).
@@ -40,7 +45,7 @@ import numpy as np
 
 FORMAT = "acrl-policy"
 VERSION = 1
-ARCHITECTURES = ("squashed_gaussian_mlp", "gaussian_mlp")
+ARCHITECTURES = ("squashed_gaussian_mlp", "gaussian_mlp", "categorical_direction_mlp")
 ACTIVATIONS = {"relu": lambda x: np.maximum(x, 0.0), "tanh": np.tanh}
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 
@@ -73,7 +78,9 @@ class Policy:
         ]
         self._act = ACTIVATIONS[arch["activation"]]
         self._squashed = arch["type"] == "squashed_gaussian_mlp"
-        self._mu = (np.ascontiguousarray(w["mu.weight"].T), w["mu.bias"])
+        self._categorical = arch["type"] == "categorical_direction_mlp"
+        head = "logits" if self._categorical else "mu"
+        self._mu = (np.ascontiguousarray(w[f"{head}.weight"].T), w[f"{head}.bias"])
         if self._squashed:
             self._log_std = (np.ascontiguousarray(w["log_std.weight"].T), w["log_std.bias"])
         self.position_scale = float(self.metadata["observation"]["position_scale"])
@@ -100,12 +107,25 @@ class Policy:
             obs = np.concatenate([obs, np.asarray(lambdas) / self.lambda_scale], axis=-1)
         return obs
 
-    def distribution(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Mean and log-std of the Gaussian (before any tanh squashing), batched."""
+    def _head(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         h = np.asarray(obs, dtype=np.float64)
         for w, b in self._layers:
             h = self._act(h @ w + b)
-        mu = h @ self._mu[0] + self._mu[1]
+        return h, h @ self._mu[0] + self._mu[1]
+
+    def direction_probabilities(self, obs: np.ndarray) -> np.ndarray:
+        """``(N, K)`` bin probabilities of a ``categorical_direction_mlp``."""
+        if not self._categorical:
+            raise ValueError(f"{self.path}: not a categorical direction policy")
+        logits = self._head(obs)[1]
+        p = np.exp(logits - logits.max(axis=-1, keepdims=True))
+        return p / p.sum(axis=-1, keepdims=True)
+
+    def distribution(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and log-std of the Gaussian (before any tanh squashing), batched."""
+        if self._categorical:
+            raise ValueError(f"{self.path}: a categorical policy has no Gaussian")
+        h, mu = self._head(obs)
         if self._squashed:
             log_std = np.clip(h @ self._log_std[0] + self._log_std[1], LOG_STD_MIN, LOG_STD_MAX)
         else:
@@ -116,6 +136,16 @@ class Policy:
         self, obs: np.ndarray, rng: np.random.Generator | None, deterministic: bool = False
     ) -> np.ndarray:
         """The network's action (``rng`` draws the noise unless ``deterministic``)."""
+        if self._categorical:
+            p = self.direction_probabilities(obs)
+            k_dirs = p.shape[-1]
+            if deterministic:
+                theta = (p.argmax(axis=-1) + 0.5) * (2 * np.pi / k_dirs)
+            else:
+                u = rng.random(p.shape[:-1] + (1,))
+                k = np.minimum((u > p.cumsum(axis=-1)).sum(axis=-1), k_dirs - 1)
+                theta = (k + rng.random(k.shape)) * (2 * np.pi / k_dirs)
+            return np.stack([np.cos(theta), np.sin(theta)], axis=-1)
         mu, log_std = self.distribution(obs)
         a = mu if deterministic else mu + np.exp(log_std) * rng.standard_normal(mu.shape)
         return np.tanh(a) if self._squashed else a
@@ -238,6 +268,10 @@ def _expected_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
         shapes[f"hidden.{k}.weight"] = (sizes[k + 1], sizes[k])
         shapes[f"hidden.{k}.bias"] = (sizes[k + 1],)
     a = arch["action_dim"]
+    if arch["type"] == "categorical_direction_mlp":
+        k = int(arch["directions"])
+        shapes["logits.weight"], shapes["logits.bias"] = (k, sizes[-1]), (k,)
+        return shapes
     shapes["mu.weight"], shapes["mu.bias"] = (a, sizes[-1]), (a,)
     if arch["type"] == "squashed_gaussian_mlp":
         shapes["log_std.weight"], shapes["log_std.bias"] = (a, sizes[-1]), (a,)

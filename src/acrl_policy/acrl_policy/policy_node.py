@@ -32,13 +32,22 @@ class PolicyNode(AcrlNode):
         self.wait_subscribers = self.param(
             "wait_action_subscribers", 1, "Hold actions back until this many subscribers match."
         )
+        expect = self.param(
+            "expect_kind", "", "Refuse a policy file not of this kind (expert/distilled; '': any)."
+        )
         if not policy_path:
             raise FatalNodeError("parameter policy_file is required (a policy .json file)")
+        if expect not in ("", "expert", "distilled"):
+            raise FatalNodeError(f"parameter expect_kind {expect!r}: expected expert or distilled")
         try:
             task = load_task_config(task_path)
             self.policy = load_policy(policy_path, task.num_regions)
         except (ConfigError, PolicyFileError) as exc:
             raise FatalNodeError(str(exc)) from None
+        if expect and self.policy.kind != expect:
+            raise FatalNodeError(
+                f"{policy_path}: a {self.policy.kind} policy, where an {expect} one is required"
+            )
         self.m = task.num_regions
         self.rng = np.random.default_rng(seed)
         self.poses: deque[tuple[itf.Time, np.ndarray]] = deque()

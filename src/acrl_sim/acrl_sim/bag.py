@@ -24,7 +24,7 @@ rewards, and the next step's pose in the same run (the last step of a run has ``
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -99,13 +99,19 @@ class BagWriter:
     """Open a bag folder with every schema topic, write raw CDR messages by global step."""
 
     def __init__(
-        self, path: str | Path, storage: str = "mcap", step_period_ns: int = DEFAULT_STEP_PERIOD_NS
+        self,
+        path: str | Path,
+        storage: str = "mcap",
+        step_period_ns: int = DEFAULT_STEP_PERIOD_NS,
+        custom_data: dict[str, str] | None = None,
     ) -> None:
         if storage not in STORAGES:
             raise BagError(f"{path}: storage {storage!r} is not one of {sorted(STORAGES)}")
         self.path = Path(path)
         self.step_period_ns = step_period_ns
         self.writer = Writer(self.path, version=9, storage_plugin=STORAGES[storage])
+        for key, value in (custom_data or {}).items():  # metadata.yaml custom_data (provenance)
+            self.writer.set_custom_data(key, value)
         self.writer.open()
         self.connections = {
             topic: self.writer.add_connection(
@@ -213,6 +219,7 @@ class Transitions:
     step: np.ndarray
     done: np.ndarray
     region_labels: list[str]
+    custom_data: dict[str, str] = field(default_factory=dict)  #: metadata.yaml custom_data
 
     def __len__(self) -> int:
         return len(self.states)
@@ -251,6 +258,7 @@ def read_bag(
             n + 1,
         ):
             raise BagError(f"{p}: steps are incomplete, messages per topic {counts}")
+        custom = dict(reader.storage.metadata.custom or {})  # metadata.yaml custom_data
         fields = _read_fast(reader, topics, n, num_regions, step_period_ns, p)
         if fields is None:  # sqlite3, compressed or variable-size messages
             fields = _read_slow(reader, topics, n, num_regions, step_period_ns, p)
@@ -281,6 +289,7 @@ def read_bag(
         step_in_run,
         done,
         fields["labels"],
+        custom,
     )
 
 

@@ -38,6 +38,7 @@ class DualDynamics:
         self.lambdas = np.zeros(shape)
         self._accumulated = np.zeros(shape)
         self.steps = 0
+        self._run_steps = np.zeros(shape[:-1], dtype=np.int64)  # steps since each run's reset
 
     @property
     def num_constraints(self) -> int:
@@ -48,6 +49,14 @@ class DualDynamics:
         self.lambdas[...] = 0.0
         self._accumulated[...] = 0.0
         self.steps = 0
+        self._run_steps[...] = 0
+
+    def reset_runs(self, idx: np.ndarray, lambdas: np.ndarray | None = None) -> None:
+        """Restart runs ``idx`` of a batch at the start of an epoch, with ``lambda_0 = 0`` or
+        the given multipliers (as if continuing an expert's run at an epoch boundary)."""
+        self.lambdas[idx] = 0.0 if lambdas is None else lambdas
+        self._accumulated[idx] = 0.0
+        self._run_steps[idx] = 0
 
     def step(self, constraint_rewards: np.ndarray) -> np.ndarray:
         """Account the rewards of one step; returns the multiplier in force for the next step."""
@@ -56,11 +65,14 @@ class DualDynamics:
             raise ValueError(f"expected rewards of shape {self.lambdas.shape}, got {r.shape}")
         self._accumulated += r - self.requirements
         self.steps += 1
-        if self.steps % self.epoch == 0:
-            self.lambdas = np.maximum(
-                self.lambdas - (self.eta / self.epoch) * self._accumulated, 0.0
-            )
-            self._accumulated[...] = 0.0
+        self._run_steps += 1
+        end = (self._run_steps % self.epoch == 0)[..., None]  # runs at the end of an epoch
+        self.lambdas = np.where(
+            end,
+            np.maximum(self.lambdas - (self.eta / self.epoch) * self._accumulated, 0.0),
+            self.lambdas,
+        )
+        self._accumulated = np.where(end, 0.0, self._accumulated)
         return self.lambdas
 
 

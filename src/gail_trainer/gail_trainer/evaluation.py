@@ -132,3 +132,33 @@ def evaluate(
         criterion = EXPERT_CRITERION if policy.is_expert else DISTILLED_CRITERION
     ro = rollout(policy, task, runs, steps, seed, deterministic)
     return summarize(ro, task, criterion), ro
+
+
+def occupancy_histogram(states: np.ndarray, size: float, bins: int = 50) -> np.ndarray:
+    """The state-visitation histogram ``(bins, bins)`` of positions ``(..., 2)`` over the square
+    ``[0, size]^2``, normalised to sum 1 (index ``[ix, iy]``)."""
+    xy = np.asarray(states, dtype=np.float64).reshape(-1, 2)
+    idx = np.clip((xy / size * bins).astype(np.int64), 0, bins - 1)
+    h = np.bincount(idx[:, 0] * bins + idx[:, 1], minlength=bins * bins).astype(np.float64)
+    return (h / h.sum()).reshape(bins, bins)
+
+
+def js_divergence(p: np.ndarray, q: np.ndarray) -> float:
+    """Jensen-Shannon divergence of two histograms, in bits (0 = equal, 1 = disjoint)."""
+    p = np.asarray(p, dtype=np.float64).ravel()
+    q = np.asarray(q, dtype=np.float64).ravel()
+    p, q = p / p.sum(), q / q.sum()
+    m = 0.5 * (p + q)
+
+    def kl(a: np.ndarray) -> float:
+        nz = a > 0
+        return float((a[nz] * np.log2(a[nz] / m[nz])).sum())
+
+    return 0.5 * kl(p) + 0.5 * kl(q)
+
+
+def occupancy_js(states_a: np.ndarray, states_b: np.ndarray, size: float, bins: int = 50) -> float:
+    """JS divergence between the 50 x 50 visitation histograms of two state samples."""
+    return js_divergence(
+        occupancy_histogram(states_a, size, bins), occupancy_histogram(states_b, size, bins)
+    )

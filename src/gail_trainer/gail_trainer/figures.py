@@ -4,6 +4,9 @@
 * :func:`lambda_traces` -- fig. 6: running averages over one run, instant values at the end.
 * :func:`constraint_satisfaction` -- figs. 7 and 11: running time fraction per region over R
   runs, the mean line and the band down to the worst run, the requirement drawn.
+* :func:`occupancy` -- fig. 8: the state-visitation heatmap of the demonstrations.
+* :func:`trajectories` -- fig. 10: one long trajectory per policy, side by side.
+* :func:`learning_curve` -- GAIL: time fraction and occupancy JS against env steps.
 """
 
 from __future__ import annotations
@@ -72,7 +75,10 @@ def action_field(
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.4), squeeze=False)
     for ax, lam in zip(axes[0], panels, strict=True):
         lam_b = None if lam is None else np.tile(np.asarray(lam, dtype=float), (len(states), 1))
-        a = policy.act(states, lam_b, deterministic=True)
+        if policy.metadata["architecture"]["type"] == "categorical_direction_mlp":
+            a = mean_direction(policy, states)  # arrow length: how decided the policy is
+        else:
+            a = policy.act(states, lam_b, deterministic=True)
         draw_regions(ax, task)
         ax.quiver(
             states[:, 0],
@@ -86,7 +92,7 @@ def action_field(
             color="k",
         )
         if lam is None:
-            ax.set_title("mean action of pi(s)")
+            ax.set_title("E[a | s] of pi(s) (length 1: deterministic)")
         else:
             ax.set_title("lambda = (" + ", ".join(f"{v:g}" for v in lam) + ")")
     fig.suptitle(title or f"{policy.kind} policy: action field (mean direction)")
@@ -163,4 +169,92 @@ def comparison_bars(
     ax.set_ylim(0, 1)
     ax.set_title(title)
     ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def mean_direction(policy: Policy, states: np.ndarray) -> np.ndarray:
+    """E[a | s] of a categorical direction policy (bins uniform in angle): length <= 1."""
+    p = policy.direction_probabilities(policy.observe(states))
+    k = p.shape[1]
+    centre = (np.arange(k) + 0.5) * 2 * np.pi / k
+    shrink = np.sinc(1.0 / k)  # mean of a unit vector uniform over a bin of width 2 pi / k
+    return shrink * np.stack([p @ np.cos(centre), p @ np.sin(centre)], axis=1)
+
+
+def occupancy(
+    hist: np.ndarray, task: TaskConfig, path: str | Path, title: str, ax_titles=None
+) -> Path:
+    """Heatmap(s) of visitation histograms ``(bins, bins)`` (index ``[ix, iy]``), side by side."""
+    hists = hist if isinstance(hist, list) else [hist]
+    fig, axes = plt.subplots(1, len(hists), figsize=(4.6 * len(hists), 4.4), squeeze=False)
+    vmax = max(float(h.max()) for h in hists)
+    for j, (ax, h) in enumerate(zip(axes[0], hists, strict=True)):
+        im = ax.imshow(
+            h.T, origin="lower", extent=(0, task.size, 0, task.size), cmap="viridis", vmax=vmax
+        )
+        draw_regions(ax, task)
+        if ax_titles:
+            ax.set_title(ax_titles[j])
+        fig.colorbar(im, ax=ax, fraction=0.046, label="fraction of steps per cell")
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def trajectories(
+    paths: dict[str, np.ndarray], task: TaskConfig, path: str | Path, title: str
+) -> Path:
+    """One trajectory ``(T, 2)`` per labelled policy, side by side, coloured by time."""
+    fig, axes = plt.subplots(1, len(paths), figsize=(4.6 * len(paths), 4.4), squeeze=False)
+    for ax, (label, xy) in zip(axes[0], paths.items(), strict=True):
+        draw_regions(ax, task)
+        t = np.linspace(0, 1, len(xy))
+        ax.scatter(xy[:, 0], xy[:, 1], c=t, s=0.3, cmap="viridis", alpha=0.5)
+        ax.plot(xy[:200, 0], xy[:200, 1], "k-", lw=0.6, label="first 200 steps")
+        ax.set_title(f"{label}: {len(xy)} steps")
+        ax.legend(loc="upper right", fontsize=7)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def learning_curve(
+    history: list[dict], task: TaskConfig, path: str | Path, split_half_js: float
+) -> Path:
+    """GAIL's periodic evaluations: time fraction (mean, worst) per region and JS to the demos."""
+    steps = np.array([h["env_steps"] for h in history])
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    for i, reg in enumerate(task.regions):
+        a1.plot(
+            steps,
+            [h[f"{reg.name}_mean"] for h in history],
+            "-o",
+            ms=3,
+            color=_color(i),
+            label=f"{reg.name} mean",
+        )
+        a1.plot(
+            steps,
+            [h[f"{reg.name}_worst"] for h in history],
+            "--",
+            color=_color(i),
+            label=f"{reg.name} worst run",
+        )
+    a1.axhline(0.40, color="k", lw=0.8, ls=":", label="0.40")
+    a1.axhline(0.35, color="gray", lw=0.8, ls=":", label="0.35")
+    a1.set_xlabel("learner env steps")
+    a1.set_ylabel("time fraction")
+    a1.legend(fontsize=7)
+    a2.semilogy(
+        steps,
+        [max(h["js_to_demos"], 1e-6) for h in history],
+        "-o",
+        ms=3,
+        color="k",
+        label="JS(learner, demos)",
+    )
+    a2.axhline(split_half_js, color="tab:green", ls="--", label="demo split-half JS")
+    a2.axhline(2 * split_half_js, color="tab:green", ls=":", label="2 x split-half")
+    a2.set_xlabel("learner env steps")
+    a2.set_ylabel("JS divergence (bits)")
+    a2.legend(fontsize=7)
+    fig.suptitle("GAIL learning curve (step 0: after the warm start)")
     return _save(fig, path)

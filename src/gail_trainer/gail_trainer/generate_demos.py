@@ -12,6 +12,7 @@ when complete, so an interrupted run never leaves a bag that looks finished.
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import sys
 import time
@@ -49,7 +50,13 @@ def generate_demos(
     world = World(task)
     rng = np.random.default_rng(seed)
     t0 = time.monotonic()
-    with bag.BagWriter(tmp, storage) as writer:
+    custom = {
+        "acrl.source": "generate_demos",
+        "acrl.policy_kind": policy.kind,
+        "acrl.policy_sha256": str(policy.metadata.get("weights", {}).get("sha256", "")),
+        "acrl.task": json.dumps(task.to_dict(), sort_keys=True),
+    }
+    with bag.BagWriter(tmp, storage, custom_data=custom) as writer:
         done = 0
         while done < runs:
             n = min(batch_runs, runs - done)

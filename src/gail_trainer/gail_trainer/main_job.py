@@ -1,4 +1,4 @@
-"""The main job: train the A-CRL expert, evaluate it, run it in the live ROS 2 graph.
+"""The main job: expert -> live graph -> demos -> GAIL -> swap -> evaluation -> report.md.
 
     ./run.sh [--profile quick|tiny|thesis] [--out out] [--seed 0] [--force]
 
@@ -13,6 +13,14 @@ Stages (each skipped when its output exists and was made with the same config ha
    expert file, recorded -> ``graph_expert.json`` (time fraction, final lambda, the offline
    check) and the bag ``bags/graph_expert``
 5. ``demos``: expert demonstrations under Algorithm 2 -> the bag ``bags/demos``
+6. ``gail``: train_gail from that bag -> ``distilled.json`` (+ training log and report)
+7. ``evaluate_distilled``: the distilled policy's criterion, occupancy JS to the expert and
+   figures 8-11 -> ``eval_distilled/``
+8. ``graph_distilled``: the same live graph with the distilled file (dual updater for
+   monitoring), recorded -> ``graph_distilled.json``, ``bags/graph_distilled``
+9. ``report``: ``summary.json`` and ``report.md`` from the stages' JSON files
+
+Outputs are written under temporary names and renamed; a stage's marker is written last.
 """
 
 from __future__ import annotations
@@ -27,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from acrl_policy.policy_file import PolicyFileError, load_policy
+from acrl_policy.policy_file import PolicyFileError, load_policy, save_policy
 from acrl_sim.world import ConfigError, load_task_config
 from gail_trainer import figures
 from gail_trainer.evaluate import write_json, write_report
@@ -45,6 +53,8 @@ PROFILES: dict[str, dict[str, Any]] = {
         "demo_steps": 1000,
         "eval_runs": 100,
         "eval_steps": 5000,
+        "gail": "default",
+        "gail_set": [],
     },
     "tiny": {
         "expert": "default",
@@ -55,6 +65,18 @@ PROFILES: dict[str, dict[str, Any]] = {
         "demo_steps": 200,
         "eval_runs": 20,
         "eval_steps": 1000,
+        "gail": "default",
+        "gail_set": [
+            "total_steps=16384",
+            "n_steps=64",
+            "bc_epochs=3",
+            "eval_every=8192",
+            "eval_runs=20",
+            "eval_steps=1000",
+            "js_runs=10",
+            "js_steps=200",
+            "episode_steps=200",
+        ],
     },
     "thesis": {
         "expert": "thesis",
@@ -65,6 +87,8 @@ PROFILES: dict[str, dict[str, Any]] = {
         "demo_steps": 1000,
         "eval_runs": 100,
         "eval_steps": 5000,
+        "gail": "thesis",
+        "gail_set": [],
     },
 }
 
@@ -123,6 +147,9 @@ def main(argv: list[str] | None = None) -> None:
         task = load_task_config(args.task_config)
         expert_cfg = load_profile(
             config_dir() / "expert.yaml", prof["expert"], [*prof["expert_set"], f"seed={args.seed}"]
+        )
+        gail_cfg = load_profile(
+            config_dir() / "gail.yaml", prof["gail"], [*prof["gail_set"], f"seed={args.seed}"]
         )
     except ConfigError as exc:
         sys.exit(f"main_job: error: {exc}")
@@ -205,15 +232,149 @@ def main(argv: list[str] | None = None) -> None:
         f"time fraction per region, {expert_eval['runs']} runs x {expert_eval['steps']} steps",
     )
 
-    # 4. the live graph -------------------------------------------------------------------------
+    # 4. the live graph with the expert ----------------------------------------------------------
+    walls["graph_expert"] = graph_stage(
+        out, "graph_expert", expert_path, "expert", st.hash, prof, args, task
+    )
+
+    # 5. expert demonstrations ---------------------------------------------------------------
+    from acrl_sim.bag import read_bag
+    from gail_trainer.generate_demos import generate_demos
+
+    demos = out / "bags" / "demos"
+    demos_json = out / "demos.json"
+    st_d = Stage(
+        out,
+        "demos",
+        [st.hash, prof["demo_runs"], prof["demo_steps"], args.seed],
+        args.force,
+        (demos / "metadata.yaml", demos_json),
+    )
+    if not st_d.done():
+        with st_d:
+            shutil.rmtree(demos, ignore_errors=True)
+            rep = generate_demos(
+                expert, task, demos, prof["demo_runs"], prof["demo_steps"], seed=args.seed
+            )
+            tr = read_bag(demos, task.num_regions)
+            rep["time_in_regions"] = dict(
+                zip(task.region_names, tr.rewards.mean(0).tolist(), strict=True)
+            )
+            write_json(demos_json, rep)
+    walls["demos"] = st_d.wall()
+
+    # 6. GAIL from the demonstration bag --------------------------------------------------------
+    from gail_trainer.gail import train_gail
+    from gail_trainer.train_gail import load_demos
+
+    distilled_path = out / "distilled.json"
+    gail_report = out / "distilled.report.json"
+    st_g = Stage(
+        out,
+        "gail",
+        [st_d.hash, gail_cfg, task.to_dict()],
+        args.force,
+        (distilled_path, gail_report),
+    )
+    if not st_g.done():
+        with st_g:
+            demo_tr = load_demos([str(demos)], task)
+            tmp_log = out / ".distilled.train.csv.partial"
+            policy, rep = train_gail(gail_cfg, task, demo_tr, tmp_log)
+            save_policy(policy, distilled_path)
+            tmp_log.replace(out / "distilled.train.csv")
+            write_json(gail_report, {"config": gail_cfg, **rep})
+            sel = rep["selected"] or rep["history"][-1]
+            print(
+                f"[gail] {rep['env_steps']} env steps in {rep['wall_s']:.1f} s; exported the "
+                f"evaluation at {sel['env_steps']} steps"
+            )
+    walls["gail"] = st_g.wall()
+    try:
+        distilled = load_policy(distilled_path, task.num_regions)
+    except PolicyFileError as exc:
+        sys.exit(f"main_job: error: {exc}")
+
+    # 7. evaluate the distilled policy against the expert ---------------------------------------
+    from gail_trainer.compare import compare
+
+    dist_dir = out / "eval_distilled"
+    st_c = Stage(
+        out,
+        "evaluate_distilled",
+        [st_g.hash, prof["eval_runs"], prof["eval_steps"]],
+        args.force,
+        (dist_dir / "comparison.json",),
+    )
+    if not st_c.done():
+        with st_c:
+            rep = json.loads(gail_report.read_text())
+            demo_tr = read_bag(demos, task.num_regions)
+            compare(
+                expert,
+                distilled,
+                task,
+                dist_dir,
+                demo_tr.states,
+                rep["history"],
+                rep["demo_split_half_js"],
+                prof["eval_runs"],
+                prof["eval_steps"],
+            )
+    walls["evaluate_distilled"] = st_c.wall()
+
+    # 8. the swap: the same live graph with the distilled policy file -------------------------
+    walls["graph_distilled"] = graph_stage(
+        out, "graph_distilled", distilled_path, "distilled", st_g.hash, prof, args, task
+    )
+
+    # 9. report ---------------------------------------------------------------------------------
+    from gail_trainer.report import build_summary, print_summary, write_markdown
+
+    summary = build_summary(out, args.profile, list(walls))
+    write_markdown(out, summary)
+    print_summary(summary, out)
+    print(f"  (this invocation {time.monotonic() - t_start:.1f} s)")
+
+
+def bag_vs_evaluate(policy, task, bag_path: Path, seed: int, runs: int = 200) -> dict[str, Any]:
+    """The recorded run's time fractions against the per-run spread of ``evaluate`` for runs of
+    the same length: a z-score per region; within sampling error when |z| <= 3."""
+    from acrl_sim.bag import read_bag
+
+    tr = read_bag(bag_path, task.num_regions)
+    frac = tr.rewards.mean(0)
+    summary, ro = evaluate(policy, task, runs, len(tr), seed=seed + 1)
+    per_run = ro.time_fractions
+    regions = {}
+    for i, n in enumerate(task.region_names):
+        mu, sd = float(per_run[:, i].mean()), float(per_run[:, i].std(ddof=1))
+        regions[n] = {
+            "bag": float(frac[i]),
+            "evaluate_mean": mu,
+            "evaluate_std": sd,
+            "z": float((frac[i] - mu) / max(sd, 1e-9)),
+        }
+    return {
+        "bag_steps": len(tr),
+        "evaluate_runs": runs,
+        "regions": regions,
+        "within_sampling_error": all(abs(r["z"]) <= 3.0 for r in regions.values()),
+    }
+
+
+def graph_stage(
+    out: Path, name: str, policy_path: Path, kind: str, upstream: str, prof, args, task
+) -> float:
+    """Run the live graph with ``policy_path`` recorded to ``bags/<name>``; summary JSON."""
     from gail_trainer.run_graph import run_graph
 
-    graph_json = out / "graph_expert.json"
-    graph_bag = out / "bags" / "graph_expert"
+    graph_json = out / f"{name}.json"
+    graph_bag = out / "bags" / name
     st = Stage(
         out,
-        "graph_expert",
-        [st.hash, prof["graph_steps"], args.seed],
+        name,
+        [upstream, prof["graph_steps"], args.seed, "graph-v2"],
         args.force,
         (graph_json, graph_bag / "metadata.yaml"),
     )
@@ -222,82 +383,27 @@ def main(argv: list[str] | None = None) -> None:
             shutil.rmtree(graph_bag, ignore_errors=True)  # redoing the stage: a new recording
             graph_bag.parent.mkdir(parents=True, exist_ok=True)
             run = run_graph(
-                expert_path,
+                policy_path,
                 prof["graph_steps"],
                 args.task_config,
                 seed=args.seed,
-                log_dir=out / "logs" / "graph_expert",
+                log_dir=out / "logs" / name,
                 record_bag=graph_bag,
+                expect_kind=kind,
             )
+            policy = load_policy(policy_path, task.num_regions)
             write_json(
                 graph_json,
                 {
                     **run.summary,
+                    "policy": str(policy_path),
+                    "bag": str(graph_bag),
                     "wall_s": round(run.wall_s, 2),
                     "steps_per_s": round(run.steps_per_s, 1),
+                    "bag_vs_evaluate": bag_vs_evaluate(policy, task, graph_bag, args.seed),
                 },
             )
-    walls["graph_expert"] = st.wall()
-    graph = json.loads(graph_json.read_text())
-
-    # 5. expert demonstrations ---------------------------------------------------------------
-    from acrl_sim.bag import read_bag
-    from gail_trainer.generate_demos import generate_demos
-
-    demos = out / "bags" / "demos"
-    st_d = Stage(
-        out,
-        "demos",
-        [st.hash, prof["demo_runs"], prof["demo_steps"], args.seed],
-        args.force,
-        (demos / "metadata.yaml",),
-    )
-    if not st_d.done():
-        with st_d:
-            shutil.rmtree(demos, ignore_errors=True)
-            generate_demos(
-                expert, task, demos, prof["demo_runs"], prof["demo_steps"], seed=args.seed
-            )
-    walls["demos"] = st_d.wall()
-    demo_tr = read_bag(demos, task.num_regions)
-    recorded = read_bag(graph_bag, task.num_regions)
-
-    # summary -------------------------------------------------------------------------------
-    print()
-    print(f"acrl main job ({args.profile}), outputs in {out}/")
-    for label, ev in (("A-CRL expert", expert_eval), ("primal-dual baseline", base_eval)):
-        print(
-            f"  {label}: {ev['runs']} runs x {ev['steps']} steps, criterion "
-            f"{'met' if ev['meets_criterion'] else 'NOT met'}"
-        )
-        for name, r in ev["regions"].items():
-            print(
-                f"    {name:>6}: mean {r['mean']:.4f} worst {r['worst']:.4f} "
-                f"final lambda {r['lambda_final_mean']:.2f}"
-            )
-    chk = graph["check"]
-    print(
-        f"  live graph, expert: {graph['steps']} lock-step steps at "
-        f"{graph['steps_per_s']:.0f} steps/s; in order {chk['steps_in_order']}, "
-        f"max lambda error {chk.get('max_lambda_error', float('nan')):.1e}"
-    )
-    for name, frac, lam in zip(
-        graph["regions"], graph["time_fraction"], graph["lambda_final"], strict=True
-    ):
-        print(f"    {name:>6}: time fraction {frac:.3f}, final lambda {lam:.3f}")
-    occ = ", ".join(
-        f"{n} {v:.3f}" for n, v in zip(task.region_names, demo_tr.rewards.mean(0), strict=True)
-    )
-    print(
-        f"  bags: {graph_bag} ({len(recorded)} steps recorded from the live graph), {demos} "
-        f"({len(demo_tr)} demo transitions; time in regions {occ})"
-    )
-    print(
-        "  wall time per stage: "
-        + ", ".join(f"{k} {v:.1f} s" for k, v in walls.items())
-        + f" (this run {time.monotonic() - t_start:.1f} s)"
-    )
-    print(f"  figures: {eval_dir}/*.png, {base_dir}/*.png, {out}/expert_vs_baseline.png")
+    return st.wall()
 
 
 if __name__ == "__main__":

@@ -106,6 +106,7 @@ def run_graph(
     sim_params: dict[str, Any] | None = None,
     record_bag: str | Path | None = None,
     storage: str = "mcap",
+    expect_kind: str | None = None,
 ) -> GraphRun:
     """Run the three-node graph for ``steps`` lock-step steps and return what it did.
 
@@ -118,6 +119,10 @@ def run_graph(
     """
     task = load_task_config(task_config)
     policy = load_policy(policy_file, task.num_regions)
+    if expect_kind is not None and policy.kind != expect_kind:
+        raise PolicyFileError(
+            f"{policy_file}: a {policy.kind} policy, where an {expect_kind} one is required"
+        )
     if policy.is_expert and not with_dual:
         raise ValueError(f"{policy_file}: an expert policy needs the dual updater")
     domain = random.Random().randrange(1, 200) if domain_id is None else domain_id
@@ -237,7 +242,16 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--domain-id", type=int, default=None)
     ap.add_argument("--log-dir", default=None)
     ap.add_argument("--summary", default=None, help="write the JSON summary here")
+    ap.add_argument("--record", default=None, help="also record the run into this bag folder")
+    ap.add_argument(
+        "--expect",
+        choices=("expert", "distilled"),
+        default=None,
+        help="refuse a policy file of the other kind",
+    )
     args = ap.parse_args(argv)
+    if args.record and Path(args.record).exists():
+        sys.exit(f"run_graph: error: {args.record}: exists already; not overwriting")
     if args.steps < 1:
         sys.exit("run_graph: error: --steps must be >= 1")
     try:
@@ -250,6 +264,8 @@ def main(argv: list[str] | None = None) -> None:
             not args.no_dual,
             args.domain_id,
             args.log_dir,
+            record_bag=args.record,
+            expect_kind=args.expect,
         )
     except (ConfigError, PolicyFileError, LaunchError, ValueError) as exc:
         sys.exit(f"run_graph: error: {exc}")

@@ -1,0 +1,79 @@
+# GAIL distillation profiles (train_gail --profile NAME; --set key=value overrides).
+#
+# default: BC warm start, then GAIL with a categorical direction policy, many batched learners,
+#          equal expert/learner batches, gradient penalty; stops once the criterion holds.
+# plain:   GAIL as in the thesis / imitation's tutorial: no warm start, no gradient penalty,
+#          no input normalisation, no demo resets, one learner per few hundred steps of PPO.
+default:
+  total_steps: 600000        # learner env transitions (all learners together)
+  directions: 16             # K direction bins of the categorical policy
+  num_envs: 64               # learners stepped together
+  episode_steps: 1000        # learner episode length (truncation, bootstrapped), as the demos'
+  reset_from_demos: 0.0      # P(episode starts at a demonstrated (s, lambda)), else uniform, lambda 0
+  burn_in: 0                 # steps dropped at the start of every demo run
+  # PPO learner
+  learning_rate: 0.00003     # small: the warm-started policy is close already
+  n_steps: 64                # per learner per rollout (64 x 64 = 4096 transitions)
+  batch_size: 1024
+  n_epochs: 2
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  target_kl: 0.0            # > 0: PPO stops an update once the KL to the old policy exceeds it
+  net_arch: [64, 64]
+  # discriminator
+  reward_form: gail          # gail: -log(1 - D); logit: log D - log(1 - D)
+  disc_net_arch: [64, 64]
+  disc_learning_rate: 0.001
+  disc_updates: 32           # minibatch updates per rollout
+  disc_batch_size: 1024      # per side (expert and learner batches are equal)
+  grad_penalty: 0.1
+  normalize_inputs: true
+  disc_sees_lambda: true     # D(s, a, lambda): lambda from the dual dynamics of the run (see gail.py)
+  # behavioural-cloning warm start (0 epochs: none)
+  bc_epochs: 30
+  bc_batch_size: 1024
+  bc_learning_rate: 0.001
+  # evaluation (same evaluate() as the expert) and occupancy JS to the demos
+  eval_every: 100000
+  eval_runs: 100
+  eval_steps: 5000
+  js_runs: 100               # learner sample for the JS: js_runs x js_steps from uniform starts
+  js_steps: 1000
+  keep_best: true            # export the best evaluated checkpoint (the warm start included)
+  torch_threads: 1
+  seed: 0
+plain:
+  num_envs: 8
+  episode_steps: 200
+  learning_rate: 0.0003
+  n_steps: 256
+  batch_size: 64
+  n_epochs: 10
+  ent_coef: 0.0
+  disc_learning_rate: 0.0003
+  disc_updates: 2
+  disc_batch_size: 256
+  grad_penalty: 0.0
+  normalize_inputs: false
+  disc_sees_lambda: false
+  bc_epochs: 0
+  keep_best: false
+thesis:                      # the thesis's scale: plain GAIL for 15M learner steps
+  total_steps: 15000000
+  num_envs: 8
+  episode_steps: 200
+  learning_rate: 0.0003
+  n_steps: 256
+  batch_size: 64
+  n_epochs: 10
+  disc_learning_rate: 0.0003
+  disc_updates: 2
+  disc_batch_size: 256
+  grad_penalty: 0.0
+  normalize_inputs: false
+  disc_sees_lambda: false
+  bc_epochs: 0
+  keep_best: false
+  eval_every: 500000

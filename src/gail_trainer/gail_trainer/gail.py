@@ -1,0 +1,573 @@
+"""GAIL (thesis Algorithm 3): distil expert demonstrations into a plain policy pi(s). No ROS.
+
+Reads top to bottom: demonstrations -> the learner's policy class and environment -> the
+discriminator -> behavioural-cloning warm start -> the adversarial loop (SB3 PPO rollouts
+rewarded by the discriminator, discriminator updates between rollouts) -> periodic evaluation
+under Algorithm 2 -> export to the policy file format.
+
+**Policy class.** The expert acts on (s, lambda); pi(s) cannot see lambda, so at one position the
+expert heads for either region depending on lambda: its action distribution given s alone is
+multimodal. A memoryless stochastic policy reproduces the expert's state-action occupancy when
+pi(a|s) = rho_E(s, a) / rho_E(s) (the stationary distribution of the induced chain is rho_E(s)),
+and that is all the time-in-region constraints depend on; but a Gaussian cannot represent a
+two-headed pi(a|s), it averages the heads into "stay between the regions". The learner is
+therefore a **categorical distribution over K direction bins** (``directions``, default 16),
+with the angle uniform within the chosen bin: any distribution over directions up to the bin
+width, multimodal included. This is ``categorical_direction_mlp`` in the policy file.
+
+**What the discriminator sees.** D(s, a) gets the position s / size and the unit direction the
+simulator applies: the expert's recorded unit action, and for the learner the bin angle plus
+its uniform jitter (continuous, unit length, like the expert's). Feeding it anything else (a
+bin index, an unnormalised network output) lets it separate the two by form, not behaviour.
+
+**Reward.** D = sigmoid(logit) is the probability that (s, a) is the expert's. ``reward_form``:
+``gail`` gives r = -log(1 - D) (Ho & Ermon's cost log D_learner, negated); ``logit`` gives
+r = log D - log(1 - D), the log density ratio estimate (its expected sum is -KL(rho_pi||rho_E)).
+
+**Occupancy.** Demonstrations start at lambda = 0 from uniform positions, so their first steps hold
+the expert's calibration transient; ``burn_in`` drops that many steps of every demo run. The
+learner's episodes start from a demonstrated state with probability ``reset_from_demos``
+(so it practises where the expert spends its time) and uniformly otherwise (so it also knows
+the way in from anywhere, as evaluation starts uniformly).
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from acrl_policy.policy_file import Policy, make_metadata
+from acrl_sim.bag import Transitions
+from acrl_sim.envs import make_observation, observation_space
+from acrl_sim.world import TaskConfig, World
+from dual_updater.dual import DualDynamics
+from gail_trainer.evaluation import DISTILLED_CRITERION, evaluate, occupancy_js, rollout
+
+# -- demonstrations -------------------------------------------------------------------------
+
+
+class Demos:
+    """Expert (state, applied unit action) pairs, with the burn-in of every run dropped."""
+
+    def __init__(self, tr: Transitions, task: TaskConfig, burn_in: int = 0) -> None:
+        keep = tr.step >= burn_in
+        if not keep.any():
+            raise ValueError(f"burn_in {burn_in} drops every step (runs are shorter)")
+        self.states = tr.states[keep].astype(np.float64)
+        a = tr.actions[keep].astype(np.float64)
+        self.actions = a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
+        self.obs = make_observation(task, self.states, None)
+        self.lambdas = tr.lambdas[keep].astype(np.float64)
+        self.lambda_scale = task.augmentation.lambda_scale
+        self.run = tr.run[keep]
+        self.rewards = tr.rewards[keep]
+        self.runs = int(len(np.unique(self.run)))
+        self.steps_per_run = int(tr.step.max()) + 1 - burn_in
+
+    def __len__(self) -> int:
+        return len(self.states)
+
+    def split_half(self) -> tuple[np.ndarray, np.ndarray]:
+        """The states of the even and the odd runs: two independent expert samples."""
+        ids = np.unique(self.run)
+        even = np.isin(self.run, ids[::2])
+        return self.states[even], self.states[~even]
+
+
+def direction_bins(actions: np.ndarray, k: int) -> np.ndarray:
+    """The bin index in ``[0, k)`` of unit directions ``(N, 2)`` (bin j covers
+    ``[j, j + 1) * 2 pi / k``)."""
+    theta = np.mod(np.arctan2(actions[:, 1], actions[:, 0]), 2 * np.pi)
+    return np.minimum((theta / (2 * np.pi / k)).astype(np.int64), k - 1)
+
+
+def bin_directions(bins: np.ndarray, jitter: np.ndarray, k: int) -> np.ndarray:
+    """Unit directions at angle ``(bin + jitter) * 2 pi / k``, jitter in ``[0, 1)``."""
+    theta = (np.asarray(bins, dtype=np.float64) + jitter) * (2 * np.pi / k)
+    return np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+
+
+# -- the learner's environment ----------------------------------------------------------------
+
+
+class DirectionVecEnv(VecEnv):
+    """The plain task for N learners, batched: action ``Discrete(K)`` (a direction bin), the
+    applied direction jittered within the bin, reward from ``reward_fn(obs, applied)``.
+
+    The (observation, applied action) pairs of the current rollout are kept for the
+    discriminator (``take_samples``)."""
+
+    def __init__(
+        self,
+        num_envs: int,
+        task: TaskConfig,
+        directions: int,
+        episode_steps: int,
+        demos: Demos,
+        reset_from_demos: float,
+        seed: int,
+    ) -> None:
+        self.task, self.world = task, World(task)
+        self.k, self.episode_steps = directions, episode_steps
+        self.demos, self.reset_from_demos = demos, reset_from_demos
+        self.dual = DualDynamics(task.requirements, task.dual.eta, task.dual.epoch, num_envs)
+        self.render_mode = None
+        super().__init__(num_envs, observation_space(task, False), spaces.Discrete(directions))
+        self.rng = np.random.default_rng(seed)
+        self.states = np.zeros((num_envs, 2))
+        self.t = np.zeros(num_envs, dtype=np.int64)
+        self._actions = np.zeros(num_envs, dtype=np.int64)
+        self.reward_fn = None
+        self._obs_log: list[np.ndarray] = []
+        self._act_log: list[np.ndarray] = []
+        self._lam_log: list[np.ndarray] = []
+
+    def _reset_agents(self, idx: np.ndarray) -> None:
+        n = len(idx)
+        states = self.world.random_states(self.rng, n)
+        lambdas = np.zeros((n, self.task.num_regions))
+        from_demos = self.rng.random(n) < self.reset_from_demos
+        if from_demos.any():
+            pick = self.rng.integers(len(self.demos), size=int(from_demos.sum()))
+            states[from_demos] = self.demos.states[pick]
+            lambdas[from_demos] = self.demos.lambdas[pick]
+        self.states[idx] = states
+        self.dual.reset_runs(idx, lambdas)
+        self.t[idx] = 0
+
+    def _obs(self) -> np.ndarray:
+        return make_observation(self.task, self.states, None)
+
+    def reset(self) -> np.ndarray:
+        if self._seeds[0] is not None:
+            self.rng = np.random.default_rng(self._seeds[0])
+        self._reset_seeds()
+        self._reset_agents(np.arange(self.num_envs))
+        return self._obs()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
+
+    def step_wait(self):
+        obs = self._obs()
+        applied = bin_directions(self._actions, self.rng.random(self.num_envs), self.k)
+        lam = self.dual.lambdas.copy()  # in force at this step, as recorded in the demos
+        rewards = (
+            self.reward_fn(obs, applied, lam) if self.reward_fn else np.zeros(self.num_envs)
+        ).astype(np.float32)
+        self._obs_log.append(obs)
+        self._act_log.append(applied)
+        self._lam_log.append(lam)
+        self.dual.step(self.world.constraint_rewards(self.states))
+        self.states = self.world.step(self.states, applied)
+        self.t += 1
+        dones = self.t >= self.episode_steps
+        obs = self._obs()
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        done_idx = np.flatnonzero(dones)
+        if len(done_idx):
+            for i in done_idx:
+                infos[i]["terminal_observation"] = obs[i]
+                infos[i]["TimeLimit.truncated"] = True
+            self._reset_agents(done_idx)
+            obs = self._obs()
+        return obs, rewards, dones, infos
+
+    def take_samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The (observation, applied action, lambda) triples since the last call."""
+        out = tuple(np.concatenate(x) for x in (self._obs_log, self._act_log, self._lam_log))
+        self._obs_log, self._act_log, self._lam_log = [], [], []
+        return out
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [getattr(self, attr_name)] * len(self._get_indices(indices))
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
+        return [getattr(self, method_name)(*args, **kwargs)] * len(self._get_indices(indices))
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False] * len(self._get_indices(indices))
+
+
+# -- the discriminator ------------------------------------------------------------------------
+
+
+class Discriminator(torch.nn.Module):
+    """D(s, a) as a logit: positive = expert. Inputs standardised with the expert's statistics
+    when ``normalize`` (fixed buffers, saved with the module)."""
+
+    def __init__(
+        self, expert_inputs: np.ndarray, hidden: list[int], normalize: bool = True
+    ) -> None:
+        super().__init__()
+        dim = expert_inputs.shape[1]
+        mean = expert_inputs.mean(0) if normalize else np.zeros(dim)
+        std = expert_inputs.std(0) + 1e-6 if normalize else np.ones(dim)
+        self.register_buffer("mean", torch.as_tensor(mean, dtype=torch.float32))
+        self.register_buffer("std", torch.as_tensor(std, dtype=torch.float32))
+        layers: list[torch.nn.Module] = []
+        sizes = [dim, *hidden]
+        for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+            layers += [torch.nn.Linear(a, b), torch.nn.ReLU()]
+        layers.append(torch.nn.Linear(sizes[-1], 1))
+        self.net = torch.nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net((x - self.mean) / self.std).squeeze(-1)
+
+
+def disc_inputs(
+    obs: np.ndarray, actions: np.ndarray, lambdas: np.ndarray | None, lambda_scale: float = 10.0
+) -> torch.Tensor:
+    """The discriminator input ``[x / size, y / size, a_x, a_y]`` and, when ``lambdas`` is
+    given, ``lambda_i / lambda_scale``."""
+    cols = [obs, actions] + ([np.asarray(lambdas) / lambda_scale] if lambdas is not None else [])
+    return torch.as_tensor(np.concatenate(cols, axis=1), dtype=torch.float32)
+
+
+def discriminator_loss(
+    disc: Discriminator, expert: torch.Tensor, learner: torch.Tensor, grad_penalty: float
+) -> tuple[torch.Tensor, float]:
+    """Binary cross-entropy (expert = 1, learner = 0) plus a zero-centred gradient penalty on
+    points between the two batches; returns the loss and the batch accuracy."""
+    le, ll = disc(expert), disc(learner)
+    bce = torch.nn.functional.binary_cross_entropy_with_logits
+    loss = bce(le, torch.ones_like(le)) + bce(ll, torch.zeros_like(ll))
+    if grad_penalty > 0:
+        eps = torch.rand(len(expert), 1)
+        mix = (eps * expert + (1 - eps) * learner).requires_grad_(True)
+        (g,) = torch.autograd.grad(disc(mix).sum(), mix, create_graph=True)
+        loss = loss + grad_penalty * (g.pow(2).sum(1)).mean()
+    acc = 0.5 * ((le > 0).float().mean() + (ll < 0).float().mean())
+    return loss, float(acc)
+
+
+def train_discriminator(
+    disc: Discriminator,
+    opt: torch.optim.Optimizer,
+    expert: torch.Tensor,
+    learner: torch.Tensor,
+    updates: int,
+    batch_size: int,
+    grad_penalty: float,
+    gen: torch.Generator,
+) -> dict[str, float]:
+    """``updates`` minibatch steps with equal expert and learner batches."""
+    losses, accs = [], []
+    for _ in range(updates):
+        ie = torch.randint(len(expert), (batch_size,), generator=gen)
+        il = torch.randint(len(learner), (batch_size,), generator=gen)
+        loss, acc = discriminator_loss(disc, expert[ie], learner[il], grad_penalty)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+        accs.append(acc)
+    return {"disc_loss": float(np.mean(losses)), "disc_accuracy": float(np.mean(accs))}
+
+
+def expert_inputs(demos: Demos, cfg: dict[str, Any]) -> torch.Tensor:
+    """The discriminator inputs of the demonstrations."""
+    lam = demos.lambdas if cfg["disc_sees_lambda"] else None
+    return disc_inputs(demos.obs, demos.actions, lam, demos.lambda_scale)
+
+
+def make_reward_fn(disc: Discriminator, form: str, lambda_scale: float | None):
+    """The learner's reward from D's logit: ``gail`` -log(1 - D) = softplus(logit), or ``logit``;
+    ``lambda_scale`` None: D does not see lambda."""
+    if form not in ("gail", "logit"):
+        raise ValueError(f"reward_form {form!r}: expected gail or logit")
+
+    def reward(obs: np.ndarray, actions: np.ndarray, lambdas: np.ndarray) -> np.ndarray:
+        lam = None if lambda_scale is None else lambdas
+        with torch.no_grad():
+            logit = disc(disc_inputs(obs, actions, lam, lambda_scale or 1.0))
+            r = torch.nn.functional.softplus(logit) if form == "gail" else logit
+        return r.numpy()
+
+    return reward
+
+
+# -- the learner ------------------------------------------------------------------------------
+
+
+def make_ppo(cfg: dict[str, Any], env: VecEnv) -> PPO:
+    """SB3 PPO with a profile's settings, a categorical policy over the direction bins."""
+    return PPO(
+        "MlpPolicy",
+        env,
+        learning_rate=cfg["learning_rate"],
+        n_steps=cfg["n_steps"],
+        batch_size=cfg["batch_size"],
+        n_epochs=cfg["n_epochs"],
+        gamma=cfg["gamma"],
+        gae_lambda=cfg["gae_lambda"],
+        clip_range=cfg["clip_range"],
+        ent_coef=cfg["ent_coef"],
+        target_kl=cfg["target_kl"] if cfg["target_kl"] > 0 else None,
+        policy_kwargs={"net_arch": {"pi": list(cfg["net_arch"]), "vf": list(cfg["net_arch"])}},
+        seed=cfg["seed"],
+        device="cpu",
+        verbose=0,
+    )
+
+
+def bc_warm_start(
+    model: PPO, demos: Demos, k: int, epochs: int, batch_size: int, lr: float, seed: int
+) -> dict[str, float]:
+    """Behavioural cloning of the policy head: maximise log pi(bin(a_E) | s_E) (thesis 2.3)."""
+    pol = model.policy
+    obs = torch.as_tensor(demos.obs, dtype=torch.float32)
+    target = torch.as_tensor(direction_bins(demos.actions, k))
+    params = [*pol.mlp_extractor.policy_net.parameters(), *pol.action_net.parameters()]
+    opt = torch.optim.Adam(params, lr=lr)
+    gen = torch.Generator().manual_seed(seed)
+    n = len(obs)
+    loss = torch.tensor(0.0)
+    for _ in range(epochs):
+        perm = torch.randperm(n, generator=gen)
+        for i in range(0, n, batch_size):
+            idx = perm[i : i + batch_size]
+            logp = pol.get_distribution(obs[idx]).log_prob(target[idx])
+            loss = -logp.mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    return {"bc_final_nll": float(loss.detach()), "bc_uniform_nll": float(np.log(k))}
+
+
+def ppo_to_policy(model: PPO, task: TaskConfig, k: int, extra: dict[str, Any] | None = None):
+    """The PPO actor (tanh MLP + logits) as a ``categorical_direction_mlp`` :class:`Policy`."""
+    pol = model.policy
+    linears = [m for m in pol.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    weights: dict[str, np.ndarray] = {}
+    for i, lin in enumerate(linears):
+        weights[f"hidden.{i}.weight"] = lin.weight.detach().numpy().astype(np.float64)
+        weights[f"hidden.{i}.bias"] = lin.bias.detach().numpy().astype(np.float64)
+    weights["logits.weight"] = pol.action_net.weight.detach().numpy().astype(np.float64)
+    weights["logits.bias"] = pol.action_net.bias.detach().numpy().astype(np.float64)
+    arch = {
+        "type": "categorical_direction_mlp",
+        "activation": "tanh",
+        "hidden": [lin.out_features for lin in linears],
+        "obs_dim": 2,
+        "action_dim": 2,
+        "directions": k,
+    }
+    meta = make_metadata(
+        "distilled",
+        task.region_names,
+        arch,
+        task.size,
+        task.augmentation.lambda_scale,
+        {"task": task.to_dict(), **(extra or {})},
+    )
+    return Policy(meta, weights)
+
+
+# -- the adversarial loop ---------------------------------------------------------------------
+
+
+class GailCallback(BaseCallback):
+    """Between PPO rollouts: train D on the rollout's pairs vs the expert's; evaluate every
+    ``eval_every`` env steps (criterion of the distilled policy, JS to the demos); log."""
+
+    def __init__(self, cfg, task, demos, disc, log_path, t_start, progress) -> None:
+        super().__init__()
+        self.cfg, self.task, self.demos, self.disc = cfg, task, demos, disc
+        self.progress, self.t_start = progress, t_start
+        self.lambda_scale = demos.lambda_scale if cfg["disc_sees_lambda"] else None
+        self.expert = expert_inputs(demos, cfg)
+        self.opt = torch.optim.Adam(disc.parameters(), lr=cfg["disc_learning_rate"])
+        self.gen = torch.Generator().manual_seed(cfg["seed"])
+        self.half_a, self.half_b = demos.split_half()
+        self.split_half_js = occupancy_js(self.half_a, self.half_b, task.size)
+        self.next_eval = cfg["eval_every"]
+        self.history: list[dict[str, Any]] = []
+        self.reached_at: dict[str, Any] | None = None
+        self.last_disc = {"disc_loss": float("nan"), "disc_accuracy": float("nan")}
+        self.best: tuple[float, dict[str, Any], dict[str, np.ndarray]] | None = None
+        self.log_file = open(log_path, "w", newline="") if log_path else None  # noqa: SIM115
+        self.writer = None
+
+    def _on_step(self) -> bool:
+        if self.progress is not None:
+            self.progress.update(self.training_env.num_envs)
+        return True
+
+    def _on_rollout_end(self) -> None:
+        obs, act, lam = self.training_env.take_samples()
+        lam = lam if self.lambda_scale else None
+        self.last_disc = train_discriminator(
+            self.disc,
+            self.opt,
+            self.expert,
+            disc_inputs(obs, act, lam, self.lambda_scale or 1.0),
+            self.cfg["disc_updates"],
+            self.cfg["disc_batch_size"],
+            self.cfg["grad_penalty"],
+            self.gen,
+        )
+        if self.num_timesteps >= self.next_eval:
+            self.next_eval += self.cfg["eval_every"]
+            self.evaluate_now()
+
+    def evaluate_now(self, model: PPO | None = None, env_steps: int | None = None):
+        """Evaluate the current learner (or ``model`` before training); keep the best."""
+        model = model or self.model
+        policy = ppo_to_policy(model, self.task, self.cfg["directions"])
+        row = evaluate_learner(policy, self.task, self.cfg, self.half_a, 10_000 + len(self.history))
+        row = {
+            "env_steps": self.num_timesteps if env_steps is None else env_steps,
+            "wall_s": round(time.monotonic() - self.t_start, 2),
+            **{k: round(v, 4) for k, v in self.last_disc.items()},
+            **row,
+            "demo_split_half_js": round(self.split_half_js, 5),
+        }
+        self.history.append(row)
+        if self.log_file:
+            if self.writer is None:
+                self.writer = csv.DictWriter(self.log_file, fieldnames=list(row))
+                self.writer.writeheader()
+            self.writer.writerow(row)
+            self.log_file.flush()
+        if self.progress is not None:
+            fr = " ".join(
+                f"{n} {row[f'{n}_mean']:.3f}/{row[f'{n}_worst']:.3f}"
+                for n in self.task.region_names
+            )
+            self.progress.set_postfix_str(f"{fr} JS {row['js_to_demos']:.4f}")
+        if row["meets_criterion"] and self.reached_at is None:
+            self.reached_at = {"env_steps": row["env_steps"], "wall_s": row["wall_s"]}
+        score = criterion_score(row, self.task)
+        if self.best is None or score > self.best[0]:
+            self.best = (score, row, policy.weights)
+        return row
+
+    def _on_training_end(self) -> None:
+        if self.log_file:
+            self.log_file.close()
+
+
+def criterion_score(row: dict[str, Any], task: TaskConfig) -> float:
+    """How far an evaluation row is from failing the distilled criterion (its smallest margin,
+    over regions, of mean - 0.40 and worst - 0.35); higher is better, >= 0 meets it."""
+    c = DISTILLED_CRITERION
+    return min(
+        min(row[f"{n}_mean"] - c["mean"], row[f"{n}_worst"] - c["worst"]) for n in task.region_names
+    )
+
+
+def evaluate_learner(
+    policy: Policy, task: TaskConfig, cfg: dict[str, Any], demo_half: np.ndarray, seed: int
+) -> dict[str, Any]:
+    """Criterion figures under Algorithm 2, and JS of the policy's occupancy to one half of the
+    demos, from a sample of the same shape (runs x steps from uniform starts)."""
+    summary, _ = evaluate(
+        policy, task, cfg["eval_runs"], cfg["eval_steps"], seed=seed, criterion=DISTILLED_CRITERION
+    )
+    runs = max(1, cfg["js_runs"])
+    ro = rollout(policy, task, runs, cfg["js_steps"], seed=seed + 1)
+    row: dict[str, Any] = {"meets_criterion": summary["meets_criterion"]}
+    for name, r in summary["regions"].items():
+        row[f"{name}_mean"] = round(r["mean"], 4)
+        row[f"{name}_worst"] = round(r["worst"], 4)
+    row["js_to_demos"] = round(occupancy_js(ro.states, demo_half, task.size), 5)
+    return row
+
+
+def train_gail(
+    cfg: dict[str, Any],
+    task: TaskConfig,
+    tr: Transitions,
+    log_path: Path | None = None,
+    progress: bool = True,
+) -> tuple[Policy, dict[str, Any]]:
+    """Distil the demonstrations ``tr`` with GAIL; return the policy and a training report."""
+    torch.set_num_threads(cfg["torch_threads"])
+    torch.manual_seed(cfg["seed"])
+    t_start = time.monotonic()
+    k = cfg["directions"]
+    demos = Demos(tr, task, cfg["burn_in"])
+    env = DirectionVecEnv(
+        cfg["num_envs"],
+        task,
+        k,
+        cfg["episode_steps"],
+        demos,
+        cfg["reset_from_demos"],
+        cfg["seed"],
+    )
+    env.seed(cfg["seed"])
+    model = make_ppo(cfg, env)
+    disc = Discriminator(
+        expert_inputs(demos, cfg).numpy(), list(cfg["disc_net_arch"]), cfg["normalize_inputs"]
+    )
+    env.reward_fn = make_reward_fn(
+        disc, cfg["reward_form"], demos.lambda_scale if cfg["disc_sees_lambda"] else None
+    )
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg["total_steps"], unit="step", unit_scale=True, desc="gail")
+    cb = GailCallback(cfg, task, demos, disc, log_path, t_start, bar)
+    report: dict[str, Any] = {"demo_transitions": len(demos), "demo_runs": demos.runs}
+    if cfg["bc_epochs"] > 0:
+        report["bc"] = bc_warm_start(
+            model,
+            demos,
+            k,
+            cfg["bc_epochs"],
+            cfg["bc_batch_size"],
+            cfg["bc_learning_rate"],
+            cfg["seed"],
+        )
+    report["start"] = cb.evaluate_now(model, env_steps=0)  # after the warm start, if any
+    model.learn(cfg["total_steps"], callback=cb)
+    if bar is not None:
+        bar.close()
+    final = ppo_to_policy(model, task, k).weights
+    chosen = cb.best[2] if cfg["keep_best"] and cb.best is not None else final
+    policy = ppo_to_policy(
+        model,
+        task,
+        k,
+        {
+            "training": {
+                "algorithm": "GAIL (SB3 PPO learner, torch discriminator)",
+                "config": cfg,
+                "env_steps": int(model.num_timesteps),
+                "demo_transitions": len(demos),
+                "demo_sha256": tr.custom_data.get("acrl.policy_sha256", ""),
+                "selected": cb.best[1] if cfg["keep_best"] and cb.best else None,
+            }
+        },
+    )
+    policy = Policy(policy.metadata, chosen)
+    report.update(
+        {
+            "env_steps": int(model.num_timesteps),
+            "wall_s": round(time.monotonic() - t_start, 2),
+            "demo_split_half_js": cb.split_half_js,
+            "reached_criterion_at": cb.reached_at,
+            "selected": cb.best[1] if cfg["keep_best"] and cb.best else None,
+            "history": cb.history,
+        }
+    )
+    return policy, report

@@ -1,0 +1,219 @@
+"""The main job's report: ``summary.json`` from the stages' JSON outputs, and ``report.md``.
+
+Every number in the report is read from a stage's own JSON file (evaluation.json,
+comparison.json, graph_*.json, the policy files' training metadata, the stage markers), so the
+report and the stages cannot disagree.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from gail_trainer.evaluate import write_json
+
+#: (figure, file relative to the output folder, caption) in the thesis's chapter-3 order.
+FIGURES = [
+    ("fig. 5", "eval_expert/action_field.png", "A-CRL expert action field pi(s, lambda)"),
+    ("fig. 6", "eval_expert/lambda_traces.png", "dual variables along one expert run"),
+    ("fig. 7", "eval_expert/constraint_satisfaction.png", "expert constraint satisfaction"),
+    ("fig. 8", "eval_distilled/demo_occupancy.png", "occupancy of the expert demonstrations"),
+    ("fig. 9", "eval_distilled/action_field.png", "distilled action field pi(s)"),
+    ("fig. 10", "eval_distilled/trajectories.png", "one long trajectory of each policy"),
+    ("fig. 11", "eval_distilled/constraint_satisfaction.png", "distilled constraint satisfaction"),
+    ("GAIL", "eval_distilled/learning_curve.png", "GAIL learning curve"),
+    ("JS", "eval_distilled/occupancy_expert_vs_distilled.png", "occupancy, expert vs distilled"),
+    ("baseline", "eval_baseline/constraint_satisfaction.png", "primal-dual baseline"),
+    ("comparison", "expert_vs_baseline.png", "expert vs primal-dual baseline"),
+]
+
+
+def _read(path: Path) -> dict[str, Any]:
+    return json.loads(path.read_text())
+
+
+def _policy_row(ev: dict[str, Any], js: float | None) -> dict[str, Any]:
+    return {
+        "meets_criterion": ev["meets_criterion"],
+        "criterion": ev["criterion"],
+        "runs": ev["runs"],
+        "steps": ev["steps"],
+        "regions": {
+            n: {
+                k: r[k]
+                for k in ("mean", "worst", "lambda_final_mean", "lambda_final_max", "lambda_max")
+            }
+            for n, r in ev["regions"].items()
+        },
+        "occupancy_js": js,
+    }
+
+
+def build_summary(out: Path, profile: str, stage_names: list[str]) -> dict[str, Any]:
+    """Collect the stages' JSON outputs into one summary (plain data)."""
+    cmp = _read(out / "eval_distilled" / "comparison.json")
+    expert_meta = _read(out / "expert.json")["training"]
+    distilled_meta = _read(out / "distilled.json")["training"]
+    base_meta = _read(out / "baseline.json")["training"]
+    stages = {}
+    for name in stage_names:
+        stages[name] = {"wall_s": _read(out / f".{name}.done.json")["wall_s"]}
+    stages["expert"]["env_steps"] = expert_meta["env_steps"]
+    stages["baseline"]["env_steps"] = base_meta.get("env_steps")
+    stages["gail"]["env_steps"] = distilled_meta["env_steps"]
+    graphs = {k: _read(out / f"graph_{k}.json") for k in ("expert", "distilled")}
+    for k in graphs:
+        stages[f"graph_{k}"]["env_steps"] = graphs[k]["steps"]
+    demos = _read(out / "demos.json")
+    stages["demos"]["env_steps"] = demos["transitions"]
+    return {
+        "profile": profile,
+        "policies": {
+            "A-CRL expert": _policy_row(_read(out / "eval_expert" / "evaluation.json"), None),
+            "primal-dual baseline": _policy_row(
+                _read(out / "eval_baseline" / "evaluation.json"), None
+            ),
+            "GAIL distilled": _policy_row(cmp["distilled"], cmp["occupancy_js"]),
+        },
+        "expert_split_half_js": cmp["expert_split_half_js"],
+        "distilled_meets_js": cmp["meets_js"],
+        "distilled_meets_criterion": cmp["meets_criterion"],
+        "graphs": {
+            k: {
+                "steps": g["steps"],
+                "steps_per_s": g["steps_per_s"],
+                "time_fraction": dict(zip(g["regions"], g["time_fraction"], strict=True)),
+                "lambda_final": dict(zip(g["regions"], g["lambda_final"], strict=True)),
+                "bag": g["bag"],
+                "bag_vs_evaluate": g["bag_vs_evaluate"],
+            }
+            for k, g in graphs.items()
+        },
+        "demos": demos,
+        "stages": stages,
+        "total_wall_s": round(sum(s["wall_s"] for s in stages.values()), 1),
+    }
+
+
+def _table(summary: dict[str, Any]) -> list[str]:
+    regions = list(next(iter(summary["policies"].values()))["regions"])
+    head = "| policy | criterion | " + " | ".join(
+        f"{n} mean | {n} worst | {n} final lambda (mean / max)" for n in regions
+    )
+    lines = [head + " | occupancy JS |", "|" + "---|" * (2 + 3 * len(regions) + 1)]
+    for label, p in summary["policies"].items():
+        cells = [label, "met" if p["meets_criterion"] else "**not met**"]
+        for n in regions:
+            r = p["regions"][n]
+            cells += [
+                f"{r['mean']:.4f}",
+                f"{r['worst']:.4f}",
+                f"{r['lambda_final_mean']:.2f} / {r['lambda_final_max']:.2f}",
+            ]
+        js = p["occupancy_js"]
+        cells.append(
+            "reference" if label == "A-CRL expert" else ("" if js is None else f"{js:.4f}")
+        )
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def write_markdown(out: Path, summary: dict[str, Any]) -> Path:
+    """``report.md`` in ``out``: summary table, stages, live graphs, every figure."""
+    s = summary
+    lines = [
+        f"# acrl report ({s['profile']} profile)",
+        "",
+        "A-CRL expert pi(s, lambda) trained with SAC (thesis Alg. 1), executed with the dual "
+        "dynamics (Alg. 2), distilled with GAIL into pi(s) (Alg. 3). Evaluation: "
+        f"{s['policies']['A-CRL expert']['runs']} runs x "
+        f"{s['policies']['A-CRL expert']['steps']} steps from uniform starts, lambda_0 = 0.",
+        "",
+        "## Summary",
+        "",
+        *_table(s),
+        "",
+        f"Criteria: expert mean >= {s['policies']['A-CRL expert']['criterion']['mean']} and worst "
+        f">= {s['policies']['A-CRL expert']['criterion']['worst']}; distilled mean >= "
+        f"{s['policies']['GAIL distilled']['criterion']['mean']}, worst >= "
+        f"{s['policies']['GAIL distilled']['criterion']['worst']} and occupancy JS <= 2 x the "
+        f"expert's split-half JS ({s['expert_split_half_js']:.4f} bits): JS "
+        f"{'met' if s['distilled_meets_js'] else '**not met**'}, distilled criterion "
+        f"{'met' if s['distilled_meets_criterion'] else '**not met**'}.",
+        "",
+        "## Stages",
+        "",
+        "| stage | wall time (s) | env steps |",
+        "|---|---|---|",
+        *(
+            f"| {name} | {st['wall_s']:.1f} | {st.get('env_steps', '')} |"
+            for name, st in s["stages"].items()
+        ),
+        f"| total | {s['total_wall_s']:.1f} | |",
+        "",
+        "## Live ROS 2 graph (sim_node, dual_updater_node, policy_node over DDS), recorded",
+        "",
+        "| policy file | steps | steps/s | time fraction | final lambda | bag vs evaluate |",
+        "|---|---|---|---|---|---|",
+    ]
+    for k, g in s["graphs"].items():
+        tf = ", ".join(f"{n} {v:.3f}" for n, v in g["time_fraction"].items())
+        lam = ", ".join(f"{n} {v:.2f}" for n, v in g["lambda_final"].items())
+        bve = ", ".join(f"{n}: z {v['z']:+.2f}" for n, v in g["bag_vs_evaluate"]["regions"].items())
+        ok = "within" if g["bag_vs_evaluate"]["within_sampling_error"] else "**outside**"
+        lines.append(
+            f"| {k} | {g['steps']} | {g['steps_per_s']:.0f} | {tf} | {lam} | {bve} ({ok}) |"
+        )
+    d = s["demos"]
+    lines += [
+        "",
+        f"Demonstrations: {d['runs']} runs x {d['steps']} steps ({d['transitions']} transitions), "
+        "time in regions "
+        + ", ".join(f"{n} {v:.3f}" for n, v in d["time_in_regions"].items())
+        + f"; bag `{d['bag']}`.",
+        "",
+        "## Figures",
+        "",
+    ]
+    for fig, rel, caption in FIGURES:
+        if (out / rel).exists():
+            lines += [f"### {fig}: {caption}", "", f"![{caption}]({rel})", ""]
+    path = out / "report.md"
+    tmp = path.with_name(".report.md.tmp")
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(path)
+    write_json(out / "summary.json", summary)
+    return path
+
+
+def print_summary(summary: dict[str, Any], out: Path) -> None:
+    """The one-screen summary at the end of the main job."""
+    s = summary
+    print()
+    print(f"acrl main job ({s['profile']}): report {out / 'report.md'}")
+    for label, p in s["policies"].items():
+        js = "" if p["occupancy_js"] is None else f", occupancy JS {p['occupancy_js']:.4f}"
+        print(f"  {label}: criterion {'met' if p['meets_criterion'] else 'NOT met'}{js}")
+        for n, r in p["regions"].items():
+            print(
+                f"    {n:>6}: mean {r['mean']:.4f} worst {r['worst']:.4f} "
+                f"final lambda {r['lambda_final_mean']:.2f}"
+            )
+    print(
+        f"  distilled: JS {'met' if s['distilled_meets_js'] else 'NOT met'} (expert split-half "
+        f"{s['expert_split_half_js']:.4f}); distilled criterion "
+        f"{'met' if s['distilled_meets_criterion'] else 'NOT met'}"
+    )
+    for k, g in s["graphs"].items():
+        tf = ", ".join(f"{n} {v:.3f}" for n, v in g["time_fraction"].items())
+        ok = "within" if g["bag_vs_evaluate"]["within_sampling_error"] else "OUTSIDE"
+        print(
+            f"  live graph ({k}): {g['steps']} steps at {g['steps_per_s']:.0f} steps/s, {tf}; "
+            f"bag vs evaluate {ok} sampling error; bag {g['bag']}"
+        )
+    print(
+        "  wall time: "
+        + ", ".join(f"{k} {v['wall_s']:.1f} s" for k, v in s["stages"].items())
+        + f" (total {s['total_wall_s']:.1f} s)"
+    )
