@@ -2,6 +2,7 @@
 
 import math
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -99,3 +100,112 @@ def test_sim_node_exits_for_a_bad_task_config(installed, tmp_path):
     proc = run_node("acrl_sim", "sim_node", {"task_config": str(cfg)})
     assert proc.returncode == 2
     assert "task.yaml: world: unknown key(s) sise" in proc.stderr.strip().splitlines()[-1]
+
+
+# -- GAIL inputs: one-line errors, non-zero exits, nothing written ----------------------------
+
+
+def _cli(module, *args):
+    import sys
+
+    return subprocess.run(
+        [sys.executable, "-m", module, *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+@pytest.fixture(scope="module")
+def small_demos(tmp_path_factory, random_expert_module):
+    from acrl_policy.policy_file import load_policy
+    from gail_trainer.generate_demos import generate_demos
+
+    out = tmp_path_factory.mktemp("demos") / "demos"
+    generate_demos(load_policy(random_expert_module, 2), TaskConfig(), out, 4, 50, seed=0)
+    return out
+
+
+@pytest.fixture(scope="module")
+def random_expert_module(tmp_path_factory):
+    return save_policy(
+        random_policy(["red", "blue"], expert=True, seed=7),
+        tmp_path_factory.mktemp("pol") / "expert.json",
+    )
+
+
+def _one_line_error(proc, message):
+    assert proc.returncode != 0, proc.stdout
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "error:" in lines[0] and message in lines[0], proc.stderr
+
+
+def test_train_gail_refuses_demos_of_a_different_task(small_demos, tmp_path):
+    cfg = tmp_path / "task.yaml"
+    from acrl_sim.world import load_task_config
+
+    text = Path(load_task_config(None).source).read_text()
+    cfg.write_text(text.replace("[2.5, 7.5]", "[3.0, 7.0]"))
+    assert cfg.read_text() != text
+    out = tmp_path / "pi.json"
+    proc = _cli(
+        "gail_trainer.train_gail", "--demos", small_demos, "--out", out, "--task-config", cfg
+    )
+    _one_line_error(proc, "different task config")
+    assert not out.exists()
+
+
+def test_train_gail_refuses_an_empty_bag_and_a_missing_one(tmp_path):
+    from acrl_sim import bag
+
+    empty = tmp_path / "empty"
+    with bag.BagWriter(empty):
+        pass
+    out = tmp_path / "pi.json"
+    _one_line_error(_cli("gail_trainer.train_gail", "--demos", empty, "--out", out), "no poses")
+    _one_line_error(
+        _cli("gail_trainer.train_gail", "--demos", tmp_path / "nope", "--out", out),
+        "not a readable rosbag2 folder",
+    )
+    assert not out.exists()
+
+
+def test_train_gail_refuses_a_bag_recorded_from_a_distilled_policy(random_distilled, tmp_path):
+    from acrl_policy.policy_file import load_policy
+    from acrl_sim import bag
+    from gail_trainer.evaluation import rollout
+
+    task = TaskConfig()
+    ro = rollout(load_policy(random_distilled, 2), task, 1, 50, seed=0, keep_actions=True)
+    enc = bag.StepEncoder(task.region_names)
+    msgs = enc.encode(
+        np.arange(50),
+        ro.states[:, 0],
+        ro.actions[:, 0],
+        ro.rewards[:, 0].astype(np.float64),
+        ro.lambdas[:, 0],
+    )
+    path = tmp_path / "distilled_run"
+    with bag.BagWriter(path, custom_data={"acrl.policy_kind": "distilled"}) as w:
+        w.write_steps(msgs, 0)
+    out = tmp_path / "pi.json"
+    proc = _cli("gail_trainer.train_gail", "--demos", path, "--out", out)
+    _one_line_error(proc, "needs expert demonstrations")
+    assert not out.exists()
+
+
+def test_policy_kind_mismatches_are_refused(random_expert, random_distilled, tmp_path):
+    # a distilled file where an expert is required (demos), and the reverse (the swap)
+    proc = _cli(
+        "gail_trainer.generate_demos", "--policy", random_distilled, "--out", tmp_path / "d"
+    )
+    _one_line_error(proc, "demos need an expert")
+    assert not (tmp_path / "d").exists()
+    proc = _cli(
+        "gail_trainer.run_graph", "--policy", random_expert, "--steps", 10, "--expect", "distilled"
+    )
+    _one_line_error(proc, "but distilled is required")
+    proc = _cli(
+        "gail_trainer.run_graph", "--policy", random_distilled, "--steps", 10, "--expect", "expert"
+    )
+    _one_line_error(proc, "but expert is required")

@@ -78,3 +78,49 @@ def test_free_running_mode_steps_at_its_rate_with_the_latest_action(
     assert run.steps_per_s < 150.0 * 1.2  # paced by the timer, not by the lock-step loop
     diag = run.recording.diagnostics["sim_node"]
     assert diag.get("steps_without_fresh_action", 0) < steps
+
+
+def test_sim_publishes_regions_agent_and_path_for_rviz(
+    installed, random_expert, domain_id, tmp_path
+):
+    from acrl_sim import interfaces as itf
+    from acrl_sim.launch import wait_until
+
+    got: dict[str, list] = {"regions": [], "path": [], "agent": []}
+
+    def watch(monitor):
+        node = monitor.node
+        node.create_subscription(
+            itf.MarkerArray, itf.REGIONS_TOPIC, got["regions"].append, itf.LATCHED_QOS
+        )
+        node.create_subscription(itf.Path, itf.PATH_TOPIC, got["path"].append, itf.VIZ_QOS)
+        node.create_subscription(
+            itf.Marker, itf.AGENT_MARKER_TOPIC, got["agent"].append, itf.VIZ_QOS
+        )
+        assert wait_until(lambda: got["regions"] and len(got["path"]) >= 2, 30.0), got
+
+    sim_params = {"viz_rate_hz": 20.0, "path_length": 50, "mode": "free_running", "rate_hz": 200.0}
+    run = run_graph(
+        random_expert,
+        1500,
+        seed=4,
+        domain_id=domain_id,
+        log_dir=tmp_path,
+        monitor_hook=watch,
+        sim_params=sim_params,
+    )
+    task = TaskConfig()
+    markers = got["regions"][0].markers  # subscribed after the sim published: latched
+    discs = [m for m in markers if m.ns == "regions"]
+    assert [(m.pose.position.x, m.pose.position.y) for m in discs] == [
+        tuple(r.center) for r in task.regions
+    ]
+    assert all(m.scale.x == 4.0 and m.header.frame_id == "map" for m in discs)
+    poses = run.recording.arrays()["poses"]
+    path = got["path"][-1]
+    assert path.header.frame_id == "map" and 1 <= len(path.poses) <= 50
+    xy = np.array([[p.pose.position.x, p.pose.position.y] for p in path.poses])
+    # the path is a stretch of the trajectory the sim published, in order
+    k = int(np.flatnonzero(np.abs(poses - xy[0]).sum(axis=1) < 1e-9)[0])
+    np.testing.assert_allclose(poses[k : k + len(xy)], xy, atol=1e-12)
+    assert got["agent"][-1].ns == "agent"

@@ -1,10 +1,14 @@
-"""The main job on the tiny profile: every stage's outputs, and a rerun skips them all."""
+"""The main job on the tiny profile: every stage's outputs, the report, resuming."""
 
 import json
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
+
+from gail_trainer.report import FIGURES
 
 pytestmark = pytest.mark.graph
 
@@ -44,6 +48,64 @@ def test_tiny_main_job_writes_every_output_and_resumes(installed, tmp_path):
     assert (
         f"{graph['time_fraction'][0]:.3f}" in first.stdout
     )  # the summary shows the stage's figure
+    # the report: every figure, and its numbers are the stages' own
+    report = (out / "report.md").read_text()
+    for _, rel, _ in FIGURES:
+        assert (out / rel).stat().st_size > 0, rel
+        assert f"]({rel})" in report, rel
+    summary = json.loads((out / "summary.json").read_text())
+    cmp = json.loads((out / "eval_distilled" / "comparison.json").read_text())
+    expert_eval = json.loads((out / "eval_expert" / "evaluation.json").read_text())
+    for name in ("red", "blue"):
+        for key in ("mean", "worst"):
+            d = summary["policies"]["GAIL distilled"]["regions"][name][key]
+            assert d == cmp["distilled"]["regions"][name][key]
+            assert f"{d:.4f}" in report
+            e = summary["policies"]["A-CRL expert"]["regions"][name][key]
+            assert e == expert_eval["regions"][name][key]
+    assert summary["policies"]["GAIL distilled"]["occupancy_js"] == cmp["occupancy_js"]
+    for kind in ("expert", "distilled"):
+        g = json.loads((out / f"graph_{kind}.json").read_text())
+        assert list(summary["graphs"][kind]["time_fraction"].values()) == g["time_fraction"]
+        assert g["check"]["steps_in_order"] and g["check"]["max_lambda_error"] == 0.0
+    assert json.loads((out / "distilled.json").read_text())["kind"] == "distilled"
+    assert "report" in first.stdout and str(out / "report.md") in first.stdout
     second = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert second.returncode == 0
     assert "running" not in second.stdout  # every stage skipped: same config, outputs there
+
+
+def test_interrupted_during_gail_resumes_without_redoing_finished_stages(installed, tmp_path):
+    cmd = [
+        sys.executable,
+        "-m",
+        "gail_trainer.main_job",
+        "--profile",
+        "tiny",
+        "--out",
+        str(tmp_path),
+        "--gail-set",
+        "total_steps=600000",
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines = []
+    for line in proc.stdout:
+        lines.append(line)
+        if line.startswith("[gail] running"):
+            break
+    time.sleep(4.0)  # inside the GAIL loop (600k steps take ~30 s)
+    proc.send_signal(signal.SIGINT)
+    rest, _ = proc.communicate(timeout=60)
+    assert proc.returncode != 0
+    out = tmp_path / "tiny"
+    assert "[gail] done" not in rest
+    assert not (out / ".gail.done.json").exists()
+    assert not (out / "distilled.json").exists()  # nothing that looks complete
+    assert not (out / "distilled.train.csv").exists()
+    assert (out / ".demos.done.json").exists()
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    for stage in ("expert", "evaluate_expert", "baseline", "graph_expert", "demos"):
+        assert f"[{stage}] running" not in again.stdout  # finished stages are skipped
+    assert "[gail] running" in again.stdout and "[gail] done" in again.stdout
+    assert (out / "report.md").exists()

@@ -72,3 +72,37 @@ def test_malformed_metadata(tmp_path, text, message):
         load_policy(p)
     with pytest.raises(PolicyFileError, match="cannot read"):
         load_policy(tmp_path / "missing.json")
+
+
+def test_categorical_direction_policy_round_trips_and_samples_its_bins(tmp_path):
+    from acrl_policy.policy_file import Policy, load_policy, make_metadata, save_policy
+
+    k = 8
+    rng = np.random.default_rng(0)
+    weights = {
+        "hidden.0.weight": rng.normal(size=(16, 2)),
+        "hidden.0.bias": rng.normal(size=16),
+        "logits.weight": np.zeros((k, 16)),
+        "logits.bias": np.log(np.array([0.7, 0.3, 0, 0, 0, 0, 0, 0]) + 1e-12),
+    }
+    arch = {
+        "type": "categorical_direction_mlp",
+        "activation": "tanh",
+        "hidden": [16],
+        "obs_dim": 2,
+        "action_dim": 2,
+        "directions": k,
+    }
+    meta = make_metadata("distilled", ["red", "blue"], arch, 10.0, 10.0)
+    path = save_policy(Policy(meta, weights), tmp_path / "cat.json")
+    pol = load_policy(path, 2)
+    a = pol.act(np.full((20000, 2), 5.0), None, np.random.default_rng(1))
+    np.testing.assert_allclose(np.linalg.norm(a, axis=1), 1.0)
+    theta = np.mod(np.arctan2(a[:, 1], a[:, 0]), 2 * np.pi)
+    bins = (theta / (2 * np.pi / k)).astype(int)
+    assert set(bins.tolist()) == {0, 1}
+    assert abs((bins == 0).mean() - 0.7) < 0.02
+    # uniform within the bin: the angle is not quantised
+    assert len(np.unique(np.round(theta, 6))) > 10000
+    det = pol.act(np.full((3, 2), 5.0), None, None, deterministic=True)
+    np.testing.assert_allclose(det, [[np.cos(np.pi / 8), np.sin(np.pi / 8)]] * 3)

@@ -46,7 +46,7 @@ class PolicyNode(AcrlNode):
             raise FatalNodeError(str(exc)) from None
         if expect and self.policy.kind != expect:
             raise FatalNodeError(
-                f"{policy_path}: a {self.policy.kind} policy, where an {expect} one is required"
+                f"{policy_path}: a {self.policy.kind} policy file, but {expect} is required"
             )
         self.m = task.num_regions
         self.rng = np.random.default_rng(seed)

@@ -35,9 +35,11 @@ from collections.abc import Sequence
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from nav_msgs.msg import Path
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
+from visualization_msgs.msg import Marker, MarkerArray
 
 from acrl_sim.world import MIN_ACTION_NORM
 
@@ -47,6 +49,11 @@ LAMBDA_TOPIC = "/acrl/lambda"
 ACTION_TOPIC = "/acrl/action"
 CLOCK_TOPIC = "/clock"
 DIAGNOSTICS_TOPIC = "/diagnostics"
+#: For RViz / Foxglove (fixed frame ``map``, z = 0): the regions (transient-local, published
+#: once), the agent as a marker and its recent path (at ``viz_rate_hz``, off the step loop).
+REGIONS_TOPIC = "/acrl/regions"
+AGENT_MARKER_TOPIC = "/acrl/agent_marker"
+PATH_TOPIC = "/acrl/path"
 FRAME_ID = "map"
 
 #: Lock-step data: every message must arrive, in order. Transient-local on both sides: DDS
@@ -66,6 +73,11 @@ CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 #: a recorder's reader of /clock: volatile like the writer, but a deep queue
 CLOCK_RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTICS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+#: latched: a viewer started later still gets the regions
+LATCHED_QOS = QoSProfile(
+    depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
+VIZ_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
 
 #: Message types by topic, for the recorder and the player.
 TOPIC_TYPES = {
@@ -166,4 +178,54 @@ def make_diagnostics(node_name: str, counters: dict[str, int], stamp: Time) -> D
     msg = DiagnosticArray()
     msg.header.stamp = stamp
     msg.status = [status]
+    return msg
+
+
+REGION_COLORS = [(0.85, 0.15, 0.15), (0.15, 0.35, 0.85), (0.2, 0.7, 0.2), (0.9, 0.6, 0.1)]
+
+
+def make_region_markers(regions, size: float, stamp: Time) -> MarkerArray:
+    """The square's outline and one translucent disc (cylinder) per region, ``ns`` "regions"."""
+    out = MarkerArray()
+    border = Marker()
+    border.header.frame_id, border.header.stamp = FRAME_ID, stamp
+    border.ns, border.id, border.type, border.action = "bounds", 0, Marker.LINE_STRIP, Marker.ADD
+    border.pose.orientation.w = 1.0
+    border.scale.x = 0.05
+    border.color = ColorRGBA(r=0.5, g=0.5, b=0.5, a=1.0)
+    for x, y in [(0, 0), (size, 0), (size, size), (0, size), (0, 0)]:
+        pt = PoseStamped().pose.position
+        pt.x, pt.y = float(x), float(y)
+        border.points.append(pt)
+    out.markers.append(border)
+    for i, reg in enumerate(regions):
+        m = Marker()
+        m.header.frame_id, m.header.stamp = FRAME_ID, stamp
+        m.ns, m.id, m.type, m.action = "regions", i, Marker.CYLINDER, Marker.ADD
+        m.pose.position.x, m.pose.position.y = float(reg.center[0]), float(reg.center[1])
+        m.pose.orientation.w = 1.0
+        m.scale.x = m.scale.y = 2.0 * float(reg.radius)
+        m.scale.z = 0.01
+        r, g, b = REGION_COLORS[i % len(REGION_COLORS)]
+        m.color = ColorRGBA(r=r, g=g, b=b, a=0.35)
+        m.text = reg.name
+        out.markers.append(m)
+    return out
+
+
+def make_agent_marker(x: float, y: float, stamp: Time) -> Marker:
+    m = Marker()
+    m.header.frame_id, m.header.stamp = FRAME_ID, stamp
+    m.ns, m.id, m.type, m.action = "agent", 0, Marker.SPHERE, Marker.ADD
+    m.pose.position.x, m.pose.position.y = float(x), float(y)
+    m.pose.orientation.w = 1.0
+    m.scale.x = m.scale.y = m.scale.z = 0.3
+    m.color = ColorRGBA(r=0.1, g=0.1, b=0.1, a=1.0)
+    return m
+
+
+def make_path(poses: Sequence[PoseStamped], stamp: Time) -> Path:
+    msg = Path()
+    msg.header.frame_id, msg.header.stamp = FRAME_ID, stamp
+    msg.poses = list(poses)
     return msg

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections import deque
 
 import numpy as np
 from rclpy.duration import Duration
@@ -44,6 +45,10 @@ class SimNode(AcrlNode):
                 "wait_action_publishers", 1, "Action publishers to wait for before step 0."
             ),
         }
+        self.viz_rate_hz = self.param(
+            "viz_rate_hz", 5.0, "Rate of the agent marker and path topics (0: off)."
+        )
+        self.path_length = self.param("path_length", 200, "Steps kept in the path topic.")
         self.resend_after = self.param(
             "resend_after", 1.0, "Lockstep: re-send the pose if no action came for this many s."
         )
@@ -84,6 +89,16 @@ class SimNode(AcrlNode):
             itf.Vector3Stamped, itf.ACTION_TOPIC, self.on_action, itf.STEP_QOS
         )
         self.wait_timer = self.create_timer(0.05, self.try_start)
+        # visualisation (RViz / Foxglove): off the step loop, on a timer
+        self.path: deque[itf.PoseStamped] = deque(maxlen=max(1, self.path_length))
+        regions_pub = self.create_publisher(itf.MarkerArray, itf.REGIONS_TOPIC, itf.LATCHED_QOS)
+        regions_pub.publish(
+            itf.make_region_markers(self.task.regions, self.task.size, itf.step_stamp(0, 1))
+        )
+        if self.viz_rate_hz > 0:
+            self.agent_pub = self.create_publisher(itf.Marker, itf.AGENT_MARKER_TOPIC, itf.VIZ_QOS)
+            self.path_pub = self.create_publisher(itf.Path, itf.PATH_TOPIC, itf.VIZ_QOS)
+            self.create_timer(1.0 / self.viz_rate_hz, self.publish_viz)
         self.step_timer = None
         self.last_pose: itf.PoseStamped | None = None
         self.last_publish = time.monotonic()
@@ -121,6 +136,15 @@ class SimNode(AcrlNode):
         self.last_publish = time.monotonic()
         self.pose_pub.publish(self.last_pose)
         self.clock_pub.publish(itf.make_clock(stamp))
+        self.path.append(self.last_pose)
+
+    def publish_viz(self) -> None:
+        if self.last_pose is None:
+            return
+        stamp = self.last_pose.header.stamp
+        p = self.last_pose.pose.position
+        self.agent_pub.publish(itf.make_agent_marker(p.x, p.y, stamp))
+        self.path_pub.publish(itf.make_path(self.path, stamp))
 
     def resend_if_stalled(self) -> None:
         """A lost action would stall lock-step for good: ask again (the policy answers alike)."""

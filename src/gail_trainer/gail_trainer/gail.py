@@ -525,7 +525,9 @@ def train_gail(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=cfg["total_steps"], unit="step", unit_scale=True, desc="gail")
+        bar = tqdm(
+            total=cfg["total_steps"], unit="step", unit_scale=True, desc="gail", mininterval=1.0
+        )
     cb = GailCallback(cfg, task, demos, disc, log_path, t_start, bar)
     report: dict[str, Any] = {"demo_transitions": len(demos), "demo_runs": demos.runs}
     if cfg["bc_epochs"] > 0:

@@ -133,12 +133,27 @@ class Stage:
 
 
 def main(argv: list[str] | None = None) -> None:
+    try:
+        run_main(argv)
+    except KeyboardInterrupt:
+        print("main_job: interrupted; finished stages are kept, rerun to resume", file=sys.stderr)
+        sys.exit(130)
+
+
+def run_main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--profile", default="quick", choices=sorted(PROFILES))
     ap.add_argument("--out", default="out")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--task-config", default=None)
     ap.add_argument("--force", action="store_true", help="redo every stage")
+    ap.add_argument(
+        "--gail-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a GAIL setting of the profile (train_gail --set)",
+    )
     args = ap.parse_args(argv)
     prof = PROFILES[args.profile]
     out = Path(args.out) / args.profile
@@ -149,7 +164,9 @@ def main(argv: list[str] | None = None) -> None:
             config_dir() / "expert.yaml", prof["expert"], [*prof["expert_set"], f"seed={args.seed}"]
         )
         gail_cfg = load_profile(
-            config_dir() / "gail.yaml", prof["gail"], [*prof["gail_set"], f"seed={args.seed}"]
+            config_dir() / "gail.yaml",
+            prof["gail"],
+            [*prof["gail_set"], f"seed={args.seed}", *args.gail_set],
         )
     except ConfigError as exc:
         sys.exit(f"main_job: error: {exc}")

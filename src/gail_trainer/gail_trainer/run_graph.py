@@ -121,7 +121,7 @@ def run_graph(
     policy = load_policy(policy_file, task.num_regions)
     if expect_kind is not None and policy.kind != expect_kind:
         raise PolicyFileError(
-            f"{policy_file}: a {policy.kind} policy, where an {expect_kind} one is required"
+            f"{policy_file}: a {policy.kind} policy file, but {expect_kind} is required"
         )
     if policy.is_expert and not with_dual:
         raise ValueError(f"{policy_file}: an expert policy needs the dual updater")

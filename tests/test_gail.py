@@ -1,0 +1,161 @@
+"""GAIL: the discriminator, the warm start and a short adversarial run, on a scripted expert."""
+
+import numpy as np
+import pytest
+import torch
+
+from acrl_sim.bag import Transitions
+from acrl_sim.world import TaskConfig
+from gail_trainer import gail
+from gail_trainer.evaluation import occupancy_js, rollout
+from gail_trainer.profiles import config_dir, load_profile
+
+TASK = TaskConfig()
+
+
+class ScriptedExpert:
+    """Heads for the region with the larger lambda (noisy), lingers inside it: a cheap stand-in
+    for a trained A-CRL expert with the same (s, lambda) -> unit action interface."""
+
+    is_expert = True
+
+    def act(self, states, lambdas, rng, deterministic=False):
+        centers = np.array([r.center for r in TASK.regions])
+        near = np.argmin(np.linalg.norm(states[:, None] - centers[None], axis=2), axis=1)
+        far = 1 - near
+        rows = np.arange(len(states))
+        switch = lambdas[rows, far] > lambdas[rows, near] + 1.0  # hysteresis
+        target = centers[np.where(switch, far, near)]
+        d = target - states
+        dist = np.linalg.norm(d, axis=1, keepdims=True)
+        inside = dist < 1.5
+        noise = rng.normal(size=states.shape)
+        a = np.where(inside, 0.3 * d + noise, d / np.maximum(dist, 1e-9) + 0.3 * noise)
+        return a / np.linalg.norm(a, axis=1, keepdims=True)
+
+
+class RandomPolicy:
+    is_expert = False
+
+    def act(self, states, lambdas, rng, deterministic=False):
+        th = rng.uniform(0, 2 * np.pi, len(states))
+        return np.stack([np.cos(th), np.sin(th)], axis=1)
+
+
+def as_transitions(policy, runs, steps, seed):
+    ro = rollout(policy, TASK, runs, steps, seed=seed, keep_actions=True)
+    flat = {
+        k: getattr(ro, k).transpose(1, 0, 2).reshape(-1, getattr(ro, k).shape[2])
+        for k in ("states", "actions", "rewards", "lambdas")
+    }
+    n = runs * steps
+    run, step = np.repeat(np.arange(runs), steps), np.tile(np.arange(steps), runs)
+    done = step == steps - 1
+    nxt = np.where(done[:, None], np.nan, np.roll(flat["states"], -1, axis=0))
+    return Transitions(
+        flat["states"],
+        flat["lambdas"],
+        flat["actions"],
+        flat["rewards"].astype(np.float64),
+        nxt,
+        run,
+        step,
+        done[:n],
+        TASK.region_names,
+    )
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return as_transitions(ScriptedExpert(), 40, 500, seed=1)
+
+
+def cfg(**over):
+    c = load_profile(config_dir() / "gail.yaml", "default")
+    c.update(
+        eval_runs=20,
+        eval_steps=1000,
+        js_runs=20,
+        js_steps=500,
+        num_envs=32,
+        episode_steps=500,
+        eval_every=10**9,
+    )
+    c.update(over)
+    return c
+
+
+def test_scripted_expert_demos_are_usable(demos):
+    frac = demos.rewards.mean(0)
+    assert (frac > 0.3).all(), frac  # it visits both regions
+
+
+def test_discriminator_separates_expert_from_random_on_held_out_pairs(demos):
+    torch.manual_seed(0)
+    d = gail.Demos(demos, TASK)
+    rnd = gail.Demos(as_transitions(RandomPolicy(), 40, 500, seed=2), TASK)
+    xe = gail.disc_inputs(d.obs, d.actions, None)
+    xr = gail.disc_inputs(rnd.obs, rnd.actions, None)
+    half = len(xe) // 2
+    disc = gail.Discriminator(xe[:half].numpy(), [64, 64])
+    opt = torch.optim.Adam(disc.parameters(), lr=1e-3)
+    gail.train_discriminator(
+        disc, opt, xe[:half], xr[:half], 300, 512, 0.1, torch.Generator().manual_seed(0)
+    )
+    with torch.no_grad():
+        acc = 0.5 * ((disc(xe[half:]) > 0).float().mean() + (disc(xr[half:]) < 0).float().mean())
+    assert acc > 0.65, float(acc)  # chance is 0.5 (+- 0.005 on 20,000 held-out pairs)
+
+
+def test_bc_warm_start_lowers_js_to_the_demos(demos):
+    _, cold = gail.train_gail(
+        cfg(bc_epochs=0, total_steps=2048, n_steps=64), TASK, demos, progress=False
+    )
+    _, warm = gail.train_gail(
+        cfg(bc_epochs=20, bc_batch_size=256, total_steps=2048, n_steps=64),
+        TASK,
+        demos,
+        progress=False,
+    )
+    assert warm["bc"]["bc_final_nll"] < warm["bc"]["bc_uniform_nll"] - 0.1
+    assert warm["start"]["js_to_demos"] < 0.5 * cold["start"]["js_to_demos"], (warm, cold)
+
+
+def test_short_gail_run_lowers_js_from_its_start(demos):
+    # plain occupancy GAIL from a random learner (no warm start), a small budget
+    c = cfg(
+        bc_epochs=0,
+        total_steps=120_000,
+        eval_every=25_000,
+        learning_rate=1e-3,
+        n_epochs=10,
+        ent_coef=0.01,
+        grad_penalty=0.0,
+        disc_updates=8,
+        episode_steps=200,
+        disc_sees_lambda=False,
+        keep_best=False,
+    )
+    policy, rep = gail.train_gail(c, TASK, demos, progress=False)
+    start = rep["start"]["js_to_demos"]
+    during = min(h["js_to_demos"] for h in rep["history"][1:])
+    assert during < 0.7 * start, [h["js_to_demos"] for h in rep["history"]]
+    # the exported file is the final learner and acts at unit length
+    s = np.random.default_rng(0).uniform(0, 10, (50, 2))
+    a = policy.act(s, None, np.random.default_rng(1))
+    np.testing.assert_allclose(np.linalg.norm(a, axis=1), 1.0)
+
+
+def test_same_seed_same_policy(demos):
+    c = cfg(bc_epochs=1, total_steps=4096, n_steps=64)
+    p1, _ = gail.train_gail(c, TASK, demos, progress=False)
+    p2, _ = gail.train_gail(c, TASK, demos, progress=False)
+    for k in p1.weights:
+        np.testing.assert_array_equal(p1.weights[k], p2.weights[k])
+
+
+def test_occupancy_js_bounds():
+    rng = np.random.default_rng(0)
+    a = rng.uniform(0, 5, (5000, 2))
+    assert occupancy_js(a, a, 10.0) == 0.0
+    assert occupancy_js(a, a + 5.0, 10.0) == pytest.approx(1.0)  # disjoint supports
