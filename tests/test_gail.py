@@ -159,3 +159,27 @@ def test_occupancy_js_bounds():
     a = rng.uniform(0, 5, (5000, 2))
     assert occupancy_js(a, a, 10.0) == 0.0
     assert occupancy_js(a, a + 5.0, 10.0) == pytest.approx(1.0)  # disjoint supports
+
+
+def test_asymmetric_critic_keeps_the_exported_policy_position_only(demos):
+    c = cfg(bc_epochs=2, total_steps=4096, n_steps=64, critic_sees_lambda=True)
+    policy, rep = gail.train_gail(c, TASK, demos, progress=False)
+    assert policy.weights["hidden.0.weight"].shape == (64, 2)
+    # the actor ignores lambda: the exported pi(s) gives the learner's own probabilities
+    env = gail.DirectionVecEnv(
+        4, TASK, c["directions"], 10, gail.Demos(demos, TASK), 1.0, 0, observe_lambda=True
+    )
+    env.seed(0)
+    obs = env.reset()
+    assert obs.shape == (4, 4) and (obs[:, 2:] > 0).any()  # started from demo lambdas
+    model = gail.make_ppo(c, env)
+    with torch.no_grad():
+        p_lam = model.policy.get_distribution(torch.as_tensor(obs)).distribution.probs
+        zeroed = obs.copy()
+        zeroed[:, 2:] = 0.0
+        p_zero = model.policy.get_distribution(torch.as_tensor(zeroed)).distribution.probs
+    np.testing.assert_allclose(p_lam.numpy(), p_zero.numpy(), atol=1e-7)
+    exported = gail.ppo_to_policy(model, TASK, c["directions"])
+    np.testing.assert_allclose(
+        exported.direction_probabilities(obs[:, :2]), p_lam.numpy(), atol=1e-5
+    )

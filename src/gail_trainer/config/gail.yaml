@@ -22,6 +22,7 @@ default:
   ent_coef: 0.0
   target_kl: 0.0            # > 0: PPO stops an update once the KL to the old policy exceeds it
   net_arch: [64, 64]
+  critic_sees_lambda: false  # asymmetric actor-critic: the value net also sees the run's lambda
   # discriminator
   reward_form: gail          # gail: -log(1 - D); logit: log D - log(1 - D)
   disc_net_arch: [64, 64]

@@ -43,6 +43,8 @@ import torch
 from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from acrl_policy.policy_file import Policy, make_metadata
@@ -115,13 +117,17 @@ class DirectionVecEnv(VecEnv):
         demos: Demos,
         reset_from_demos: float,
         seed: int,
+        observe_lambda: bool = False,
     ) -> None:
         self.task, self.world = task, World(task)
+        self.observe_lambda = observe_lambda
         self.k, self.episode_steps = directions, episode_steps
         self.demos, self.reset_from_demos = demos, reset_from_demos
         self.dual = DualDynamics(task.requirements, task.dual.eta, task.dual.epoch, num_envs)
         self.render_mode = None
-        super().__init__(num_envs, observation_space(task, False), spaces.Discrete(directions))
+        super().__init__(
+            num_envs, observation_space(task, observe_lambda), spaces.Discrete(directions)
+        )
         self.rng = np.random.default_rng(seed)
         self.states = np.zeros((num_envs, 2))
         self.t = np.zeros(num_envs, dtype=np.int64)
@@ -145,7 +151,8 @@ class DirectionVecEnv(VecEnv):
         self.t[idx] = 0
 
     def _obs(self) -> np.ndarray:
-        return make_observation(self.task, self.states, None)
+        lam = self.dual.lambdas if self.observe_lambda else None
+        return make_observation(self.task, self.states, lam)
 
     def reset(self) -> np.ndarray:
         if self._seeds[0] is not None:
@@ -158,7 +165,7 @@ class DirectionVecEnv(VecEnv):
         self._actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
 
     def step_wait(self):
-        obs = self._obs()
+        obs = make_observation(self.task, self.states, None)
         applied = bin_directions(self._actions, self.rng.random(self.num_envs), self.k)
         lam = self.dual.lambdas.copy()  # in force at this step, as recorded in the demos
         rewards = (
@@ -306,10 +313,34 @@ def make_reward_fn(disc: Discriminator, form: str, lambda_scale: float | None):
 # -- the learner ------------------------------------------------------------------------------
 
 
+class PositionOnly(BaseFeaturesExtractor):
+    """Zeroes every input but x, y: the actor of :class:`PositionActorPolicy` is pi(s)."""
+
+    def __init__(self, observation_space: spaces.Box) -> None:
+        dim = int(np.prod(observation_space.shape))
+        super().__init__(observation_space, dim)
+        mask = torch.zeros(dim)
+        mask[:2] = 1.0
+        self.register_buffer("mask", mask)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs * self.mask
+
+
+class PositionActorPolicy(ActorCriticPolicy):
+    """Asymmetric actor-critic: the actor sees the position only, the critic also the run's
+    lambda (the discriminator's reward depends on it, so values without it are noisy)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.update(features_extractor_class=PositionOnly, share_features_extractor=False)
+        super().__init__(*args, **kwargs)
+        self.vf_features_extractor = FlattenExtractor(self.observation_space)
+
+
 def make_ppo(cfg: dict[str, Any], env: VecEnv) -> PPO:
     """SB3 PPO with a profile's settings, a categorical policy over the direction bins."""
     return PPO(
-        "MlpPolicy",
+        PositionActorPolicy if cfg["critic_sees_lambda"] else "MlpPolicy",
         env,
         learning_rate=cfg["learning_rate"],
         n_steps=cfg["n_steps"],
@@ -332,7 +363,9 @@ def bc_warm_start(
 ) -> dict[str, float]:
     """Behavioural cloning of the policy head: maximise log pi(bin(a_E) | s_E) (thesis 2.3)."""
     pol = model.policy
-    obs = torch.as_tensor(demos.obs, dtype=torch.float32)
+    obs = demos.obs
+    extra = pol.observation_space.shape[0] - obs.shape[1]  # lambda columns (masked for pi)
+    obs = torch.as_tensor(np.pad(obs, ((0, 0), (0, extra))), dtype=torch.float32)
     target = torch.as_tensor(direction_bins(demos.actions, k))
     params = [*pol.mlp_extractor.policy_net.parameters(), *pol.action_net.parameters()]
     opt = torch.optim.Adam(params, lr=lr)
@@ -357,7 +390,8 @@ def ppo_to_policy(model: PPO, task: TaskConfig, k: int, extra: dict[str, Any] | 
     linears = [m for m in pol.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
     weights: dict[str, np.ndarray] = {}
     for i, lin in enumerate(linears):
-        weights[f"hidden.{i}.weight"] = lin.weight.detach().numpy().astype(np.float64)
+        w = lin.weight.detach().numpy().astype(np.float64)
+        weights[f"hidden.{i}.weight"] = w[:, :2] if i == 0 else w  # pi(s): position inputs
         weights[f"hidden.{i}.bias"] = lin.bias.detach().numpy().astype(np.float64)
     weights["logits.weight"] = pol.action_net.weight.detach().numpy().astype(np.float64)
     weights["logits.bias"] = pol.action_net.bias.detach().numpy().astype(np.float64)
@@ -512,6 +546,7 @@ def train_gail(
         demos,
         cfg["reset_from_demos"],
         cfg["seed"],
+        observe_lambda=cfg["critic_sees_lambda"],
     )
     env.seed(cfg["seed"])
     model = make_ppo(cfg, env)

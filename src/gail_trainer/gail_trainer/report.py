@@ -60,7 +60,7 @@ def build_summary(out: Path, profile: str, stage_names: list[str]) -> dict[str, 
     for name in stage_names:
         stages[name] = {"wall_s": _read(out / f".{name}.done.json")["wall_s"]}
     stages["expert"]["env_steps"] = expert_meta["env_steps"]
-    stages["baseline"]["env_steps"] = base_meta.get("env_steps")
+    stages["baseline"]["env_steps"] = base_meta["total_steps"]
     stages["gail"]["env_steps"] = distilled_meta["env_steps"]
     graphs = {k: _read(out / f"graph_{k}.json") for k in ("expert", "distilled")}
     for k in graphs:
@@ -91,6 +91,9 @@ def build_summary(out: Path, profile: str, stage_names: list[str]) -> dict[str, 
             for k, g in graphs.items()
         },
         "demos": demos,
+        "gail_exported_at_env_steps": (distilled_meta.get("selected") or {}).get(
+            "env_steps", distilled_meta["env_steps"]
+        ),
         "stages": stages,
         "total_wall_s": round(sum(s["wall_s"] for s in stages.values()), 1),
     }
@@ -140,7 +143,9 @@ def write_markdown(out: Path, summary: dict[str, Any]) -> Path:
         f"{s['policies']['GAIL distilled']['criterion']['worst']} and occupancy JS <= 2 x the "
         f"expert's split-half JS ({s['expert_split_half_js']:.4f} bits): JS "
         f"{'met' if s['distilled_meets_js'] else '**not met**'}, distilled criterion "
-        f"{'met' if s['distilled_meets_criterion'] else '**not met**'}.",
+        f"{'met' if s['distilled_meets_criterion'] else '**not met**'}. The distilled policy file "
+        f"is GAIL's evaluated checkpoint at {s['gail_exported_at_env_steps']} learner env steps "
+        "(0: the behavioural-cloning warm start).",
         "",
         "## Stages",
         "",

@@ -1,0 +1,102 @@
+"""What exact occupancy matching buys: the tabular imitator pi(a|s) = rho_E(s, a) / rho_E(s).
+
+    python bench/occupancy_bound.py --expert out/quick/expert.json [--grid 50] [--bins 16]
+
+GAIL's optimum is a memoryless policy whose state-action occupancy equals the expert's. This
+builds that policy directly, as a table: the expert's direction-bin frequencies in each cell of
+a ``grid x grid`` partition of the square, counted over R x T expert steps under Algorithm 2
+(as in evaluation). It then evaluates the table with the distilled criterion (100 runs x 5,000
+steps, seed 0) and its occupancy JS to the expert against the expert's split-half JS. The
+figures are what no function approximator and no adversarial training can beat by matching
+occupancy alone. They are measured, not hard-coded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from acrl_policy.policy_file import load_policy
+from acrl_sim.world import load_task_config
+from gail_trainer.evaluation import DISTILLED_CRITERION, evaluate, occupancy_js, rollout
+from gail_trainer.gail import bin_directions, direction_bins
+
+
+class TabularPolicy:
+    """pi(bin | cell) from counts, the angle uniform within the bin (like the GAIL learner)."""
+
+    is_expert = False
+
+    def __init__(self, probs: np.ndarray, grid: int, size: float) -> None:
+        self.cdf, self.grid, self.size = probs.cumsum(axis=1), grid, size
+
+    def act(self, states, lambdas, rng, deterministic=False):
+        cells = np.clip((states / self.size * self.grid).astype(int), 0, self.grid - 1)
+        cdf = self.cdf[cells[:, 0] * self.grid + cells[:, 1]]
+        k = np.minimum((rng.random((len(states), 1)) > cdf).sum(axis=1), cdf.shape[1] - 1)
+        return bin_directions(k, rng.random(len(k)), cdf.shape[1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--expert", required=True)
+    ap.add_argument("--grid", type=int, default=50)
+    ap.add_argument("--bins", type=int, default=16)
+    ap.add_argument("--runs", type=int, default=400, help="expert runs counted into the table")
+    ap.add_argument("--steps", type=int, default=5000)
+    args = ap.parse_args()
+    task = load_task_config(None)
+    expert = load_policy(args.expert, task.num_regions)
+    t0 = time.monotonic()
+    ro = rollout(expert, task, args.runs, args.steps, seed=5, keep_actions=True)
+    s, a = ro.states.reshape(-1, 2), ro.actions.reshape(-1, 2)
+    g, k = args.grid, args.bins
+    cells = np.clip((s / task.size * g).astype(int), 0, g - 1)
+    counts = np.zeros((g * g, k))
+    np.add.at(counts, (cells[:, 0] * g + cells[:, 1], direction_bins(a, k)), 1.0)
+    counts += 1e-3  # cells the expert never visits: uniform
+    table = TabularPolicy(counts / counts.sum(axis=1, keepdims=True), g, task.size)
+    ev_t, ro_t = evaluate(table, task, 100, 5000, seed=0, criterion=DISTILLED_CRITERION)
+    ev_e, ro_e = evaluate(expert, task, 100, 5000, seed=0)
+    ro_e1 = rollout(expert, task, 100, 5000, seed=1)
+    split = occupancy_js(ro_e.states, ro_e1.states, task.size)
+    js = occupancy_js(ro_t.states, ro_e.states, task.size)
+    print(
+        f"table from {len(s)} expert steps ({g}x{g} cells, {k} bins) in "
+        f"{time.monotonic() - t0:.1f} s"
+    )
+    for label, ev in (("expert", ev_e), ("tabular occupancy imitator", ev_t)):
+        print(
+            f"  {label}: "
+            + ", ".join(
+                f"{n} mean {r['mean']:.4f} worst {r['worst']:.4f}" for n, r in ev["regions"].items()
+            )
+            + f"  criterion {'met' if ev['meets_criterion'] else 'NOT met'}"
+        )
+    print(
+        f"  occupancy JS table vs expert {js:.5f} bits; expert split-half {split:.5f} "
+        f"(limit 2x = {2 * split:.5f})"
+    )
+    # why the worst run fails: how long a visit to a region lasts, and how regular it is
+    for label, r in (("expert", ro_e.rewards), ("table", ro_t.rewards)):
+        d = visit_lengths(r[:, :, 0])
+        print(
+            f"  {label}: {len(d) / r.shape[1]:.1f} visits to {task.region_names[0]} per "
+            f"5,000-step run, {d.mean():.0f} steps on average, sd {d.std():.0f}, "
+            f"longest {d.max()}"
+        )
+
+
+def visit_lengths(inside: np.ndarray) -> np.ndarray:
+    """Lengths of the maximal stretches of consecutive steps inside, over runs ``(T, R)``."""
+    out = []
+    for col in inside.T.astype(np.int8):
+        edges = np.diff(np.concatenate([[0], col, [0]]))
+        out.append(np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1))
+    return np.concatenate(out)
+
+
+if __name__ == "__main__":
+    main()
