@@ -68,6 +68,12 @@ def test_tiny_main_job_writes_every_output_and_resumes(installed, tmp_path):
         g = json.loads((out / f"graph_{kind}.json").read_text())
         assert list(summary["graphs"][kind]["time_fraction"].values()) == g["time_fraction"]
         assert g["check"]["steps_in_order"] and g["check"]["max_lambda_error"] == 0.0
+        # the recorded bag agrees with evaluate() within sampling error
+        bve = g["bag_vs_evaluate"]
+        assert bve["bag_steps"] == g["steps"]
+        for name, r in bve["regions"].items():
+            assert r["bag"] == pytest.approx(g["time_fraction"][g["regions"].index(name)])
+            assert abs(r["z"]) < 4.5, bve
     assert json.loads((out / "distilled.json").read_text())["kind"] == "distilled"
     assert "report" in first.stdout and str(out / "report.md") in first.stdout
     second = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
@@ -87,7 +93,15 @@ def test_interrupted_during_gail_resumes_without_redoing_finished_stages(install
         "--gail-set",
         "total_steps=600000",
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # SIGINT at its default disposition in the child: a test runner started in the
+    # background (``cmd &``) ignores SIGINT, and a child would inherit that
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     lines = []
     for line in proc.stdout:
         lines.append(line)
@@ -95,8 +109,9 @@ def test_interrupted_during_gail_resumes_without_redoing_finished_stages(install
             break
     time.sleep(4.0)  # inside the GAIL loop (600k steps take ~30 s)
     proc.send_signal(signal.SIGINT)
-    rest, _ = proc.communicate(timeout=60)
-    assert proc.returncode != 0
+    rest, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-2000:]
+    assert "interrupted; finished stages are kept" in err
     out = tmp_path / "tiny"
     assert "[gail] done" not in rest
     assert not (out / ".gail.done.json").exists()

@@ -115,7 +115,27 @@ class PlainRegionsEnv(_RegionsEnv):
     augmented = False
 
 
-class RegionsVecEnv(VecEnv):
+class BatchedVecEnv(VecEnv):
+    """An SB3 ``VecEnv`` whose N environments are one object stepped by numpy: attributes and
+    methods are the object's own, shared by all N."""
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [getattr(self, attr_name)] * len(self._get_indices(indices))
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
+        return [getattr(self, method_name)(*args, **kwargs)] * len(self._get_indices(indices))
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False] * len(self._get_indices(indices))
+
+
+class RegionsVecEnv(BatchedVecEnv):
     """``num_envs`` agents stepped together (one numpy operation per step), SB3-compatible."""
 
     def __init__(
@@ -181,18 +201,3 @@ class RegionsVecEnv(VecEnv):
             self._reset_agents(done_idx)
             obs = self._obs()
         return obs, rewards.astype(np.float32), dones, infos
-
-    def close(self) -> None:
-        pass
-
-    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        return [getattr(self, attr_name)] * len(self._get_indices(indices))
-
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
-        return [getattr(self, method_name)(*args, **kwargs)] * len(self._get_indices(indices))
-
-    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-        return [False] * len(self._get_indices(indices))

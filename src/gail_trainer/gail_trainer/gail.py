@@ -29,6 +29,21 @@ the expert's calibration transient; ``burn_in`` drops that many steps of every d
 learner's episodes start from a demonstrated state with probability ``reset_from_demos``
 (so it practises where the expert spends its time) and uniformly otherwise (so it also knows
 the way in from anywhere, as evaluation starts uniformly).
+
+**Options beyond the thesis.** ``disc_sees_lambda``: D(s, a, lambda) with lambda from the dual
+dynamics of the learner's own run (Algorithm 2 on its r_i; the demos record the expert's).
+Matching the occupancy of (s, a, lambda) asks for the expert's *timing*: a learner that
+lingers in one region drives the other lambda beyond anything the expert shows.
+``critic_sees_lambda``: the value network also sees lambda (the actor still sees s only:
+:class:`PositionActorPolicy`), since the reward depends on it.
+
+**What it achieves here** (README, "Distillation"; ``bench/occupancy_bound.py``,
+``bench/distill_speed.py``). Even exact occupancy matching (a tabular pi(a|s) = rho_E(s, a) /
+rho_E(s)) reproduces the expert's occupancy and mean time fractions. It also reproduces its
+mean visit length, but not its regular visits: a memoryless policy's stays in a region have a
+long tail, and the worst of 100 runs falls far below 0.35. The warm start gets close to that
+bound on the mean. In every setting tried, adversarial training moved away from it, and the
+default exports the best evaluated checkpoint (``keep_best``).
 """
 
 from __future__ import annotations
@@ -49,7 +64,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from acrl_policy.policy_file import Policy, make_metadata
 from acrl_sim.bag import Transitions
-from acrl_sim.envs import make_observation, observation_space
+from acrl_sim.envs import BatchedVecEnv, make_observation, observation_space
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import DualDynamics
 from gail_trainer.evaluation import DISTILLED_CRITERION, evaluate, occupancy_js, rollout
@@ -101,7 +116,7 @@ def bin_directions(bins: np.ndarray, jitter: np.ndarray, k: int) -> np.ndarray:
 # -- the learner's environment ----------------------------------------------------------------
 
 
-class DirectionVecEnv(VecEnv):
+class DirectionVecEnv(BatchedVecEnv):
     """The plain task for N learners, batched: action ``Discrete(K)`` (a direction bin), the
     applied direction jittered within the bin, reward from ``reward_fn(obs, applied)``.
 
@@ -194,21 +209,6 @@ class DirectionVecEnv(VecEnv):
         out = tuple(np.concatenate(x) for x in (self._obs_log, self._act_log, self._lam_log))
         self._obs_log, self._act_log, self._lam_log = [], [], []
         return out
-
-    def close(self) -> None:
-        pass
-
-    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        return [getattr(self, attr_name)] * len(self._get_indices(indices))
-
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
-        return [getattr(self, method_name)(*args, **kwargs)] * len(self._get_indices(indices))
-
-    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-        return [False] * len(self._get_indices(indices))
 
 
 # -- the discriminator ------------------------------------------------------------------------
