@@ -118,9 +118,11 @@ def bin_directions(bins: np.ndarray, jitter: np.ndarray, k: int) -> np.ndarray:
 
 class DirectionVecEnv(BatchedVecEnv):
     """The plain task for N learners, batched: action ``Discrete(K)`` (a direction bin), the
-    applied direction jittered within the bin, reward from ``reward_fn(obs, applied)``.
+    applied direction jittered within the bin, reward ``reward_fn(position obs, applied,
+    lambda)``. Each learner's lambda follows Algorithm 2 on its own constraint rewards (for the
+    discriminator and, with ``observe_lambda``, the critic's observation).
 
-    The (observation, applied action) pairs of the current rollout are kept for the
+    The (position obs, applied action, lambda) triples of the current rollout are kept for the
     discriminator (``take_samples``)."""
 
     def __init__(
