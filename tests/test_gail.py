@@ -183,3 +183,23 @@ def test_asymmetric_critic_keeps_the_exported_policy_position_only(demos):
     np.testing.assert_allclose(
         exported.direction_probabilities(obs[:, :2]), p_lam.numpy(), atol=1e-5
     )
+
+
+def test_discriminator_inputs_follow_the_options(demos):
+    d = gail.Demos(demos, TASK)
+    n = len(d)
+    assert gail.expert_inputs(d, cfg(disc_sees_lambda=False)).shape == (n, 4)  # s, a
+    assert gail.expert_inputs(d, cfg(disc_sees_lambda=True)).shape == (n, 6)  # s, a, lambda
+    x = gail.expert_inputs(d, cfg(disc_sees_lambda=True, disc_sees_action=False))
+    assert x.shape == (n, 4)  # s, lambda
+    np.testing.assert_allclose(
+        x[:, 2:].numpy(), d.lambdas / TASK.augmentation.lambda_scale, rtol=1e-6
+    )
+    # a short state-only run trains end to end
+    _, rep = gail.train_gail(
+        cfg(disc_sees_action=False, bc_epochs=1, total_steps=4096, n_steps=64),
+        TASK,
+        demos,
+        progress=False,
+    )
+    assert rep["env_steps"] >= 4096

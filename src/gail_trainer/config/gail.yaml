@@ -32,6 +32,7 @@ default:
   grad_penalty: 0.1
   normalize_inputs: true
   disc_sees_lambda: true     # D(s, a, lambda): lambda from the dual dynamics of the run (see gail.py)
+  disc_sees_action: true     # false: a state-only discriminator D(s[, lambda])
   # behavioural-cloning warm start (0 epochs: none)
   bc_epochs: 30
   bc_batch_size: 1024

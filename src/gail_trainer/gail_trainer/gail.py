@@ -241,11 +241,15 @@ class Discriminator(torch.nn.Module):
 
 
 def disc_inputs(
-    obs: np.ndarray, actions: np.ndarray, lambdas: np.ndarray | None, lambda_scale: float = 10.0
+    obs: np.ndarray,
+    actions: np.ndarray | None,
+    lambdas: np.ndarray | None,
+    lambda_scale: float = 10.0,
 ) -> torch.Tensor:
-    """The discriminator input ``[x / size, y / size, a_x, a_y]`` and, when ``lambdas`` is
-    given, ``lambda_i / lambda_scale``."""
-    cols = [obs, actions] + ([np.asarray(lambdas) / lambda_scale] if lambdas is not None else [])
+    """The discriminator input ``[x / size, y / size]``, then ``a_x, a_y`` unless ``actions``
+    is None (a state-only discriminator), then ``lambda_i / lambda_scale`` if given."""
+    cols = [obs] + ([actions] if actions is not None else [])
+    cols += [np.asarray(lambdas) / lambda_scale] if lambdas is not None else []
     return torch.as_tensor(np.concatenate(cols, axis=1), dtype=torch.float32)
 
 
@@ -293,10 +297,13 @@ def train_discriminator(
 def expert_inputs(demos: Demos, cfg: dict[str, Any]) -> torch.Tensor:
     """The discriminator inputs of the demonstrations."""
     lam = demos.lambdas if cfg["disc_sees_lambda"] else None
-    return disc_inputs(demos.obs, demos.actions, lam, demos.lambda_scale)
+    act = demos.actions if cfg["disc_sees_action"] else None
+    return disc_inputs(demos.obs, act, lam, demos.lambda_scale)
 
 
-def make_reward_fn(disc: Discriminator, form: str, lambda_scale: float | None):
+def make_reward_fn(
+    disc: Discriminator, form: str, lambda_scale: float | None, sees_action: bool = True
+):
     """The learner's reward from D's logit: ``gail`` -log(1 - D) = softplus(logit), or ``logit``;
     ``lambda_scale`` None: D does not see lambda."""
     if form not in ("gail", "logit"):
@@ -305,7 +312,8 @@ def make_reward_fn(disc: Discriminator, form: str, lambda_scale: float | None):
     def reward(obs: np.ndarray, actions: np.ndarray, lambdas: np.ndarray) -> np.ndarray:
         lam = None if lambda_scale is None else lambdas
         with torch.no_grad():
-            logit = disc(disc_inputs(obs, actions, lam, lambda_scale or 1.0))
+            act = actions if sees_action else None
+            logit = disc(disc_inputs(obs, act, lam, lambda_scale or 1.0))
             r = torch.nn.functional.softplus(logit) if form == "gail" else logit
         return r.numpy()
 
@@ -453,7 +461,9 @@ class GailCallback(BaseCallback):
             self.disc,
             self.opt,
             self.expert,
-            disc_inputs(obs, act, lam, self.lambda_scale or 1.0),
+            disc_inputs(
+                obs, act if self.cfg["disc_sees_action"] else None, lam, self.lambda_scale or 1.0
+            ),
             self.cfg["disc_updates"],
             self.cfg["disc_batch_size"],
             self.cfg["grad_penalty"],
@@ -556,7 +566,10 @@ def train_gail(
         expert_inputs(demos, cfg).numpy(), list(cfg["disc_net_arch"]), cfg["normalize_inputs"]
     )
     env.reward_fn = make_reward_fn(
-        disc, cfg["reward_form"], demos.lambda_scale if cfg["disc_sees_lambda"] else None
+        disc,
+        cfg["reward_form"],
+        demos.lambda_scale if cfg["disc_sees_lambda"] else None,
+        cfg["disc_sees_action"],
     )
     bar = None
     if progress:
