@@ -70,7 +70,7 @@ def write_report(
             policy,
             task,
             out_dir / "action_field.png",
-            title=f"{label}: distilled action field pi(s) (thesis fig. 9)",
+            title=f"{label}: action field pi(s) (thesis fig. 9)",
         )
     files["action_field"] = "action_field.png"
     figures.lambda_traces(ro.lambdas[:, 0, :], task, out_dir / "lambda_traces.png")
