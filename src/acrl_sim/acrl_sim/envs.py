@@ -117,7 +117,36 @@ class PlainRegionsEnv(_RegionsEnv):
 
 class BatchedVecEnv(VecEnv):
     """An SB3 ``VecEnv`` whose N environments are one object stepped by numpy: attributes and
-    methods are the object's own, shared by all N."""
+    methods are the object's own, shared by all N. Subclasses keep ``rng`` and implement
+    ``_reset_agents(idx)`` and ``_obs()``."""
+
+    rng: np.random.Generator
+
+    def _reset_agents(self, idx: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _obs(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def reset(self) -> np.ndarray:
+        if self._seeds[0] is not None:
+            self.rng = np.random.default_rng(self._seeds[0])
+        self._reset_seeds()
+        self._reset_agents(np.arange(self.num_envs))
+        return self._obs()
+
+    def _end_episodes(self, dones: np.ndarray, infos: list[dict[str, Any]]) -> np.ndarray:
+        """SB3's auto-reset: agents whose episode ended (truncation) get their last observation
+        in ``infos`` and start again; returns the observations to hand back."""
+        obs = self._obs()
+        done_idx = np.flatnonzero(dones)
+        if len(done_idx):
+            for i in done_idx:
+                infos[i]["terminal_observation"] = obs[i]
+                infos[i]["TimeLimit.truncated"] = True
+            self._reset_agents(done_idx)
+            obs = self._obs()
+        return obs
 
     def close(self) -> None:
         pass
@@ -172,13 +201,6 @@ class RegionsVecEnv(BatchedVecEnv):
     def _obs(self) -> np.ndarray:
         return make_observation(self.task, self.states, self.lambdas if self.augmented else None)
 
-    def reset(self) -> np.ndarray:
-        if self._seeds[0] is not None:
-            self.rng = np.random.default_rng(self._seeds[0])
-        self._reset_seeds()
-        self._reset_agents(np.arange(self.num_envs))
-        return self._obs()
-
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 2)
 
@@ -191,13 +213,5 @@ class RegionsVecEnv(BatchedVecEnv):
         else:
             rewards = np.full(self.num_envs, self.task.objective_reward)
         dones = self.t >= self.episode_steps
-        obs = self._obs()
         infos: list[dict[str, Any]] = [{"constraint_rewards": r[i]} for i in range(self.num_envs)]
-        done_idx = np.flatnonzero(dones)
-        if len(done_idx):
-            for i in done_idx:
-                infos[i]["terminal_observation"] = obs[i]
-                infos[i]["TimeLimit.truncated"] = True
-            self._reset_agents(done_idx)
-            obs = self._obs()
-        return obs, rewards.astype(np.float32), dones, infos
+        return self._end_episodes(dones, infos), rewards.astype(np.float32), dones, infos

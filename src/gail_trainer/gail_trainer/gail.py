@@ -62,12 +62,13 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from acrl_policy.policy_file import Policy, make_metadata
+from acrl_policy.policy_file import Policy
 from acrl_sim.bag import Transitions
 from acrl_sim.envs import BatchedVecEnv, make_observation, observation_space
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import DualDynamics
 from gail_trainer.evaluation import DISTILLED_CRITERION, evaluate, occupancy_js, rollout
+from gail_trainer.train_expert import torch_mlp_policy
 
 # -- demonstrations -------------------------------------------------------------------------
 
@@ -171,13 +172,6 @@ class DirectionVecEnv(BatchedVecEnv):
         lam = self.dual.lambdas if self.observe_lambda else None
         return make_observation(self.task, self.states, lam)
 
-    def reset(self) -> np.ndarray:
-        if self._seeds[0] is not None:
-            self.rng = np.random.default_rng(self._seeds[0])
-        self._reset_seeds()
-        self._reset_agents(np.arange(self.num_envs))
-        return self._obs()
-
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
 
@@ -195,15 +189,8 @@ class DirectionVecEnv(BatchedVecEnv):
         self.states = self.world.step(self.states, applied)
         self.t += 1
         dones = self.t >= self.episode_steps
-        obs = self._obs()
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        done_idx = np.flatnonzero(dones)
-        if len(done_idx):
-            for i in done_idx:
-                infos[i]["terminal_observation"] = obs[i]
-                infos[i]["TimeLimit.truncated"] = True
-            self._reset_agents(done_idx)
-            obs = self._obs()
+        obs = self._end_episodes(dones, infos)
         return obs, rewards, dones, infos
 
     def take_samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -395,33 +382,18 @@ def bc_warm_start(
 
 
 def ppo_to_policy(model: PPO, task: TaskConfig, k: int, extra: dict[str, Any] | None = None):
-    """The PPO actor (tanh MLP + logits) as a ``categorical_direction_mlp`` :class:`Policy`."""
+    """The PPO actor (tanh MLP + logits) as a ``categorical_direction_mlp`` :class:`Policy`; its
+    first layer keeps the position inputs only (lambda, if observed, is masked for the actor)."""
     pol = model.policy
-    linears = [m for m in pol.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
-    weights: dict[str, np.ndarray] = {}
-    for i, lin in enumerate(linears):
-        w = lin.weight.detach().numpy().astype(np.float64)
-        weights[f"hidden.{i}.weight"] = w[:, :2] if i == 0 else w  # pi(s): position inputs
-        weights[f"hidden.{i}.bias"] = lin.bias.detach().numpy().astype(np.float64)
-    weights["logits.weight"] = pol.action_net.weight.detach().numpy().astype(np.float64)
-    weights["logits.bias"] = pol.action_net.bias.detach().numpy().astype(np.float64)
-    arch = {
-        "type": "categorical_direction_mlp",
-        "activation": "tanh",
-        "hidden": [lin.out_features for lin in linears],
-        "obs_dim": 2,
-        "action_dim": 2,
-        "directions": k,
-    }
-    meta = make_metadata(
+    return torch_mlp_policy(
         "distilled",
-        task.region_names,
-        arch,
-        task.size,
-        task.augmentation.lambda_scale,
-        {"task": task.to_dict(), **(extra or {})},
+        task,
+        {"type": "categorical_direction_mlp", "activation": "tanh", "directions": k},
+        [m for m in pol.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)],
+        {"logits": pol.action_net},
+        extra,
+        obs_dim=2,
     )
-    return Policy(meta, weights)
 
 
 # -- the adversarial loop ---------------------------------------------------------------------

@@ -36,29 +36,33 @@ from gail_trainer.profiles import config_dir, content_hash, load_profile
 from gail_trainer.relabel import fill_replay_buffer, relabel
 
 
-def sac_to_policy(
-    model: SAC, task: TaskConfig, extra: dict[str, Any] | None = None, expert: bool = True
+def torch_mlp_policy(
+    kind: str,
+    task: TaskConfig,
+    arch: dict[str, Any],
+    hidden: list[torch.nn.Linear],
+    heads: dict[str, torch.nn.Linear],
+    extra: dict[str, Any] | None = None,
+    obs_dim: int | None = None,
 ) -> Policy:
-    """The SAC actor as a :class:`Policy` (numpy weights, same observation scaling)."""
-    actor = model.policy.actor
-    linears = [m for m in actor.latent_pi if isinstance(m, torch.nn.Linear)]
-    weights = {}
-    for k, lin in enumerate(linears):
-        weights[f"hidden.{k}.weight"] = lin.weight.detach().cpu().numpy().astype(np.float64)
-        weights[f"hidden.{k}.bias"] = lin.bias.detach().cpu().numpy().astype(np.float64)
-    for head in ("mu", "log_std"):
-        lin = getattr(actor, head)
-        weights[f"{head}.weight"] = lin.weight.detach().cpu().numpy().astype(np.float64)
-        weights[f"{head}.bias"] = lin.bias.detach().cpu().numpy().astype(np.float64)
-    arch = {
-        "type": "squashed_gaussian_mlp",
-        "activation": "relu",
-        "hidden": [lin.out_features for lin in linears],
-        "obs_dim": 2 + (task.num_regions if expert else 0),
-        "action_dim": 2,
-    }
+    """A :class:`Policy` from torch layers: ``hidden.K.*`` and one ``NAME.*`` per head.
+    ``obs_dim`` keeps only the first inputs of the first layer (an actor that ignores the rest).
+    """
+    weights: dict[str, np.ndarray] = {}
+
+    def put(name: str, lin: torch.nn.Linear, cols: int | None = None) -> None:
+        w = lin.weight.detach().cpu().numpy().astype(np.float64)
+        weights[f"{name}.weight"] = w if cols is None else w[:, :cols]
+        weights[f"{name}.bias"] = lin.bias.detach().cpu().numpy().astype(np.float64)
+
+    for k, lin in enumerate(hidden):
+        put(f"hidden.{k}", lin, obs_dim if k == 0 else None)
+    for name, lin in heads.items():
+        put(name, lin)
+    arch = {**arch, "hidden": [lin.out_features for lin in hidden], "action_dim": 2}
+    arch["obs_dim"] = obs_dim or hidden[0].in_features
     meta = make_metadata(
-        "expert" if expert else "distilled",
+        kind,
         task.region_names,
         arch,
         task.size,
@@ -66,6 +70,21 @@ def sac_to_policy(
         {"task": task.to_dict(), **(extra or {})},
     )
     return Policy(meta, weights)
+
+
+def sac_to_policy(
+    model: SAC, task: TaskConfig, extra: dict[str, Any] | None = None, expert: bool = True
+) -> Policy:
+    """The SAC actor as a :class:`Policy` (numpy weights, same observation scaling)."""
+    actor = model.policy.actor
+    return torch_mlp_policy(
+        "expert" if expert else "distilled",
+        task,
+        {"type": "squashed_gaussian_mlp", "activation": "relu"},
+        [m for m in actor.latent_pi if isinstance(m, torch.nn.Linear)],
+        {"mu": actor.mu, "log_std": actor.log_std},
+        extra,
+    )
 
 
 def make_sac(cfg: dict[str, Any], env) -> SAC:
