@@ -3,7 +3,9 @@
 Subscriptions are raw (no deserialisation): each message is written as received, logged at the
 sim time of its step (see :mod:`acrl_sim.bag`). A pose or action re-sent by the lock-step
 protocol (same stamp as the previous one) is recorded once. SIGINT/SIGTERM close the bag
-completely (metadata.yaml written). The summary counts go to the log.
+completely (metadata.yaml written). With ``exit_after_steps`` N it also closes and exits by
+itself once it holds N steps (and lambda_0 .. lambda_N when ``expect_lambda``), so a launcher
+can wait for a complete bag. The counts go to the log.
 
     ros2run acrl_sim record --ros-args -p output:=out/run1 [-p storage:=sqlite3]
 """
@@ -24,6 +26,14 @@ class Recorder(AcrlNode):
         output = self.param("output", "", "Bag folder to create (must not exist). Required.")
         storage = self.param("storage", "mcap", "mcap | sqlite3.")
         period = self.param("step_period", 0.1, "The sim's step_period, seconds.")
+        self.exit_after = self.param(
+            "exit_after_steps",
+            0,
+            "Close the bag and exit once it holds this many steps (0: never).",
+        )
+        self.expect_lambda = self.param(
+            "expect_lambda", True, "With exit_after_steps: also wait for lambda_0 .. lambda_N."
+        )
         if not output:
             raise FatalNodeError("parameter output is required (a bag folder to create)")
         if Path(output).exists():
@@ -62,8 +72,18 @@ class Recorder(AcrlNode):
                 step = self.counts[topic]
             self.writer.write(topic, step, raw)
             self.counts[topic] += 1
+            if self.exit_after and not self.done.done() and self._complete():
+                self.get_logger().info(f"recorded {self.exit_after} steps: closing")
+                self.done.set_result(0)
 
         return on_message
+
+    def _complete(self) -> bool:
+        n = self.exit_after
+        steps = (itf.POSE_TOPIC, itf.CONSTRAINT_REWARDS_TOPIC, itf.ACTION_TOPIC)
+        if any(self.counts[t] < n for t in steps):
+            return False
+        return not self.expect_lambda or self.counts[itf.LAMBDA_TOPIC] >= n + 1
 
     def close(self) -> None:
         self.writer.close()

@@ -140,7 +140,12 @@ def run_graph(
                 NodeProcess(
                     "acrl_sim",
                     "record",
-                    {"output": str(record_bag), "storage": storage},
+                    {
+                        "output": str(record_bag),
+                        "storage": storage,
+                        "exit_after_steps": steps,
+                        "expect_lambda": with_dual,
+                    },
                     env=env,
                     log_path=logs and logs / "record.log",
                 )
@@ -215,8 +220,8 @@ def run_graph(
 
             if not wait_until(complete, 30.0):
                 raise LaunchError(f"the monitor received {monitor.counts()} of {steps} steps")
-        if record_bag is not None:
-            time.sleep(0.5)  # the recorder's last messages are as far behind as the monitor's
+        if record_bag is not None and not wait_until(lambda: procs[0].poll() is not None, 30.0):
+            raise LaunchError(f"the recorder did not get all {steps} steps:\n{procs[0].log_tail()}")
     finally:
         for p in reversed(procs):
             p.stop()
