@@ -13,16 +13,22 @@ from gail_trainer.report import FIGURES
 pytestmark = pytest.mark.graph
 
 
-def test_tiny_main_job_writes_every_output_and_resumes(installed, tmp_path):
-    cmd = [
+def main_job_cmd(out, *extra: str) -> list[str]:
+    """The main job on the tiny profile, writing under ``out``."""
+    return [
         sys.executable,
         "-m",
         "gail_trainer.main_job",
         "--profile",
         "tiny",
         "--out",
-        str(tmp_path),
+        str(out),
+        *extra,
     ]
+
+
+def test_tiny_main_job_writes_every_output_and_resumes(installed, tmp_path):
+    cmd = main_job_cmd(tmp_path)
     first = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert first.returncode == 0, first.stderr[-2000:]
     out = tmp_path / "tiny"
@@ -82,17 +88,7 @@ def test_tiny_main_job_writes_every_output_and_resumes(installed, tmp_path):
 
 
 def test_interrupted_during_gail_resumes_without_redoing_finished_stages(installed, tmp_path):
-    cmd = [
-        sys.executable,
-        "-m",
-        "gail_trainer.main_job",
-        "--profile",
-        "tiny",
-        "--out",
-        str(tmp_path),
-        "--gail-set",
-        "total_steps=600000",
-    ]
+    cmd = main_job_cmd(tmp_path, "--gail-set", "total_steps=600000")
     # SIGINT at its default disposition in the child: a test runner started in the
     # background (``cmd &``) ignores SIGINT, and a child would inherit that
     proc = subprocess.Popen(

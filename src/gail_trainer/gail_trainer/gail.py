@@ -48,7 +48,6 @@ default exports the best evaluated checkpoint (``keep_best``).
 
 from __future__ import annotations
 
-import csv
 import time
 from pathlib import Path
 from typing import Any
@@ -68,7 +67,7 @@ from acrl_sim.envs import BatchedVecEnv, make_observation, observation_space
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import DualDynamics
 from gail_trainer.evaluation import DISTILLED_CRITERION, evaluate, occupancy_js, rollout
-from gail_trainer.train_expert import torch_mlp_policy
+from gail_trainer.train_expert import EvalLog, torch_mlp_policy
 
 # -- demonstrations -------------------------------------------------------------------------
 
@@ -414,12 +413,11 @@ class GailCallback(BaseCallback):
         self.half_a, self.half_b = demos.split_half()
         self.split_half_js = occupancy_js(self.half_a, self.half_b, task.size)
         self.next_eval = cfg["eval_every"]
-        self.history: list[dict[str, Any]] = []
         self.reached_at: dict[str, Any] | None = None
         self.last_disc = {"disc_loss": float("nan"), "disc_accuracy": float("nan")}
         self.best: tuple[float, dict[str, Any], dict[str, np.ndarray]] | None = None
-        self.log_file = open(log_path, "w", newline="") if log_path else None  # noqa: SIM115
-        self.writer = None
+        self.log = EvalLog(log_path)
+        self.history = self.log.history
 
     def _on_step(self) -> bool:
         if self.progress is not None:
@@ -457,13 +455,7 @@ class GailCallback(BaseCallback):
             **row,
             "demo_split_half_js": round(self.split_half_js, 5),
         }
-        self.history.append(row)
-        if self.log_file:
-            if self.writer is None:
-                self.writer = csv.DictWriter(self.log_file, fieldnames=list(row))
-                self.writer.writeheader()
-            self.writer.writerow(row)
-            self.log_file.flush()
+        self.log.append(row)
         if self.progress is not None:
             fr = " ".join(
                 f"{n} {row[f'{n}_mean']:.3f}/{row[f'{n}_worst']:.3f}"
@@ -478,8 +470,7 @@ class GailCallback(BaseCallback):
         return row
 
     def _on_training_end(self) -> None:
-        if self.log_file:
-            self.log_file.close()
+        self.log.close()
 
 
 def criterion_score(row: dict[str, Any], task: TaskConfig) -> float:

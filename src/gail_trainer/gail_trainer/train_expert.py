@@ -106,6 +106,30 @@ def make_sac(cfg: dict[str, Any], env) -> SAC:
     )
 
 
+class EvalLog:
+    """The periodic evaluations of a training run: kept in ``history`` and, given a path,
+    written as CSV (header from the first row), flushed row by row."""
+
+    def __init__(self, path: str | Path | None) -> None:
+        self.history: list[dict[str, Any]] = []
+        self._file = open(path, "w", newline="") if path else None  # noqa: SIM115
+        self._writer: csv.DictWriter | None = None
+
+    def append(self, row: dict[str, Any]) -> None:
+        self.history.append(row)
+        if self._file is None:
+            return
+        if self._writer is None:
+            self._writer = csv.DictWriter(self._file, fieldnames=list(row))
+            self._writer.writeheader()
+        self._writer.writerow(row)
+        self._file.flush()
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+
+
 class EvalCallback(BaseCallback):
     """Evaluate every ``every`` transitions under the dual dynamics; log; stop at the criterion."""
 
@@ -115,10 +139,9 @@ class EvalCallback(BaseCallback):
         super().__init__()
         self.cfg, self.task, self.progress, self.t_start = cfg, task, progress, t_start
         self.next_eval = cfg["eval_every"]
-        self.history: list[dict[str, Any]] = []
         self.reached_at: dict[str, Any] | None = None
-        self.log_file = open(log_path, "w", newline="") if log_path else None  # noqa: SIM115
-        self.writer = None
+        self.log = EvalLog(log_path)
+        self.history = self.log.history
 
     def evaluate_now(self) -> dict[str, Any]:
         pol = sac_to_policy(self.model, self.task)
@@ -140,13 +163,7 @@ class EvalCallback(BaseCallback):
             row[f"{name}_mean"] = round(r["mean"], 4)
             row[f"{name}_worst"] = round(r["worst"], 4)
             row[f"{name}_lambda_final_mean"] = round(r["lambda_final_mean"], 3)
-        self.history.append(row)
-        if self.log_file:
-            if self.writer is None:
-                self.writer = csv.DictWriter(self.log_file, fieldnames=list(row))
-                self.writer.writeheader()
-            self.writer.writerow(row)
-            self.log_file.flush()
+        self.log.append(row)
         return row
 
     def _on_step(self) -> bool:
@@ -173,8 +190,7 @@ class EvalCallback(BaseCallback):
         return True
 
     def _on_training_end(self) -> None:
-        if self.log_file:
-            self.log_file.close()
+        self.log.close()
 
 
 def train_expert(
