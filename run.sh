@@ -54,7 +54,14 @@ case "$cmd" in
         exec python -m pytest "$@" ;;
     shell)
         setup; activate
-        exec "${SHELL:-bash}" -i ;;
+        # ~/.bashrc may put another python first on PATH (pyenv): restore ours after it
+        rc="$ROOT/log/shellrc"
+        {
+            echo '[ -f ~/.bashrc ] && source ~/.bashrc'
+            echo "source '$VENV/bin/activate'"
+            echo "export PATH='$ROOT/scripts':\"\$PATH\""
+        } > "$rc"
+        exec bash --rcfile "$rc" -i ;;
     main)
         [ $# -gt 0 ] && shift
         setup; activate
