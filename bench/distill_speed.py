@@ -21,10 +21,10 @@ import torch
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim.world import load_task_config
-from gail_trainer.evaluation import DISTILLED_CRITERION, evaluate, occupancy_js, rollout
+from gail_trainer.demos import load_demos
+from gail_trainer.evaluation import distilled_criterion, evaluate, occupancy_js, rollout
 from gail_trainer.gail import train_gail
 from gail_trainer.profiles import config_dir, load_profile
-from gail_trainer.train_gail import load_demos
 
 
 def run(profile: str, overrides: list[str], task, demos, expert_states, split_half) -> dict:
@@ -32,7 +32,7 @@ def run(profile: str, overrides: list[str], task, demos, expert_states, split_ha
     t0 = time.monotonic()
     policy, rep = train_gail(cfg, task, demos, progress=False)
     wall = time.monotonic() - t0
-    summary, ro = evaluate(policy, task, 100, 5000, seed=0, criterion=DISTILLED_CRITERION)
+    summary, ro = evaluate(policy, task, 100, 5000, seed=0, criterion=distilled_criterion(task))
     js = occupancy_js(ro.states, expert_states, task.size)
     return {
         "profile": profile,

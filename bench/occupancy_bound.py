@@ -3,12 +3,11 @@
     python bench/occupancy_bound.py --expert out/quick/expert.json [--grid 50] [--bins 16]
 
 GAIL's optimum is a memoryless policy whose state-action occupancy equals the expert's. This
-builds that policy directly, as a table: the expert's direction-bin frequencies in each cell of
-a ``grid x grid`` partition of the square, counted over R x T expert steps under Algorithm 2
-(as in evaluation). It then evaluates the table with the distilled criterion (100 runs x 5,000
-steps, seed 0) and its occupancy JS to the expert against the expert's split-half JS. The
-figures are what no function approximator and no adversarial training can beat by matching
-occupancy alone. They are measured, not hard-coded.
+builds that policy directly (``gail_trainer.tabular``), counted over R x T expert steps under
+Algorithm 2 (as in evaluation). It then evaluates the table with the distilled criterion
+(100 runs x 5,000 steps, seed 0) and its occupancy JS to the expert against the expert's
+split-half JS. The figures are what no function approximator and no adversarial training
+can beat by matching occupancy alone. They are measured, not hard-coded.
 """
 
 from __future__ import annotations
@@ -20,23 +19,8 @@ import numpy as np
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim.world import load_task_config
-from gail_trainer.evaluation import DISTILLED_CRITERION, evaluate, occupancy_js, rollout
-from gail_trainer.gail import bin_directions, direction_bins
-
-
-class TabularPolicy:
-    """pi(bin | cell) from counts, the angle uniform within the bin (like the GAIL learner)."""
-
-    is_expert = False
-
-    def __init__(self, probs: np.ndarray, grid: int, size: float) -> None:
-        self.cdf, self.grid, self.size = probs.cumsum(axis=1), grid, size
-
-    def act(self, states, lambdas, rng, deterministic=False):
-        cells = np.clip((states / self.size * self.grid).astype(int), 0, self.grid - 1)
-        cdf = self.cdf[cells[:, 0] * self.grid + cells[:, 1]]
-        k = np.minimum((rng.random((len(states), 1)) > cdf).sum(axis=1), cdf.shape[1] - 1)
-        return bin_directions(k, rng.random(len(k)), cdf.shape[1])
+from gail_trainer.evaluation import distilled_criterion, evaluate, occupancy_js, rollout
+from gail_trainer.tabular import tabular_imitator
 
 
 def main() -> None:
@@ -53,12 +37,8 @@ def main() -> None:
     ro = rollout(expert, task, args.runs, args.steps, seed=5, keep_actions=True)
     s, a = ro.states.reshape(-1, 2), ro.actions.reshape(-1, 2)
     g, k = args.grid, args.bins
-    cells = np.clip((s / task.size * g).astype(int), 0, g - 1)
-    counts = np.zeros((g * g, k))
-    np.add.at(counts, (cells[:, 0] * g + cells[:, 1], direction_bins(a, k)), 1.0)
-    counts += 1e-3  # cells the expert never visits: uniform
-    table = TabularPolicy(counts / counts.sum(axis=1, keepdims=True), g, task.size)
-    ev_t, ro_t = evaluate(table, task, 100, 5000, seed=0, criterion=DISTILLED_CRITERION)
+    table = tabular_imitator(s, a, task, g, k)
+    ev_t, ro_t = evaluate(table, task, 100, 5000, seed=0, criterion=distilled_criterion(task))
     ev_e, ro_e = evaluate(expert, task, 100, 5000, seed=0)
     ro_e1 = rollout(expert, task, 100, 5000, seed=1)
     split = occupancy_js(ro_e.states, ro_e1.states, task.size)

@@ -149,7 +149,7 @@ def test_train_gail_refuses_demos_of_a_different_task(small_demos, tmp_path):
     assert cfg.read_text() != text
     out = tmp_path / "pi.json"
     proc = _cli(
-        "gail_trainer.train_gail", "--demos", small_demos, "--out", out, "--task-config", cfg
+        "gail_trainer.train_distilled", "--demos", small_demos, "--out", out, "--task-config", cfg
     )
     _one_line_error(proc, "different task config")
     assert not out.exists()
@@ -162,9 +162,11 @@ def test_train_gail_refuses_an_empty_bag_and_a_missing_one(tmp_path):
     with bag.BagWriter(empty):
         pass
     out = tmp_path / "pi.json"
-    _one_line_error(_cli("gail_trainer.train_gail", "--demos", empty, "--out", out), "no poses")
     _one_line_error(
-        _cli("gail_trainer.train_gail", "--demos", tmp_path / "nope", "--out", out),
+        _cli("gail_trainer.train_distilled", "--demos", empty, "--out", out), "no poses"
+    )
+    _one_line_error(
+        _cli("gail_trainer.train_distilled", "--demos", tmp_path / "nope", "--out", out),
         "not a readable rosbag2 folder",
     )
     assert not out.exists()
@@ -189,7 +191,7 @@ def test_train_gail_refuses_a_bag_recorded_from_a_distilled_policy(random_distil
     with bag.BagWriter(path, custom_data={"acrl.policy_kind": "distilled"}) as w:
         w.write_steps(msgs, 0)
     out = tmp_path / "pi.json"
-    proc = _cli("gail_trainer.train_gail", "--demos", path, "--out", out)
+    proc = _cli("gail_trainer.train_distilled", "--demos", path, "--out", out)
     _one_line_error(proc, "needs expert demonstrations")
     assert not out.exists()
 

@@ -7,6 +7,7 @@ import torch
 from acrl_sim.bag import Transitions
 from acrl_sim.world import TaskConfig
 from gail_trainer import gail
+from gail_trainer.demos import Demos
 from gail_trainer.evaluation import occupancy_js, rollout
 from gail_trainer.profiles import config_dir, load_profile
 
@@ -76,7 +77,6 @@ def cfg(**over):
         eval_runs=20,
         eval_steps=1000,
         js_runs=20,
-        js_steps=500,
         num_envs=32,
         episode_steps=500,
         eval_every=10**9,
@@ -92,8 +92,8 @@ def test_scripted_expert_demos_are_usable(demos):
 
 def test_discriminator_separates_expert_from_random_on_held_out_pairs(demos):
     torch.manual_seed(0)
-    d = gail.Demos(demos, TASK)
-    rnd = gail.Demos(as_transitions(RandomPolicy(), 40, 500, seed=2), TASK)
+    d = Demos(demos, TASK)
+    rnd = Demos(as_transitions(RandomPolicy(), 40, 500, seed=2), TASK)
     xe = gail.disc_inputs(d.obs, d.actions, None)
     xr = gail.disc_inputs(rnd.obs, rnd.actions, None)
     half = len(xe) // 2
@@ -167,7 +167,7 @@ def test_asymmetric_critic_keeps_the_exported_policy_position_only(demos):
     assert policy.weights["hidden.0.weight"].shape == (64, 2)
     # the actor ignores lambda: the exported pi(s) gives the learner's own probabilities
     env = gail.DirectionVecEnv(
-        4, TASK, c["directions"], 10, gail.Demos(demos, TASK), 1.0, 0, observe_lambda=True
+        4, TASK, c["directions"], 10, Demos(demos, TASK), 1.0, 0, observe_lambda=True
     )
     env.seed(0)
     obs = env.reset()
@@ -186,7 +186,7 @@ def test_asymmetric_critic_keeps_the_exported_policy_position_only(demos):
 
 
 def test_discriminator_inputs_follow_the_options(demos):
-    d = gail.Demos(demos, TASK)
+    d = Demos(demos, TASK)
     n = len(d)
     assert gail.expert_inputs(d, cfg(disc_sees_lambda=False)).shape == (n, 4)  # s, a
     assert gail.expert_inputs(d, cfg(disc_sees_lambda=True)).shape == (n, 6)  # s, a, lambda

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -80,3 +81,31 @@ def test_cli_errors_are_one_line_and_overwrite_nothing(tmp_path):
     p = run_cli("gail_trainer.train_expert", "--out", str(good), "--task-config", str(cfg))
     assert p.returncode != 0 and "task.yaml: world.regions" in p.stderr
     assert (good.read_bytes(), good.with_suffix(".npz").read_bytes()) == before
+
+
+def test_a_three_region_task_stops_training_at_its_own_criterion(tmp_path):
+    """Requirements 0.12 / 0.12 / 0.06 over three discs: the criterion comes from them (mean >=
+    c_i, worst >= c_i - 0.01), not from the thesis's 0.40, so training stops long before its
+    budget, at the first evaluation that meets them with the margin."""
+    from acrl_sim.world import load_task_config, task_config_from_dict
+
+    root = Path(__file__).resolve().parents[1]
+    data = load_task_config(root / "src/acrl_sim/config/task_three_regions.yaml").to_dict()
+    for reg, c in zip(data["world"]["regions"], (0.12, 0.12, 0.06), strict=True):
+        reg["requirement"] = c
+    task = task_config_from_dict(data)
+    cfg = load_profile(
+        config_dir() / "expert.yaml",
+        "default",
+        ["total_steps=400000", "eval_every=10000", "eval_runs=20", "eval_steps=2000", "seed=0"],
+    )
+    policy, report = train_expert(cfg, task, tmp_path / "three.json", show_progress=False)
+    assert report["criterion"]["mean"] == {"red": 0.12, "blue": 0.12, "green": 0.06}
+    assert report["criterion"]["worst"] == {"red": 0.11, "blue": 0.11, "green": 0.05}
+    reached = report["reached_criterion_at"]
+    assert reached is not None and report["env_steps"] == reached["env_steps"] < 400000
+    last = report["evaluations"][-1]
+    assert last["margin"] >= cfg["stop_margin"]
+    assert all(not row["margin"] >= cfg["stop_margin"] for row in report["evaluations"][:-1])
+    assert any(last[f"{n}_mean"] < 0.40 for n in task.region_names)  # 0.40 would not stop it
+    assert load_policy(tmp_path / "three.json", 3).regions == ["red", "blue", "green"]

@@ -28,7 +28,8 @@ setup(
             "evaluate = gail_trainer.evaluate:main",
             "main_job = gail_trainer.main_job:main",
             "generate_demos = gail_trainer.generate_demos:main",
-            "train_gail = gail_trainer.train_gail:main",
+            "train_gail = gail_trainer.train_distilled:main_gail",
+            "train_distilled = gail_trainer.train_distilled:main",
         ],
     },
 )

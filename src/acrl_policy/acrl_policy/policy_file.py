@@ -4,7 +4,7 @@ A policy is two files side by side, ``NAME.json`` (the one you pass around) and 
 
     {
       "format": "acrl-policy", "version": 1,
-      "kind": "expert" | "distilled",          # expert observes (s, lambda), distilled s only
+      "kind": "expert" | "distilled" | "recurrent",  # expert observes (s, lambda), the others s
       "observation": {"layout": ["x", "y", "lambda:red", "lambda:blue"],
                       "position_scale": 10.0, "lambda_scale": 10.0},
       "regions": ["red", "blue"],
@@ -27,7 +27,19 @@ lambda_i / lambda_scale ...]`` in layout order. Architectures:
   ``theta = (k + u) * 2 pi / K``, u ~ U[0, 1) (``deterministic``: the most likely bin's centre).
   A distribution over directions can be multimodal, which a Gaussian cannot: see ``gail.py``.
 
-Either way the 2-d output is a direction; :meth:`Policy.act` returns it at unit length, as the
+* ``categorical_direction_gru`` (kind ``recurrent``, the sequence-BC learner): a GRU cell of
+  ``hidden_size`` H over the position and, when the architecture has ``region_inputs``
+  (``{"centers": [[x, y], ...], "radii": [...]}``, one per region, in world units), features of
+  the position that resolve the region edges: ``1[|s - c_i| <= R_i]`` for every region, then
+  ``clip((|s - c_i| - R_i) / R_i, -1, 1)`` for every region (``obs_dim`` 2 + 2m). They are
+  functions of the pose alone. ``gru.weight_ih (3H, obs_dim)``, ``gru.weight_hh (3H, H)``,
+  ``gru.bias_ih``, ``gru.bias_hh (3H,)`` in torch's ``nn.GRU`` gate order (r, z, n), then
+  ``logits.*`` from the new hidden state, sampled like ``categorical_direction_mlp``. It keeps
+  one hidden state per run (:meth:`Policy.initial_memory`, zeros at a run's step 0) that
+  :meth:`Policy.act` advances by exactly one step per call: the policy's memory of the pose
+  history, in place of lambda.
+
+Every kind's 2-d output is a direction; :meth:`Policy.act` returns it at unit length, as the
 simulator applies it. Inference is numpy only (no torch needed to serve a policy).
 """
 
@@ -45,7 +57,20 @@ import numpy as np
 
 FORMAT = "acrl-policy"
 VERSION = 1
-ARCHITECTURES = ("squashed_gaussian_mlp", "gaussian_mlp", "categorical_direction_mlp")
+ARCHITECTURES = (
+    "squashed_gaussian_mlp",
+    "gaussian_mlp",
+    "categorical_direction_mlp",
+    "categorical_direction_gru",
+)
+#: expert: pi(s, lambda); distilled: memoryless pi(s); recurrent: pi(s_t | s_0..s_t)
+KINDS = ("expert", "distilled", "recurrent")
+#: the architecture a kind may have
+KIND_ARCHITECTURES = {
+    "expert": ARCHITECTURES[:3],
+    "distilled": ARCHITECTURES[:3],
+    "recurrent": ("categorical_direction_gru",),
+}
 ACTIVATIONS = {"relu": lambda x: np.maximum(x, 0.0), "tanh": np.tanh}
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 
@@ -56,6 +81,30 @@ class PolicyFileError(ValueError):
 
 def observation_layout(region_names: list[str], expert: bool) -> list[str]:
     return ["x", "y"] + ([f"lambda:{n}" for n in region_names] if expert else [])
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * x))
+
+
+def sample_directions(
+    p: np.ndarray, rng: np.random.Generator | None, deterministic: bool
+) -> np.ndarray:
+    """Unit directions from bin probabilities ``(N, K)``: bin k with probability p_k, the angle
+    uniform within it (``deterministic``: the most likely bin's centre)."""
+    k_dirs = p.shape[-1]
+    if deterministic:
+        theta = (p.argmax(axis=-1) + 0.5) * (2 * np.pi / k_dirs)
+    else:
+        u = rng.random(p.shape[:-1] + (1,))
+        k = np.minimum((u > p.cumsum(axis=-1)).sum(axis=-1), k_dirs - 1)
+        theta = (k + rng.random(k.shape)) * (2 * np.pi / k_dirs)
+    return np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+
+
+def softmax(logits: np.ndarray) -> np.ndarray:
+    p = np.exp(logits - logits.max(axis=-1, keepdims=True))
+    return p / p.sum(axis=-1, keepdims=True)
 
 
 @dataclass
@@ -69,8 +118,25 @@ class Policy:
 
     def __post_init__(self) -> None:
         arch = self.metadata["architecture"]
-        n = len(arch["hidden"])
         w = self.weights
+        self.position_scale = float(self.metadata["observation"]["position_scale"])
+        self.lambda_scale = float(self.metadata["observation"]["lambda_scale"])
+        self._recurrent = arch["type"] == "categorical_direction_gru"
+        self._categorical = arch["type"] in (
+            "categorical_direction_mlp",
+            "categorical_direction_gru",
+        )
+        if self._recurrent:
+            # x @ W_ih.T and h @ W_hh.T, gates (r, z, n) in columns [0:H], [H:2H], [2H:3H]
+            self._gru_ih = (np.ascontiguousarray(w["gru.weight_ih"].T), w["gru.bias_ih"])
+            self._gru_hh = (np.ascontiguousarray(w["gru.weight_hh"].T), w["gru.bias_hh"])
+            self._mu = (np.ascontiguousarray(w["logits.weight"].T), w["logits.bias"])
+            self.hidden_size = int(arch["hidden_size"])
+            ri = arch.get("region_inputs")
+            self._centers = None if ri is None else np.asarray(ri["centers"], dtype=np.float64)
+            self._radii = None if ri is None else np.asarray(ri["radii"], dtype=np.float64)
+            return
+        n = len(arch["hidden"])
         # transposed once, so a forward pass is h @ W + b
         self._layers = [
             (np.ascontiguousarray(w[f"hidden.{k}.weight"].T), w[f"hidden.{k}.bias"])
@@ -78,13 +144,10 @@ class Policy:
         ]
         self._act = ACTIVATIONS[arch["activation"]]
         self._squashed = arch["type"] == "squashed_gaussian_mlp"
-        self._categorical = arch["type"] == "categorical_direction_mlp"
         head = "logits" if self._categorical else "mu"
         self._mu = (np.ascontiguousarray(w[f"{head}.weight"].T), w[f"{head}.bias"])
         if self._squashed:
             self._log_std = (np.ascontiguousarray(w["log_std.weight"].T), w["log_std.bias"])
-        self.position_scale = float(self.metadata["observation"]["position_scale"])
-        self.lambda_scale = float(self.metadata["observation"]["lambda_scale"])
 
     @property
     def kind(self) -> str:
@@ -95,12 +158,38 @@ class Policy:
         return self.kind == "expert"
 
     @property
+    def is_recurrent(self) -> bool:
+        """A policy with memory: :meth:`act` needs the runs' ``memory``."""
+        return self._recurrent
+
+    @property
     def regions(self) -> list[str]:
         return list(self.metadata["regions"])
 
+    def initial_memory(self, n: int) -> np.ndarray:
+        """The memory of ``n`` runs at their step 0: ``(n, H)`` zeros (``(n, 0)`` when the
+        policy is memoryless)."""
+        return np.zeros((n, self.hidden_size if self._recurrent else 0))
+
+    def gru_step(self, obs: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """One GRU step (torch's ``nn.GRUCell`` equations) from hidden ``h (N, H)``."""
+        hs = self.hidden_size
+        gi = obs @ self._gru_ih[0] + self._gru_ih[1]
+        gh = h @ self._gru_hh[0] + self._gru_hh[1]
+        r = _sigmoid(gi[:, :hs] + gh[:, :hs])
+        z = _sigmoid(gi[:, hs : 2 * hs] + gh[:, hs : 2 * hs])
+        n = np.tanh(gi[:, 2 * hs :] + r * gh[:, 2 * hs :])
+        return (1.0 - z) * n + z * h
+
     def observe(self, states: np.ndarray, lambdas: np.ndarray | None = None) -> np.ndarray:
         """The network input for positions ``(N, 2)`` and, for an expert, lambda ``(N, m)``."""
-        obs = np.asarray(states, dtype=np.float64) / self.position_scale
+        s = np.asarray(states, dtype=np.float64)
+        obs = s / self.position_scale
+        if self._recurrent and self._centers is not None:
+            dist = np.linalg.norm(s[..., None, :] - self._centers, axis=-1)
+            inside = (dist**2 <= self._radii**2).astype(np.float64)  # as World.constraint_rewards
+            edge = np.clip((dist - self._radii) / self._radii, -1.0, 1.0)
+            obs = np.concatenate([obs, inside, edge], axis=-1)
         if self.is_expert:
             if lambdas is None:
                 raise ValueError(f"{self.path}: an expert policy needs lambda")
@@ -115,11 +204,9 @@ class Policy:
 
     def direction_probabilities(self, obs: np.ndarray) -> np.ndarray:
         """``(N, K)`` bin probabilities of a ``categorical_direction_mlp``."""
-        if not self._categorical:
-            raise ValueError(f"{self.path}: not a categorical direction policy")
-        logits = self._head(obs)[1]
-        p = np.exp(logits - logits.max(axis=-1, keepdims=True))
-        return p / p.sum(axis=-1, keepdims=True)
+        if not self._categorical or self._recurrent:
+            raise ValueError(f"{self.path}: not a memoryless categorical direction policy")
+        return softmax(self._head(obs)[1])
 
     def distribution(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and log-std of the Gaussian (before any tanh squashing), batched."""
@@ -137,15 +224,7 @@ class Policy:
     ) -> np.ndarray:
         """The network's action (``rng`` draws the noise unless ``deterministic``)."""
         if self._categorical:
-            p = self.direction_probabilities(obs)
-            k_dirs = p.shape[-1]
-            if deterministic:
-                theta = (p.argmax(axis=-1) + 0.5) * (2 * np.pi / k_dirs)
-            else:
-                u = rng.random(p.shape[:-1] + (1,))
-                k = np.minimum((u > p.cumsum(axis=-1)).sum(axis=-1), k_dirs - 1)
-                theta = (k + rng.random(k.shape)) * (2 * np.pi / k_dirs)
-            return np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+            return sample_directions(self.direction_probabilities(obs), rng, deterministic)
         mu, log_std = self.distribution(obs)
         a = mu if deterministic else mu + np.exp(log_std) * rng.standard_normal(mu.shape)
         return np.tanh(a) if self._squashed else a
@@ -156,9 +235,23 @@ class Policy:
         lambdas: np.ndarray | None = None,
         rng: np.random.Generator | None = None,
         deterministic: bool = False,
+        memory: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Unit-length directions for a batch of positions (and lambda, for an expert)."""
-        a = self.raw_action(self.observe(states, lambdas), rng, deterministic)
+        """Unit-length directions for a batch of positions (and lambda, for an expert). A
+        recurrent policy takes its runs' ``memory`` (:meth:`initial_memory`) and advances it in
+        place by this step, so call it exactly once per step of each run."""
+        obs = self.observe(states, lambdas)
+        if self._recurrent:
+            if memory is None or memory.shape != (len(obs), self.hidden_size):
+                raise ValueError(
+                    f"{self.path}: a recurrent policy needs memory of shape "
+                    f"({len(obs)}, {self.hidden_size}) (initial_memory)"
+                )
+            memory[...] = self.gru_step(obs, memory)
+            p = softmax(memory @ self._mu[0] + self._mu[1])
+            a = sample_directions(p, rng, deterministic)
+        else:
+            a = self.raw_action(obs, rng, deterministic)
         norm = np.sqrt((a * a).sum(axis=-1, keepdims=True))
         zero = norm <= 1e-12
         out = a / np.where(zero, 1.0, norm)
@@ -175,7 +268,7 @@ def make_metadata(
     lambda_scale: float,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Metadata for a new policy of ``kind`` (``expert`` or ``distilled``)."""
+    """Metadata for a new policy of ``kind`` (one of :data:`KINDS`)."""
     return {
         "format": FORMAT,
         "version": VERSION,
@@ -262,6 +355,16 @@ def save_policy(policy: Policy, path: str | os.PathLike) -> Path:
 
 
 def _expected_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
+    if arch["type"] == "categorical_direction_gru":
+        h, k = int(arch["hidden_size"]), int(arch["directions"])
+        return {
+            "gru.weight_ih": (3 * h, arch["obs_dim"]),
+            "gru.weight_hh": (3 * h, h),
+            "gru.bias_ih": (3 * h,),
+            "gru.bias_hh": (3 * h,),
+            "logits.weight": (k, h),
+            "logits.bias": (k,),
+        }
     sizes = [arch["obs_dim"], *arch["hidden"]]
     shapes: dict[str, tuple[int, ...]] = {}
     for k in range(len(arch["hidden"])):
@@ -296,15 +399,27 @@ def load_policy(path: str | os.PathLike, num_regions: int | None = None) -> Poli
             raise PolicyFileError(f"version {meta.get('version')!r}, this reader knows {VERSION}")
         kind, arch, obs = meta["kind"], meta["architecture"], meta["observation"]
         regions = meta["regions"]
-        if kind not in ("expert", "distilled"):
-            raise PolicyFileError(f"kind {kind!r} is neither expert nor distilled")
+        if kind not in KINDS:
+            raise PolicyFileError(f"kind {kind!r} is not one of {', '.join(KINDS)}")
         if arch.get("type") not in ARCHITECTURES or arch.get("activation") not in ACTIVATIONS:
             raise PolicyFileError(
                 f"unknown architecture {arch.get('type')}/{arch.get('activation')}"
             )
+        if arch["type"] not in KIND_ARCHITECTURES[kind]:
+            raise PolicyFileError(f"a {kind} policy cannot have architecture {arch['type']}")
         if obs["layout"] != observation_layout(regions, kind == "expert"):
             raise PolicyFileError(f"observation layout {obs['layout']} does not match {kind}")
-        if arch["obs_dim"] != len(obs["layout"]) or arch["action_dim"] != 2:
+        inputs = len(obs["layout"])
+        if arch.get("region_inputs") is not None:
+            ri = arch["region_inputs"]
+            if np.shape(ri["centers"]) != (len(regions), 2) or np.shape(ri["radii"]) != (
+                len(regions),
+            ):
+                raise PolicyFileError(f"region_inputs do not have one disc per region {regions}")
+            if not (np.asarray(ri["radii"], dtype=float) > 0).all():
+                raise PolicyFileError("region_inputs radii must be > 0")
+            inputs += 2 * len(regions)
+        if arch["obs_dim"] != inputs or arch["action_dim"] != 2:
             raise PolicyFileError("architecture obs_dim/action_dim do not match the layout")
         if num_regions is not None and len(regions) != num_regions:
             raise PolicyFileError(
@@ -323,6 +438,9 @@ def load_policy(path: str | os.PathLike, num_regions: int | None = None) -> Poli
         got = {k: tuple(v.shape) for k, v in weights.items()}
         if got != expected:
             raise PolicyFileError(f"weights {sorted(got.items())} do not match the architecture")
+        bad = sorted(k for k, v in weights.items() if not np.isfinite(v).all())
+        if bad:
+            raise PolicyFileError(f"weights {npz.name}: non-finite values in {', '.join(bad)}")
     except PolicyFileError as exc:
         raise PolicyFileError(f"{p}: {exc}") from None
     except (KeyError, TypeError, ValueError) as exc:

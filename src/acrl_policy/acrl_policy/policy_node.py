@@ -2,7 +2,10 @@
 
 An **expert** file acts on (s_t, lambda_t): the k-th pose is paired with the k-th lambda (both
 are one message per step, in order). A **distilled** file acts on s_t alone and does not
-subscribe to lambda. Which one runs is decided by the file, so swapping expert for distilled is
+subscribe to lambda. A **recurrent** file acts on the pose history, also without lambda: its
+memory advances once per step, keyed by the step in the pose's stamp, and restarts on a pose
+of step 0; a pose that skips steps or arrives out of order is counted and logged, never
+absorbed (:mod:`.step_memory`). Which one runs is decided by the file, so the three-way swap is
 a change of the ``policy_file`` parameter on the same topics. The action is a unit vector
 stamped with the stamp of the pose it answers.
 """
@@ -14,7 +17,8 @@ from collections import deque
 
 import numpy as np
 
-from acrl_policy.policy_file import PolicyFileError, load_policy
+from acrl_policy.policy_file import KINDS, PolicyFileError, load_policy
+from acrl_policy.step_memory import StepMemory
 from acrl_sim import interfaces as itf
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
 from acrl_sim.world import ConfigError, load_task_config
@@ -33,12 +37,22 @@ class PolicyNode(AcrlNode):
             "wait_action_subscribers", 1, "Hold actions back until this many subscribers match."
         )
         expect = self.param(
-            "expect_kind", "", "Refuse a policy file not of this kind (expert/distilled; '': any)."
+            "expect_kind",
+            "",
+            "Refuse a policy file not of this kind (expert/distilled/recurrent; '': any).",
+        )
+        period = self.param(
+            "step_period", 0.1, "Sim-time seconds per step, as the sim's (pose stamp -> step)."
         )
         if not policy_path:
             raise FatalNodeError("parameter policy_file is required (a policy .json file)")
-        if expect not in ("", "expert", "distilled"):
-            raise FatalNodeError(f"parameter expect_kind {expect!r}: expected expert or distilled")
+        if expect not in ("", *KINDS):
+            raise FatalNodeError(
+                f"parameter expect_kind {expect!r}: expected one of {', '.join(KINDS)}"
+            )
+        if period <= 0:
+            raise FatalNodeError("parameter step_period must be > 0")
+        self.period_ns = round(period * 1e9)
         try:
             task = load_task_config(task_path)
             self.policy = load_policy(policy_path, task.num_regions)
@@ -50,6 +64,11 @@ class PolicyNode(AcrlNode):
             )
         self.m = task.num_regions
         self.rng = np.random.default_rng(seed)
+        self.memory = (
+            StepMemory(self.policy, self.rng, self.deterministic)
+            if self.policy.is_recurrent
+            else None
+        )
         self.poses: deque[tuple[itf.Time, np.ndarray]] = deque()
         self.lambdas: deque[np.ndarray] = deque()
         self.last_answer: itf.Vector3Stamped | None = None
@@ -98,11 +117,45 @@ class PolicyNode(AcrlNode):
             return  # an action published before the sim matches would be lost
         while self.poses and (self.lambdas or not self.policy.is_expert):
             stamp, state = self.poses.popleft()
-            lam = self.lambdas.popleft()[None] if self.policy.is_expert else None
-            a = self.policy.act(state[None], lam, self.rng, self.deterministic)[0]
+            if self.memory is not None:
+                a = self.recurrent_action(stamp, state)
+                if a is None:
+                    continue
+            else:
+                lam = self.lambdas.popleft()[None] if self.policy.is_expert else None
+                a = self.policy.act(state[None], lam, self.rng, self.deterministic)[0]
             self.last_answer = itf.make_action(a[0], a[1], stamp)
             self.action_pub.publish(self.last_answer)
             self.count("actions")
+
+    def recurrent_action(self, stamp: itf.Time, state: np.ndarray) -> np.ndarray | None:
+        """Advance the recurrent memory by the pose of ``stamp``'s step, or count and log why
+        it cannot be (the memory is never advanced by a pose out of sequence)."""
+        ns = itf.stamp_ns(stamp)
+        step, rest = divmod(ns, self.period_ns)
+        if rest:
+            self.drop("pose", f"stamp {ns} ns is not a step of {self.period_ns} ns")
+            return None
+        expected = self.memory.next_step
+        event, a = self.memory.on_pose(step, state)
+        if event == "run_start":
+            self.count("run_starts")
+        elif event == "gap":
+            self.drop(
+                "pose_gap",
+                f"pose of step {step} after step {expected - 1}: steps {expected}..{step - 1} "
+                "are missing; the recurrent memory cannot skip them, waiting for a new run "
+                "(step 0)",
+            )
+        elif event == "stale":
+            self.drop("stale_pose", f"pose of step {step}, the memory is at step {expected}")
+        elif event == "no_history":
+            self.drop(
+                "pose_without_history",
+                f"pose of step {step} without its run's poses since step 0; waiting for a new "
+                "run (step 0)",
+            )
+        return a
 
 
 def main(args: list[str] | None = None) -> None:

@@ -41,8 +41,8 @@ default:
   eval_every: 100000
   eval_runs: 100
   eval_steps: 5000
-  js_runs: 100               # learner sample for the JS: js_runs x js_steps from uniform starts
-  js_steps: 1000
+  js_runs: 1000              # imitation JS: at most this many learner runs (of the demos' length)
+                             # against as many demo runs, yardstick two such demo halves
   keep_best: true            # export the best evaluated checkpoint (the warm start included)
   torch_threads: 1
   seed: 0

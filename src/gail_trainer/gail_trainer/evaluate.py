@@ -23,7 +23,7 @@ import numpy as np
 from acrl_policy.policy_file import Policy, PolicyFileError, load_policy
 from acrl_sim.world import ConfigError, TaskConfig, load_task_config
 from gail_trainer import figures
-from gail_trainer.evaluation import Rollout, evaluate
+from gail_trainer.evaluation import Rollout, evaluate, memory_probe, rollout
 
 FIG5_LAMBDAS = [(7.0, 0.0), (0.0, 7.0), (7.0, 7.0)]
 
@@ -65,6 +65,20 @@ def write_report(
             lam_sets,
             title=f"{label}: expert action field pi(s, lambda) (thesis fig. 5)",
         )
+        files["action_field"] = "action_field.png"
+    elif policy.is_recurrent:
+        probe = memory_probe(policy, task, steps=ro.rewards.shape[0])
+        summary = {**summary, "memory_probe": {k: v for k, v in probe.items() if k != "trace"}}
+        figures.memory_probe(probe, task, out_dir / "memory_probe.png")
+        files["memory_probe"] = "memory_probe.png"
+        one = rollout(policy, task, 1, 5 * ro.rewards.shape[0], seed=7, starts=[[5.0, 5.0]])
+        figures.trajectories(
+            {label: one.states[:, 0, :]},
+            task,
+            out_dir / "trajectory.png",
+            f"{label}: one trajectory from (5, 5)",
+        )
+        files["trajectory"] = "trajectory.png"
     else:
         figures.action_field(
             policy,
@@ -72,7 +86,7 @@ def write_report(
             out_dir / "action_field.png",
             title=f"{label}: action field pi(s) (thesis fig. 9)",
         )
-    files["action_field"] = "action_field.png"
+        files["action_field"] = "action_field.png"
     figures.lambda_traces(ro.lambdas[:, 0, :], task, out_dir / "lambda_traces.png")
     files["lambda_traces"] = "lambda_traces.png"
     fig_no = 7 if policy.is_expert else 11

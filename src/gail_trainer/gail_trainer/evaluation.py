@@ -2,12 +2,19 @@
 
 R runs of T steps from uniform random starts, lambda_0 = 0, every step
 
-    r_t = r(s_t);  a_t ~ pi(s_t, lambda_t)  (or pi(s_t) for a distilled policy);
+    r_t = r(s_t);  a_t ~ pi(s_t, lambda_t)  (pi(s_t) for a distilled policy, pi(s_t | h_t) with
+    h_t = GRU(h_{t-1}, s_t), h_{-1} = 0, for a recurrent one);
     lambda_{t+1} from Algorithm 2;  s_{t+1} = f(s_t, a_t)
 
 which is exactly what the live graph does (``run_graph``), so the two agree step by step for the
-same start, seed and deterministic actions. For a distilled policy the multipliers are still
-tracked, for reporting only.
+same start, seed and deterministic actions. For a lambda-free policy the multipliers are still
+tracked, for reporting only. A recurrent policy gets a fresh memory per run.
+
+**Criteria come from the task.** Region i asks for a time fraction c_i. The expert's criterion
+(and the recurrent policy's, which is meant to reproduce it) is mean >= c_i and worst run >=
+c_i - 0.01 in every region, over 100 runs x 5,000 steps. The memoryless pi(s) can meet the
+requirement only in expectation (its per-run error shrinks like 1/sqrt(T)), so its pass/fail is
+mean >= c_i; its worst run is reported against the memoryless bound.
 
 The time fraction of run k in region i is ``mean_t r_i(s_t)`` over its T steps (including the
 start: the calibration transient counts, as in the thesis's fig. 7).
@@ -24,9 +31,44 @@ from acrl_policy.policy_file import Policy
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import DualDynamics
 
-#: The criteria of the issues: mean over runs >= MEAN, worst run >= WORST, in every region.
-EXPERT_CRITERION = {"mean": 0.40, "worst": 0.39}
-DISTILLED_CRITERION = {"mean": 0.40, "worst": 0.35}
+#: the expert's per-run criterion: worst run >= c_i - WORST_TOLERANCE
+WORST_TOLERANCE = 0.01
+
+
+def expert_criterion(task: TaskConfig) -> dict[str, Any]:
+    """Per region: mean >= c_i and worst run >= c_i - 0.01 (plain data, by region name)."""
+    c = dict(zip(task.region_names, task.requirements.tolist(), strict=True))
+    return {
+        "name": "per run",
+        "mean": c,
+        "worst": {n: round(v - WORST_TOLERANCE, 6) for n, v in c.items()},
+    }
+
+
+def distilled_criterion(task: TaskConfig, recurrent: bool = False) -> dict[str, Any]:
+    """A lambda-free policy's criterion: the expert's for a recurrent one (``per run``); for a
+    memoryless one ``in expectation``, mean >= c_i (its worst run is no pass/fail)."""
+    if recurrent:
+        return expert_criterion(task)
+    c = dict(zip(task.region_names, task.requirements.tolist(), strict=True))
+    return {"name": "in expectation", "mean": c, "worst": None}
+
+
+def criterion_for(policy: Policy, task: TaskConfig) -> dict[str, Any]:
+    if policy.is_expert:
+        return expert_criterion(task)
+    return distilled_criterion(task, recurrent=policy.is_recurrent)
+
+
+def criterion_margin(summary: dict[str, Any]) -> float:
+    """The smallest margin of an evaluation summary over its criterion's bounds (>= 0: met)."""
+    crit = summary["criterion"]
+    out = np.inf
+    for n, r in summary["regions"].items():
+        out = min(out, r["mean"] - crit["mean"][n])
+        if crit["worst"] is not None:
+            out = min(out, r["worst"] - crit["worst"][n])
+    return float(out)
 
 
 @dataclass
@@ -38,6 +80,7 @@ class Rollout:
     states: np.ndarray
     final_lambdas: np.ndarray
     actions: np.ndarray | None = None  #: ``(T, R, 2)`` float64 when ``keep_actions``
+    memory: np.ndarray | None = None  #: a recurrent policy's kept hidden states
 
     @property
     def time_fractions(self) -> np.ndarray:
@@ -62,8 +105,11 @@ def rollout(
     starts: np.ndarray | None = None,
     keep_states: bool = True,
     keep_actions: bool = False,
+    keep_memory_every: int = 0,
 ) -> Rollout:
-    """Run ``policy`` with the dual dynamics; ``starts (R, 2)`` overrides the random starts."""
+    """Run ``policy`` with the dual dynamics; ``starts (R, 2)`` overrides the random starts.
+    ``keep_memory_every`` > 0 keeps a recurrent policy's hidden state every that many steps
+    (``Rollout.memory (T', R, H)``, at steps 0, k, 2k, ...)."""
     world = World(task)
     rng = np.random.default_rng(seed)
     s = world.random_states(rng, runs) if starts is None else np.array(starts, dtype=np.float64)
@@ -74,22 +120,33 @@ def rollout(
     dtype = np.float64 if keep_actions else np.float32  # demos keep exact positions
     states = np.empty((steps, runs, 2), dtype=dtype) if keep_states else np.empty(0)
     actions = np.empty((steps, runs, 2)) if keep_actions else None
+    recurrent = getattr(policy, "is_recurrent", False)
+    memory = policy.initial_memory(runs) if recurrent else None
+    kept: list[np.ndarray] = []
     for t in range(steps):
         r = world.constraint_rewards(s)
         rewards[t] = r
         lambdas[t] = dual.lambdas
         if keep_states:
             states[t] = s
-        a = policy.act(s, dual.lambdas if policy.is_expert else None, rng, deterministic)
+        lam = dual.lambdas if policy.is_expert else None
+        if recurrent:
+            a = policy.act(s, lam, rng, deterministic, memory=memory)
+            if keep_memory_every and t % keep_memory_every == 0:
+                kept.append(memory.astype(np.float32))
+        else:
+            a = policy.act(s, lam, rng, deterministic)
         if actions is not None:
             actions[t] = a
         dual.step(r)
         s = world.step(s, a)
-    return Rollout(rewards, lambdas, states, dual.lambdas.copy(), actions)
+    mem = np.stack(kept) if kept else None
+    return Rollout(rewards, lambdas, states, dual.lambdas.copy(), actions, mem)
 
 
-def summarize(ro: Rollout, task: TaskConfig, criterion: dict[str, float]) -> dict[str, Any]:
-    """The figures of the criterion and the lambda statistics, per region (plain data)."""
+def summarize(ro: Rollout, task: TaskConfig, criterion: dict[str, Any]) -> dict[str, Any]:
+    """The figures of the criterion and the lambda statistics, per region (plain data);
+    ``per_run`` holds every run's time fraction."""
     frac = ro.time_fractions
     lam_avg = ro.lambdas.astype(np.float64).mean(axis=0)
     regions = {}
@@ -103,19 +160,17 @@ def summarize(ro: Rollout, task: TaskConfig, criterion: dict[str, float]) -> dic
             "lambda_final_max": float(ro.final_lambdas[:, i].max()),
             "lambda_max": float(ro.lambdas[:, :, i].max()),
             "lambda_running_average_mean": float(lam_avg[:, i].mean()),
+            "per_run": [round(float(v), 5) for v in frac[:, i]],
         }
-    ok = all(
-        r["mean"] >= criterion["mean"] and r["worst"] >= criterion["worst"]
-        for r in regions.values()
-    )
     runs, steps = ro.rewards.shape[1], ro.rewards.shape[0]
-    return {
+    out = {
         "runs": runs,
         "steps": steps,
-        "criterion": dict(criterion),
-        "meets_criterion": bool(ok),
+        "criterion": criterion,
         "regions": regions,
     }
+    out["meets_criterion"] = bool(criterion_margin(out) >= 0)
+    return out
 
 
 def evaluate(
@@ -125,11 +180,11 @@ def evaluate(
     steps: int = 5000,
     seed: int = 0,
     deterministic: bool = False,
-    criterion: dict[str, float] | None = None,
+    criterion: dict[str, Any] | None = None,
 ) -> tuple[dict[str, Any], Rollout]:
-    """Roll out and summarise; the criterion defaults to the expert's or distilled one's."""
+    """Roll out and summarise; the criterion defaults to the one of the policy's kind."""
     if criterion is None:
-        criterion = EXPERT_CRITERION if policy.is_expert else DISTILLED_CRITERION
+        criterion = criterion_for(policy, task)
     ro = rollout(policy, task, runs, steps, seed, deterministic)
     return summarize(ro, task, criterion), ro
 
@@ -162,3 +217,39 @@ def occupancy_js(states_a: np.ndarray, states_b: np.ndarray, size: float, bins: 
     return js_divergence(
         occupancy_histogram(states_a, size, bins), occupancy_histogram(states_b, size, bins)
     )
+
+
+def memory_probe(
+    policy: Policy,
+    task: TaskConfig,
+    runs: int = 40,
+    steps: int = 5000,
+    seed: int = 3,
+    every: int = 5,
+) -> dict[str, Any]:
+    """What a recurrent policy's memory learned: the R^2 of a linear readout (least squares with
+    intercept) of its hidden state onto lambda_t of Algorithm 2 along the same runs, fitted on
+    half the runs and scored on the other half, per region."""
+    ro = rollout(policy, task, runs, steps, seed=seed, keep_memory_every=every)
+    h = ro.memory.astype(np.float64)  # (T', R, H)
+    lam = ro.lambdas[::every].astype(np.float64)  # the lambda each kept state acted with
+    half = runs // 2
+    x_fit = np.concatenate(
+        [h[:, :half].reshape(-1, h.shape[2]), np.ones((h.shape[0] * half, 1))], 1
+    )
+    x_val = h[:, half:].reshape(-1, h.shape[2])
+    x_val = np.concatenate([x_val, np.ones((len(x_val), 1))], 1)
+    out: dict[str, Any] = {"runs": runs, "steps": steps, "every": every, "regions": {}}
+    first_val = x_val[:: runs - half]  # the first held-out run, step by step
+    trace: dict[str, Any] = {"step": list(range(0, steps, every)), "lambda": [], "readout": []}
+    for i, n in enumerate(task.region_names):
+        y_fit, y_val = lam[:, :half, i].ravel(), lam[:, half:, i].ravel()
+        coef, *_ = np.linalg.lstsq(x_fit, y_fit, rcond=None)
+        pred = x_val @ coef
+        ss = float(((y_val - y_val.mean()) ** 2).sum())
+        r2 = 1.0 - float(((y_val - pred) ** 2).sum()) / ss if ss > 0 else float("nan")
+        out["regions"][n] = {"r2": r2, "lambda_mean": float(y_val.mean())}
+        trace["lambda"].append(np.round(lam[:, half, i], 4).tolist())
+        trace["readout"].append(np.round(first_val @ coef, 4).tolist())
+    out["trace"] = trace
+    return out

@@ -7,6 +7,10 @@
 * :func:`occupancy` -- fig. 8: the state-visitation heatmap of the demonstrations.
 * :func:`trajectories` -- fig. 10: one long trajectory per policy, side by side.
 * :func:`learning_curve` -- GAIL: time fraction and occupancy JS against env steps.
+* :func:`per_run_fractions` -- every run's time fraction per region, one column per policy:
+  in expectation versus per run.
+* :func:`memory_probe` -- a recurrent policy: lambda of Algorithm 2 along a run and its linear
+  readout from the policy's hidden state (in place of fig. 9, which needs pi(s)).
 """
 
 from __future__ import annotations
@@ -238,8 +242,8 @@ def learning_curve(
             color=_color(i),
             label=f"{reg.name} worst run",
         )
-    a1.axhline(0.40, color="k", lw=0.8, ls=":", label="0.40")
-    a1.axhline(0.35, color="gray", lw=0.8, ls=":", label="0.35")
+    for i, reg in enumerate(task.regions):
+        a1.axhline(reg.requirement, color=_color(i), lw=0.8, ls=":", label=f"c {reg.name}")
     a1.set_xlabel("learner env steps")
     a1.set_ylabel("time fraction")
     a1.legend(fontsize=7)
@@ -257,4 +261,69 @@ def learning_curve(
     a2.set_ylabel("JS divergence (bits)")
     a2.legend(fontsize=7)
     fig.suptitle("GAIL learning curve (step 0: after the warm start)")
+    return _save(fig, path)
+
+
+def per_run_fractions(
+    summaries: dict[str, dict], task: TaskConfig, path: str | Path, title: str
+) -> Path:
+    """Each policy's per-run time fractions (evaluation summaries with ``per_run``), one panel
+    per region: a dot per run, the mean as a bar, the requirement and c_i - 0.01 drawn."""
+    fig, axes = plt.subplots(
+        1,
+        task.num_regions,
+        figsize=(3.2 + 1.3 * len(summaries) * task.num_regions, 4.2),
+        squeeze=False,
+    )
+    rng = np.random.default_rng(0)  # horizontal jitter of the dots only
+    labels = list(summaries)
+    for i, (ax, reg) in enumerate(zip(axes[0], task.regions, strict=True)):
+        for j, label in enumerate(labels):
+            r = summaries[label]["regions"][reg.name]
+            v = np.asarray(r["per_run"])
+            ax.scatter(j + rng.uniform(-0.25, 0.25, len(v)), v, s=6, alpha=0.5, color=_color(i))
+            ax.hlines(r["mean"], j - 0.35, j + 0.35, color="k", lw=2)
+            ax.annotate(
+                f"worst {r['worst']:.2f}",
+                (j, min(v.min(), 0.95)),
+                xytext=(0, -11),
+                textcoords="offset points",
+                ha="center",
+                fontsize=7,
+            )
+        ax.axhline(reg.requirement, color="k", ls="--", lw=0.8, label=f"c = {reg.requirement:g}")
+        ax.axhline(reg.requirement - 0.01, color="gray", ls=":", lw=0.8, label="c - 0.01")
+        ax.set_xticks(range(len(labels)))
+        ax.set_xticklabels(labels, rotation=25, ha="right", fontsize=8)
+        ax.set_ylim(-0.05, 1)
+        ax.set_title(f"{reg.name}: a dot per run, bar = mean")
+        ax.set_ylabel("time fraction of the run")
+        ax.legend(fontsize=7, loc="upper right")
+        ax.grid(alpha=0.3, axis="y")
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def memory_probe(probe: dict, task: TaskConfig, path: str | Path) -> Path:
+    """lambda_t of Algorithm 2 along one held-out run against the linear readout of the
+    recurrent policy's hidden state (``evaluation.memory_probe``), with the readout's R^2."""
+    tr = probe["trace"]
+    t = np.asarray(tr["step"])
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    for i, name in enumerate(task.region_names):
+        r2 = probe["regions"][name]["r2"]
+        ax.plot(t, tr["lambda"][i], color=_color(i), lw=1.2, label=f"lambda {name} (Algorithm 2)")
+        ax.plot(
+            t,
+            tr["readout"][i],
+            color=_color(i),
+            lw=0.8,
+            ls="--",
+            label=f"linear readout of the memory, R^2 {r2:.3f}",
+        )
+    ax.set_xlabel("step")
+    ax.set_ylabel("lambda")
+    ax.set_title("what the recurrent policy's memory holds: lambda, never given to it")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
     return _save(fig, path)

@@ -66,52 +66,15 @@ from acrl_sim.bag import Transitions
 from acrl_sim.envs import BatchedVecEnv, make_observation, observation_space
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import DualDynamics
-from gail_trainer.evaluation import DISTILLED_CRITERION, evaluate, occupancy_js, rollout
+from gail_trainer.demos import (
+    Demos,
+    bin_directions,
+    direction_bins,
+    imitation_js,
+    selection_margin,
+)
+from gail_trainer.evaluation import evaluate
 from gail_trainer.train_expert import EvalLog, torch_mlp_policy
-
-# -- demonstrations -------------------------------------------------------------------------
-
-
-class Demos:
-    """Expert (state, applied unit action) pairs, with the burn-in of every run dropped."""
-
-    def __init__(self, tr: Transitions, task: TaskConfig, burn_in: int = 0) -> None:
-        keep = tr.step >= burn_in
-        if not keep.any():
-            raise ValueError(f"burn_in {burn_in} drops every step (runs are shorter)")
-        self.states = tr.states[keep].astype(np.float64)
-        a = tr.actions[keep].astype(np.float64)
-        self.actions = a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
-        self.obs = make_observation(task, self.states, None)
-        self.lambdas = tr.lambdas[keep].astype(np.float64)
-        self.lambda_scale = task.augmentation.lambda_scale
-        self.run = tr.run[keep]
-        self.rewards = tr.rewards[keep]
-        self.runs = int(len(np.unique(self.run)))
-        self.steps_per_run = int(tr.step.max()) + 1 - burn_in
-
-    def __len__(self) -> int:
-        return len(self.states)
-
-    def split_half(self) -> tuple[np.ndarray, np.ndarray]:
-        """The states of the even and the odd runs: two independent expert samples."""
-        ids = np.unique(self.run)
-        even = np.isin(self.run, ids[::2])
-        return self.states[even], self.states[~even]
-
-
-def direction_bins(actions: np.ndarray, k: int) -> np.ndarray:
-    """The bin index in ``[0, k)`` of unit directions ``(N, 2)`` (bin j covers
-    ``[j, j + 1) * 2 pi / k``)."""
-    theta = np.mod(np.arctan2(actions[:, 1], actions[:, 0]), 2 * np.pi)
-    return np.minimum((theta / (2 * np.pi / k)).astype(np.int64), k - 1)
-
-
-def bin_directions(bins: np.ndarray, jitter: np.ndarray, k: int) -> np.ndarray:
-    """Unit directions at angle ``(bin + jitter) * 2 pi / k``, jitter in ``[0, 1)``."""
-    theta = (np.asarray(bins, dtype=np.float64) + jitter) * (2 * np.pi / k)
-    return np.stack([np.cos(theta), np.sin(theta)], axis=-1)
-
 
 # -- the learner's environment ----------------------------------------------------------------
 
@@ -410,8 +373,7 @@ class GailCallback(BaseCallback):
         self.expert = expert_inputs(demos, cfg)
         self.opt = torch.optim.Adam(disc.parameters(), lr=cfg["disc_learning_rate"])
         self.gen = torch.Generator().manual_seed(cfg["seed"])
-        self.half_a, self.half_b = demos.split_half()
-        self.split_half_js = occupancy_js(self.half_a, self.half_b, task.size)
+        self.split_half_js = float("nan")  # the matched yardstick, from the first evaluation
         self.next_eval = cfg["eval_every"]
         self.reached_at: dict[str, Any] | None = None
         self.last_disc = {"disc_loss": float("nan"), "disc_accuracy": float("nan")}
@@ -447,13 +409,13 @@ class GailCallback(BaseCallback):
         """Evaluate the current learner (or ``model`` before training); keep the best."""
         model = model or self.model
         policy = ppo_to_policy(model, self.task, self.cfg["directions"])
-        row = evaluate_learner(policy, self.task, self.cfg, self.half_a, 10_000 + len(self.history))
+        row = evaluate_learner(policy, self.task, self.cfg, self.demos, 10_000 + len(self.history))
+        self.split_half_js = row["demo_split_half_js"]
         row = {
             "env_steps": self.num_timesteps if env_steps is None else env_steps,
             "wall_s": round(time.monotonic() - self.t_start, 2),
             **{k: round(v, 4) for k, v in self.last_disc.items()},
             **row,
-            "demo_split_half_js": round(self.split_half_js, 5),
         }
         self.log.append(row)
         if self.progress is not None:
@@ -464,7 +426,7 @@ class GailCallback(BaseCallback):
             self.progress.set_postfix_str(f"{fr} JS {row['js_to_demos']:.4f}")
         if row["meets_criterion"] and self.reached_at is None:
             self.reached_at = {"env_steps": row["env_steps"], "wall_s": row["wall_s"]}
-        score = criterion_score(row, self.task)
+        score = row["margin"]
         if self.best is None or score > self.best[0]:
             self.best = (score, row, policy.weights)
         return row
@@ -473,30 +435,21 @@ class GailCallback(BaseCallback):
         self.log.close()
 
 
-def criterion_score(row: dict[str, Any], task: TaskConfig) -> float:
-    """How far an evaluation row is from failing the distilled criterion (its smallest margin,
-    over regions, of mean - 0.40 and worst - 0.35); higher is better, >= 0 meets it."""
-    c = DISTILLED_CRITERION
-    return min(
-        min(row[f"{n}_mean"] - c["mean"], row[f"{n}_worst"] - c["worst"]) for n in task.region_names
-    )
-
-
 def evaluate_learner(
-    policy: Policy, task: TaskConfig, cfg: dict[str, Any], demo_half: np.ndarray, seed: int
+    policy: Policy, task: TaskConfig, cfg: dict[str, Any], demos: Demos, seed: int
 ) -> dict[str, Any]:
-    """Criterion figures under Algorithm 2, and JS of the policy's occupancy to one half of the
-    demos, from a sample of the same shape (runs x steps from uniform starts)."""
-    summary, _ = evaluate(
-        policy, task, cfg["eval_runs"], cfg["eval_steps"], seed=seed, criterion=DISTILLED_CRITERION
-    )
-    runs = max(1, cfg["js_runs"])
-    ro = rollout(policy, task, runs, cfg["js_steps"], seed=seed + 1)
-    row: dict[str, Any] = {"meets_criterion": summary["meets_criterion"]}
+    """The memoryless criterion under Algorithm 2 (mean >= c_i per region: in expectation), and
+    the imitation JS to the demos under their protocol with its matched yardstick."""
+    summary, _ = evaluate(policy, task, cfg["eval_runs"], cfg["eval_steps"], seed=seed)
+    im = imitation_js(policy, task, demos, seed=seed + 1, max_runs=max(1, cfg["js_runs"]))
+    row: dict[str, Any] = {}
     for name, r in summary["regions"].items():
         row[f"{name}_mean"] = round(r["mean"], 4)
         row[f"{name}_worst"] = round(r["worst"], 4)
-    row["js_to_demos"] = round(occupancy_js(ro.states, demo_half, task.size), 5)
+    row["js_to_demos"] = round(im["imitation_js"], 5)
+    row["demo_split_half_js"] = round(im["demo_split_half_js"], 5)
+    row["meets_criterion"] = bool(summary["meets_criterion"] and im["meets_js"])
+    row["margin"] = round(selection_margin(summary, im), 4)
     return row
 
 

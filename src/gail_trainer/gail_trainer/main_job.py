@@ -1,4 +1,5 @@
-"""The main job: expert -> live graph -> demos -> GAIL -> swap -> evaluation -> report.md.
+"""The main job: expert -> live graph -> demos -> GAIL and recurrent BC -> three-way swap ->
+evaluation -> report.md.
 
     ./run.sh [--profile quick|tiny|thesis] [--out out] [--seed 0] [--force]
 
@@ -18,7 +19,15 @@ Stages (each skipped when its output exists and was made with the same config ha
    figures 8-11 -> ``eval_distilled/``
 8. ``graph_distilled``: the same live graph with the distilled file (dual updater for
    monitoring), recorded -> ``graph_distilled.json``, ``bags/graph_distilled``
-9. ``report``: ``summary.json`` and ``report.md`` from the stages' JSON files
+9. ``recurrent``: sequence BC of the recurrent pi over the pose history from the same demos ->
+   ``recurrent.json`` (+ training log and report)
+10. ``evaluate_recurrent``: its criterion (the expert's own), imitation JS, JS to the expert, the
+    memory probe and figures -> ``eval_recurrent/``
+11. ``graph_recurrent``: the same live graph with the recurrent file, recorded ->
+    ``graph_recurrent.json``, ``bags/graph_recurrent``
+12. ``bound``: the tabular occupancy imitator counted from the demos, evaluated: the memoryless
+    bound on the worst run -> ``eval_tabular/``
+13. ``report``: ``summary.json`` and ``report.md`` from the stages' JSON files
 
 Outputs are written under temporary names and renamed; a stage's marker is written last.
 """
@@ -35,11 +44,11 @@ from typing import Any
 
 import numpy as np
 
-from acrl_policy.policy_file import PolicyFileError, load_policy, save_policy
+from acrl_policy.policy_file import PolicyFileError, load_policy
 from acrl_sim.world import ConfigError, load_task_config
 from gail_trainer import figures
 from gail_trainer.evaluate import write_json, write_report
-from gail_trainer.evaluation import evaluate
+from gail_trainer.evaluation import distilled_criterion, evaluate
 from gail_trainer.profiles import config_dir, content_hash, load_profile
 
 #: Profiles of the main job: which expert profile, with which overrides, and the graph run.
@@ -49,12 +58,14 @@ PROFILES: dict[str, dict[str, Any]] = {
         "expert_set": [],
         "baseline_steps": 100_000,
         "graph_steps": 3000,
-        "demo_runs": 200,
+        "demo_runs": 2000,  # as many as the recurrent fit needs (2M transitions in about 8 s)
         "demo_steps": 1000,
         "eval_runs": 100,
         "eval_steps": 5000,
         "gail": "default",
-        "gail_set": [],
+        "gail_set": ["bc_epochs=3"],  # 3 passes over 2,000 runs: the BC budget of 30 over 200
+        "recurrent": "default",
+        "recurrent_set": [],
     },
     "tiny": {
         "expert": "default",
@@ -74,9 +85,10 @@ PROFILES: dict[str, dict[str, Any]] = {
             "eval_runs=20",
             "eval_steps=1000",
             "js_runs=10",
-            "js_steps=200",
             "episode_steps=200",
         ],
+        "recurrent": "default",
+        "recurrent_set": ["epochs=2", "eval_every_epochs=1", "eval_runs=20", "eval_steps=1000"],
     },
     "thesis": {
         "expert": "thesis",
@@ -89,6 +101,8 @@ PROFILES: dict[str, dict[str, Any]] = {
         "eval_steps": 5000,
         "gail": "thesis",
         "gail_set": [],
+        "recurrent": "default",
+        "recurrent_set": [],
     },
 }
 
@@ -154,6 +168,13 @@ def run_main(argv: list[str] | None = None) -> None:
         metavar="KEY=VALUE",
         help="override a GAIL setting of the profile (train_gail --set)",
     )
+    ap.add_argument(
+        "--recurrent-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a recurrent-BC setting (train_distilled --kind recurrent --set)",
+    )
     args = ap.parse_args(argv)
     prof = PROFILES[args.profile]
     out = Path(args.out) / args.profile
@@ -167,6 +188,11 @@ def run_main(argv: list[str] | None = None) -> None:
             config_dir() / "gail.yaml",
             prof["gail"],
             [*prof["gail_set"], f"seed={args.seed}", *args.gail_set],
+        )
+        rec_cfg = load_profile(
+            config_dir() / "recurrent.yaml",
+            prof["recurrent"],
+            [*prof["recurrent_set"], f"seed={args.seed}", *args.recurrent_set],
         )
     except ConfigError as exc:
         sys.exit(f"main_job: error: {exc}")
@@ -281,8 +307,8 @@ def run_main(argv: list[str] | None = None) -> None:
     walls["demos"] = st_d.wall()
 
     # 6. GAIL from the demonstration bag --------------------------------------------------------
-    from gail_trainer.gail import train_gail
-    from gail_trainer.train_gail import load_demos
+    from gail_trainer.demos import Demos, load_demos
+    from gail_trainer.train_distilled import train_to_files
 
     distilled_path = out / "distilled.json"
     gail_report = out / "distilled.report.json"
@@ -296,11 +322,7 @@ def run_main(argv: list[str] | None = None) -> None:
     if not st_g.done():
         with st_g:
             demo_tr = load_demos([str(demos)], task)
-            tmp_log = out / ".distilled.train.csv.partial"
-            policy, rep = train_gail(gail_cfg, task, demo_tr, tmp_log)
-            save_policy(policy, distilled_path)
-            tmp_log.replace(out / "distilled.train.csv")
-            write_json(gail_report, {"config": gail_cfg, **rep})
+            rep = train_to_files("memoryless", gail_cfg, task, demo_tr, distilled_path)
             sel = rep["selected"] or rep["history"][-1]
             print(
                 f"[gail] {rep['env_steps']} env steps in {rep['wall_s']:.1f} s; exported the "
@@ -332,9 +354,8 @@ def run_main(argv: list[str] | None = None) -> None:
                 distilled,
                 task,
                 dist_dir,
-                demo_tr.states,
+                Demos(demo_tr, task),
                 rep["history"],
-                rep["demo_split_half_js"],
                 prof["eval_runs"],
                 prof["eval_steps"],
             )
@@ -345,8 +366,101 @@ def run_main(argv: list[str] | None = None) -> None:
         out, "graph_distilled", distilled_path, "distilled", st_g.hash, prof, args, task
     )
 
-    # 9. report ---------------------------------------------------------------------------------
+    # 9. recurrent distillation from the same demonstrations ----------------------------------
+    rec_path = out / "recurrent.json"
+    rec_report = out / "recurrent.report.json"
+    st_r = Stage(
+        out, "recurrent", [st_d.hash, rec_cfg, task.to_dict()], args.force, (rec_path, rec_report)
+    )
+    if not st_r.done():
+        with st_r:
+            demo_tr = load_demos([str(demos)], task)
+            rep = train_to_files("recurrent", rec_cfg, task, demo_tr, rec_path)
+            print(
+                f"[recurrent] {rep['demo_runs']} demo runs in {rep['wall_s']:.1f} s; exported "
+                f"epoch {rep['selected']['epoch']}"
+            )
+    walls["recurrent"] = st_r.wall()
+    try:
+        recurrent = load_policy(rec_path, task.num_regions)
+    except PolicyFileError as exc:
+        sys.exit(f"main_job: error: {exc}")
+
+    # 10. evaluate it against the expert ------------------------------------------------------
+    rec_dir = out / "eval_recurrent"
+    st_rc = Stage(
+        out,
+        "evaluate_recurrent",
+        [st_r.hash, prof["eval_runs"], prof["eval_steps"]],
+        args.force,
+        (rec_dir / "comparison.json",),
+    )
+    if not st_rc.done():
+        with st_rc:
+            compare(
+                expert,
+                recurrent,
+                task,
+                rec_dir,
+                Demos(read_bag(demos, task.num_regions), task),
+                None,
+                prof["eval_runs"],
+                prof["eval_steps"],
+                label="recurrent distilled",
+            )
+    walls["evaluate_recurrent"] = st_rc.wall()
+
+    # 11. the three-way swap: the same live graph with the recurrent file ---------------------
+    walls["graph_recurrent"] = graph_stage(
+        out, "graph_recurrent", rec_path, "recurrent", st_r.hash, prof, args, task
+    )
+
+    # 12. the memoryless bound: the tabular occupancy imitator of the same demos ---------------
+    from gail_trainer.tabular import tabular_imitator
+
+    tab_dir = out / "eval_tabular"
+    st_t = Stage(
+        out,
+        "bound",
+        [st_d.hash, prof["eval_runs"], prof["eval_steps"], "tabular-50x50x16"],
+        args.force,
+        (tab_dir / "evaluation.json",),
+    )
+    if not st_t.done():
+        with st_t:
+            demo_tr = read_bag(demos, task.num_regions)
+            table = tabular_imitator(demo_tr.states, demo_tr.actions, task)
+            summary, _ = evaluate(
+                table,
+                task,
+                prof["eval_runs"],
+                prof["eval_steps"],
+                seed=0,
+                criterion=distilled_criterion(task),
+            )
+            tab_dir.mkdir(parents=True, exist_ok=True)
+            write_json(tab_dir / "evaluation.json", {**summary, "kind": "tabular"})
+    walls["bound"] = st_t.wall()
+
+    # 13. report --------------------------------------------------------------------------------
     from gail_trainer.report import build_summary, print_summary, write_markdown
+
+    evals = {}  # every policy's evaluation summary, for the per-run figure
+    for label, rel in [
+        ("A-CRL expert", "eval_expert/evaluation.json"),
+        ("primal-dual", "eval_baseline/evaluation.json"),
+        ("GAIL pi(s)", "eval_distilled/comparison.json"),
+        ("recurrent", "eval_recurrent/comparison.json"),
+        ("tabular bound", "eval_tabular/evaluation.json"),
+    ]:
+        data = json.loads((out / rel).read_text())
+        evals[label] = data.get("distilled", data)  # a comparison holds the evaluation
+    figures.per_run_fractions(
+        evals,
+        task,
+        out / "per_run_fractions.png",
+        f"time fraction of each of {prof['eval_runs']} runs x {prof['eval_steps']} steps",
+    )
 
     summary = build_summary(out, args.profile, list(walls))
     write_markdown(out, summary)

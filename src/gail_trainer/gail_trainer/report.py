@@ -22,6 +22,18 @@ FIGURES = [
     ("fig. 9", "eval_distilled/action_field.png", "distilled action field pi(s)"),
     ("fig. 10", "eval_distilled/trajectories.png", "one long trajectory of each policy"),
     ("fig. 11", "eval_distilled/constraint_satisfaction.png", "distilled constraint satisfaction"),
+    (
+        "per run",
+        "per_run_fractions.png",
+        "in expectation versus per run: every run of every policy",
+    ),
+    (
+        "recurrent",
+        "eval_recurrent/constraint_satisfaction.png",
+        "recurrent distilled constraint satisfaction",
+    ),
+    ("memory", "eval_recurrent/memory_probe.png", "what the recurrent policy's memory holds"),
+    ("recurrent", "eval_recurrent/trajectories.png", "one long trajectory, expert and recurrent"),
     ("GAIL", "eval_distilled/learning_curve.png", "GAIL learning curve"),
     ("JS", "eval_distilled/occupancy_expert_vs_distilled.png", "occupancy, expert vs distilled"),
     ("baseline", "eval_baseline/constraint_satisfaction.png", "primal-dual baseline"),
@@ -33,9 +45,10 @@ def _read(path: Path) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
-def _policy_row(ev: dict[str, Any], js: float | None) -> dict[str, Any]:
-    return {
-        "meets_criterion": ev["meets_criterion"],
+def _policy_row(ev: dict[str, Any], cmp: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One policy's summary row; ``cmp`` (a comparison.json) adds the imitation criterion."""
+    row = {
+        "meets_criterion": ev["meets_criterion"] and (cmp is None or cmp["meets_js"]),
         "criterion": ev["criterion"],
         "runs": ev["runs"],
         "steps": ev["steps"],
@@ -46,13 +59,19 @@ def _policy_row(ev: dict[str, Any], js: float | None) -> dict[str, Any]:
             }
             for n, r in ev["regions"].items()
         },
-        "occupancy_js": js,
+        "occupancy_js": None if cmp is None else cmp["occupancy_js"],
+        "imitation_js": None if cmp is None else cmp["imitation"]["imitation_js"],
+        "imitation_js_limit": None if cmp is None else cmp["imitation"]["limit"],
     }
+    if "memory_probe" in ev:
+        row["memory_probe_r2"] = {n: r["r2"] for n, r in ev["memory_probe"]["regions"].items()}
+    return row
 
 
 def build_summary(out: Path, profile: str, stage_names: list[str]) -> dict[str, Any]:
     """Collect the stages' JSON outputs into one summary (plain data)."""
     cmp = _read(out / "eval_distilled" / "comparison.json")
+    rec = _read(out / "eval_recurrent" / "comparison.json")
     expert_meta = _read(out / "expert.json")["training"]
     distilled_meta = _read(out / "distilled.json")["training"]
     base_meta = _read(out / "baseline.json")["training"]
@@ -62,7 +81,9 @@ def build_summary(out: Path, profile: str, stage_names: list[str]) -> dict[str, 
     stages["expert"]["env_steps"] = expert_meta["env_steps"]
     stages["baseline"]["env_steps"] = base_meta["total_steps"]
     stages["gail"]["env_steps"] = distilled_meta["env_steps"]
-    graphs = {k: _read(out / f"graph_{k}.json") for k in ("expert", "distilled")}
+    rec_meta = _read(out / "recurrent.json")["training"]
+    stages["recurrent"]["env_steps"] = rec_meta["demo_transitions"] * rec_meta["epochs"]
+    graphs = {k: _read(out / f"graph_{k}.json") for k in ("expert", "distilled", "recurrent")}
     for k in graphs:
         stages[f"graph_{k}"]["env_steps"] = graphs[k]["steps"]
     demos = _read(out / "demos.json")
@@ -70,15 +91,17 @@ def build_summary(out: Path, profile: str, stage_names: list[str]) -> dict[str, 
     return {
         "profile": profile,
         "policies": {
-            "A-CRL expert": _policy_row(_read(out / "eval_expert" / "evaluation.json"), None),
-            "primal-dual baseline": _policy_row(
-                _read(out / "eval_baseline" / "evaluation.json"), None
-            ),
-            "GAIL distilled": _policy_row(cmp["distilled"], cmp["occupancy_js"]),
+            "A-CRL expert": _policy_row(_read(out / "eval_expert" / "evaluation.json")),
+            "primal-dual baseline": _policy_row(_read(out / "eval_baseline" / "evaluation.json")),
+            "GAIL distilled pi(s)": _policy_row(cmp["distilled"], cmp),
+            "recurrent distilled": _policy_row(rec["distilled"], rec),
+            "tabular bound": _policy_row(_read(out / "eval_tabular" / "evaluation.json")),
         },
         "expert_split_half_js": cmp["expert_split_half_js"],
+        "demo_split_half_js": cmp["imitation"]["demo_split_half_js"],
         "distilled_meets_js": cmp["meets_js"],
         "distilled_meets_criterion": cmp["meets_criterion"],
+        "recurrent_meets_criterion": rec["meets_criterion"],
         "graphs": {
             k: {
                 "steps": g["steps"],
@@ -99,14 +122,31 @@ def build_summary(out: Path, profile: str, stage_names: list[str]) -> dict[str, 
     }
 
 
+def _criterion_text(crit: dict[str, Any]) -> str:
+    """``per run: mean >= 0.4, worst >= 0.39`` (per region when they differ)."""
+
+    def fmt(d: dict[str, float]) -> str:
+        vals = set(d.values())
+        return (
+            f"{vals.pop():g}" if len(vals) == 1 else ", ".join(f"{n} {v:g}" for n, v in d.items())
+        )
+
+    text = f"{crit['name']}: mean >= {fmt(crit['mean'])}"
+    return text + (f", worst >= {fmt(crit['worst'])}" if crit["worst"] is not None else "")
+
+
 def _table(summary: dict[str, Any]) -> list[str]:
     regions = list(next(iter(summary["policies"].values()))["regions"])
     head = "| policy | criterion | " + " | ".join(
         f"{n} mean | {n} worst | {n} final lambda (mean / max)" for n in regions
     )
-    lines = [head + " | occupancy JS |", "|" + "---|" * (2 + 3 * len(regions) + 1)]
+    lines = [
+        head + " | imitation JS (limit) | JS to expert |",
+        "|" + "---|" * (2 + 3 * len(regions) + 2),
+    ]
     for label, p in summary["policies"].items():
-        cells = [label, "met" if p["meets_criterion"] else "**not met**"]
+        met = "met" if p["meets_criterion"] else "**not met**"
+        cells = [label, f"{met} ({_criterion_text(p['criterion'])})"]
         for n in regions:
             r = p["regions"][n]
             cells += [
@@ -114,6 +154,8 @@ def _table(summary: dict[str, Any]) -> list[str]:
                 f"{r['worst']:.4f}",
                 f"{r['lambda_final_mean']:.2f} / {r['lambda_final_max']:.2f}",
             ]
+        im = p["imitation_js"]
+        cells.append("" if im is None else f"{im:.4f} ({p['imitation_js_limit']:.4f})")
         js = p["occupancy_js"]
         cells.append(
             "reference" if label == "A-CRL expert" else ("" if js is None else f"{js:.4f}")
@@ -125,6 +167,7 @@ def _table(summary: dict[str, Any]) -> list[str]:
 def write_markdown(out: Path, summary: dict[str, Any]) -> Path:
     """``report.md`` in ``out``: summary table, stages, live graphs, every figure."""
     s = summary
+    bound = s["policies"]["tabular bound"]["regions"]
     lines = [
         f"# acrl report ({s['profile']} profile)",
         "",
@@ -137,15 +180,30 @@ def write_markdown(out: Path, summary: dict[str, Any]) -> Path:
         "",
         *_table(s),
         "",
-        f"Criteria: expert mean >= {s['policies']['A-CRL expert']['criterion']['mean']} and worst "
-        f">= {s['policies']['A-CRL expert']['criterion']['worst']}; distilled mean >= "
-        f"{s['policies']['GAIL distilled']['criterion']['mean']}, worst >= "
-        f"{s['policies']['GAIL distilled']['criterion']['worst']} and occupancy JS <= 2 x the "
-        f"expert's split-half JS ({s['expert_split_half_js']:.4f} bits): JS "
-        f"{'met' if s['distilled_meets_js'] else '**not met**'}, distilled criterion "
-        f"{'met' if s['distilled_meets_criterion'] else '**not met**'}. The distilled policy file "
-        f"is GAIL's evaluated checkpoint at {s['gail_exported_at_env_steps']} learner env steps "
-        "(0: the behavioural-cloning warm start).",
+        "Criteria come from each region's requirement c_i. **Per run** (the expert's, and the "
+        "recurrent policy's, which is meant to reproduce it): mean >= c_i and worst run >= "
+        "c_i - 0.01. **In expectation** (the thesis's claim for the memoryless pi(s), "
+        "pass/fail): mean >= c_i; its worst run is reported against the memoryless bound, the "
+        "tabular occupancy imitator of the same demos. Both distilled policies must also "
+        "imitate: JS to the demos under their own protocol <= 2 x the demos' split-half of the "
+        f"same size ({s['demo_split_half_js']:.4f} bits). JS to the expert under the evaluation "
+        f"protocol is reported beside it (expert split-half {s['expert_split_half_js']:.4f}).",
+        "",
+        f"pi(s): imitation JS {'met' if s['distilled_meets_js'] else '**not met**'}, criterion "
+        f"{'met' if s['distilled_meets_criterion'] else '**not met**'}; worst run "
+        + ", ".join(
+            f"{n} {r['worst']:.3f} (bound {bound[n]['worst']:.3f})"
+            for n, r in s["policies"]["GAIL distilled pi(s)"]["regions"].items()
+        )
+        + f". Its file is GAIL's evaluated checkpoint at {s['gail_exported_at_env_steps']} learner "
+        "env steps (0: the behavioural-cloning warm start). Recurrent pi(s_t | s_0..s_t): "
+        f"criterion {'met' if s['recurrent_meets_criterion'] else '**not met**'}; R^2 of a "
+        "linear readout of its memory onto lambda: "
+        + ", ".join(
+            f"{n} {v:.3f}"
+            for n, v in s["policies"]["recurrent distilled"].get("memory_probe_r2", {}).items()
+        )
+        + ".",
         "",
         "## Stages",
         "",
@@ -198,18 +256,21 @@ def print_summary(summary: dict[str, Any], out: Path) -> None:
     print()
     print(f"acrl main job ({s['profile']}): report {out / 'report.md'}")
     for label, p in s["policies"].items():
-        js = "" if p["occupancy_js"] is None else f", occupancy JS {p['occupancy_js']:.4f}"
-        print(f"  {label}: criterion {'met' if p['meets_criterion'] else 'NOT met'}{js}")
+        js = (
+            ""
+            if p["imitation_js"] is None
+            else (
+                f", imitation JS {p['imitation_js']:.4f} (limit {p['imitation_js_limit']:.4f}), "
+                f"JS to expert {p['occupancy_js']:.4f}"
+            )
+        )
+        met = "met" if p["meets_criterion"] else "NOT met"
+        print(f"  {label}: criterion {met} ({_criterion_text(p['criterion'])}){js}")
         for n, r in p["regions"].items():
             print(
                 f"    {n:>6}: mean {r['mean']:.4f} worst {r['worst']:.4f} "
                 f"final lambda {r['lambda_final_mean']:.2f}"
             )
-    print(
-        f"  distilled: JS {'met' if s['distilled_meets_js'] else 'NOT met'} (expert split-half "
-        f"{s['expert_split_half_js']:.4f}); distilled criterion "
-        f"{'met' if s['distilled_meets_criterion'] else 'NOT met'}"
-    )
     for k, g in s["graphs"].items():
         tf = ", ".join(f"{n} {v:.3f}" for n, v in g["time_fraction"].items())
         ok = "within" if g["bag_vs_evaluate"]["within_sampling_error"] else "OUTSIDE"

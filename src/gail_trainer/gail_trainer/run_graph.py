@@ -238,7 +238,7 @@ def run_graph(
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--policy", required=True, help="policy .json (expert or distilled)")
+    ap.add_argument("--policy", required=True, help="policy .json (expert, distilled, recurrent)")
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--task-config", default=None)
     ap.add_argument("--seed", type=int, default=0)
@@ -250,7 +250,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--record", default=None, help="also record the run into this bag folder")
     ap.add_argument(
         "--expect",
-        choices=("expert", "distilled"),
+        choices=("expert", "distilled", "recurrent"),
         default=None,
         help="refuse a policy file of the other kind",
     )

@@ -31,7 +31,7 @@ from acrl_policy.policy_file import Policy, make_metadata, save_policy
 from acrl_sim.bag import BagError, read_bag
 from acrl_sim.envs import RegionsVecEnv
 from acrl_sim.world import ConfigError, TaskConfig, load_task_config
-from gail_trainer.evaluation import EXPERT_CRITERION, evaluate
+from gail_trainer.evaluation import criterion_margin, evaluate, expert_criterion
 from gail_trainer.profiles import config_dir, content_hash, load_profile
 from gail_trainer.relabel import fill_replay_buffer, relabel
 
@@ -158,6 +158,7 @@ class EvalCallback(BaseCallback):
             "wall_s": round(time.monotonic() - self.t_start, 2),
             "updates": int(self.model._n_updates),
             "meets_criterion": summary["meets_criterion"],
+            "margin": round(criterion_margin(summary), 4),
         }
         for name, r in summary["regions"].items():
             row[f"{name}_mean"] = round(r["mean"], 4)
@@ -177,13 +178,8 @@ class EvalCallback(BaseCallback):
             worst = min(v for k, v in row.items() if k.endswith("_worst"))
             mean = min(v for k, v in row.items() if k.endswith("_mean"))
             self.progress.set_postfix(mean=f"{mean:.3f}", worst=f"{worst:.3f}")
-        margin = self.cfg["stop_margin"]
-        with_margin = all(
-            row[f"{n}_mean"] >= EXPERT_CRITERION["mean"] + margin
-            and row[f"{n}_worst"] >= EXPERT_CRITERION["worst"] + margin
-            for n in self.task.region_names
-        )
-        if with_margin and self.reached_at is None:
+        # the task's own criterion (mean >= c_i, worst >= c_i - 0.01), with a margin
+        if row["margin"] >= self.cfg["stop_margin"] and self.reached_at is None:
             self.reached_at = row
             if self.cfg["stop_on_criterion"]:
                 return False
@@ -254,7 +250,7 @@ def train_expert(
         "updates": int(model._n_updates),
         "wall_s": round(wall, 2),
         "env_steps_per_s": round(model.num_timesteps / wall, 1),
-        "criterion": EXPERT_CRITERION,
+        "criterion": expert_criterion(task),
         "reached_criterion_at": cb.reached_at,
         "evaluations": cb.history,
     }

@@ -1,0 +1,104 @@
+"""Recurrent distillation: training wall time and the expert's own criterion, per seed.
+
+    python bench/distill_recurrent.py [--expert out/quick/expert.json]
+        [--demos out/quick/bags/demos] [--seeds 0 1 2] [--task-config TASK.yaml]
+
+For each seed, sequence BC (``train_distilled --kind recurrent``, default profile) on the demo
+bag, then, on the exported policy:
+
+* the criterion, the expert's own: per region mean >= c_i and worst run >= c_i - 0.01 over
+  100 runs x 5,000 steps (seed 0, never used in training);
+* the imitation JS to the demos under their protocol, against 2 x the demos' split-half of the
+  same size;
+* the JS to the expert under the evaluation protocol, against the expert's split-half;
+* the R^2 of a linear readout of the memory onto lambda.
+
+The expert is evaluated the same way for reference. The seeds run one after the other (one
+torch thread each), so each wall time is one training on this machine. The last line is
+``recurrent criterion met: K/N seeds; train wall ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from acrl_policy.policy_file import load_policy
+from acrl_sim.world import load_task_config
+from gail_trainer.demos import Demos, imitation_js, load_demos
+from gail_trainer.evaluation import evaluate, memory_probe, occupancy_js, rollout
+from gail_trainer.profiles import config_dir, load_profile
+from gail_trainer.recurrent import train_recurrent
+
+
+def regions_line(ev: dict) -> str:
+    return ", ".join(f"{n} {r['mean']:.4f}/{r['worst']:.4f}" for n, r in ev["regions"].items())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--expert", default="out/quick/expert.json")
+    ap.add_argument("--demos", nargs="+", default=["out/quick/bags/demos"])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--task-config", default=None)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--json", default=None, help="also write the figures here")
+    args = ap.parse_args()
+    task = load_task_config(args.task_config)
+    expert = load_policy(args.expert, task.num_regions)
+    tr = load_demos(args.demos, task)
+    demos = Demos(tr, task)
+    ev_e, ro_e = evaluate(expert, task, 100, 5000, seed=0)
+    ro_e1 = rollout(expert, task, 100, 5000, seed=1)
+    split = occupancy_js(ro_e.states, ro_e1.states, task.size)
+    print(
+        f"demos: {demos.runs} runs x {demos.steps_per_run} steps; expert (100 x 5000, mean/worst)"
+        f": {regions_line(ev_e)}; expert split-half JS {split:.5f}"
+    )
+    results = []
+    for seed in args.seeds:
+        cfg = load_profile(config_dir() / "recurrent.yaml", "default", [*args.set, f"seed={seed}"])
+        t0 = time.monotonic()
+        policy, rep = train_recurrent(cfg, task, tr, progress=False)
+        wall = time.monotonic() - t0
+        ev, ro = evaluate(policy, task, 100, 5000, seed=0)
+        im = imitation_js(policy, task, demos, seed=2)
+        js = occupancy_js(ro.states, ro_e.states, task.size)
+        probe = memory_probe(policy, task)
+        ok = ev["meets_criterion"] and im["meets_js"]
+        r2 = ", ".join(f"{n} {r['r2']:.3f}" for n, r in probe["regions"].items())
+        print(
+            f"seed {seed}: trained in {wall:.1f} s (epoch {rep['selected']['epoch']} exported); "
+            f"{regions_line(ev)}; imitation JS {im['imitation_js']:.5f} (limit "
+            f"{im['limit']:.5f}); JS to expert {js:.5f} ({js / split:.1f}x split-half); "
+            f"memory R^2 {r2}; criterion {'met' if ok else 'NOT met'}",
+            flush=True,
+        )
+        results.append(
+            {
+                "seed": seed,
+                "train_wall_s": wall,
+                "evaluation": {k: v for k, v in ev.items() if k != "regions"}
+                | {"regions": {n: {**r, "per_run": None} for n, r in ev["regions"].items()}},
+                "imitation": im,
+                "js_to_expert": js,
+                "expert_split_half_js": split,
+                "memory_r2": {n: r["r2"] for n, r in probe["regions"].items()},
+                "meets_criterion": ok,
+                "history": rep["history"],
+            }
+        )
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
+    met = sum(r["meets_criterion"] for r in results)
+    walls = [r["train_wall_s"] for r in results]
+    print(
+        f"recurrent criterion met: {met}/{len(results)} seeds; train wall "
+        f"{min(walls):.0f}-{max(walls):.0f} s per seed (max {max(walls) / 60:.1f} min)"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,18 @@
+# Recurrent distillation profiles (train_distilled --kind recurrent --profile NAME; --set
+# key=value overrides): sequence behavioural cloning of a GRU over the pose (recurrent.py).
+default:
+  hidden_size: 64            # GRU units
+  region_inputs: true        # also feed 1[inside disc i] and the scaled distance to its edge
+  directions: 16             # K direction bins of the categorical head, as the memoryless learner
+  epochs: 16                 # passes over the training runs (whole runs, no truncation)
+  batch_runs: 32             # runs per gradient step
+  learning_rate: 0.005       # Adam, at the start
+  lr_schedule: cosine        # cosine: decays to 0 over the epochs (steadier last epochs); constant
+  grad_clip: 1.0             # global gradient-norm clip
+  holdout: 0.1               # fraction of the runs held out for the NLL
+  eval_every_epochs: 4       # evaluate (criterion + imitation JS) every this many epochs and last
+  eval_runs: 100             # evaluation protocol: runs x steps from uniform starts, lambda_0 = 0
+  eval_steps: 5000
+  js_max_runs: 1000          # imitation JS: at most this many runs a side (demos' own length)
+  torch_threads: 1
+  seed: 0

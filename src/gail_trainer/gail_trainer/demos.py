@@ -1,0 +1,173 @@
+"""Expert demonstrations for distillation: loading and checking bags, the arrays both learners
+train on, the direction-bin action, and the imitation JS under the demos' own protocol. No ROS.
+
+One path for both lambda-free policy kinds: ``gail.py`` (memoryless pi(s)) and ``recurrent.py``
+(pi over the pose history) load demos with :func:`load_demos`, hold them as :class:`Demos`, and
+are judged with :func:`imitation_js`.
+
+**Imitation JS.** The demos are runs of their own length L from uniform starts with lambda_0 = 0,
+which is not the evaluation protocol (100 runs x 5,000 steps), so their occupancy differs from
+the evaluation's. A learner is therefore judged against the demos *under the demos' protocol*:
+n runs of L steps from uniform starts, against n demo runs, with the yardstick of the same
+sample size, two disjoint sets of n demo runs (even and odd runs). JS on a 50 x 50 histogram is
+biased upward by small samples, so only equal sizes compare (``../shared/findings``: 100 runs
+against the demos 0.0047, 1,000 against 1,000 0.0011).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from acrl_policy.policy_file import Policy
+from acrl_sim.bag import Transitions, read_bag
+from acrl_sim.envs import make_observation
+from acrl_sim.world import TaskConfig, World
+from gail_trainer.evaluation import criterion_margin, occupancy_js, rollout
+
+#: the imitation criterion: JS(learner, demos) <= JS_FACTOR x the demos' split-half JS
+JS_FACTOR = 2.0
+
+
+class Demos:
+    """Expert (state, applied unit action) pairs, with the burn-in of every run dropped."""
+
+    def __init__(self, tr: Transitions, task: TaskConfig, burn_in: int = 0) -> None:
+        keep = tr.step >= burn_in
+        if not keep.any():
+            raise ValueError(f"burn_in {burn_in} drops every step (runs are shorter)")
+        self.states = tr.states[keep].astype(np.float64)
+        a = tr.actions[keep].astype(np.float64)
+        self.actions = a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
+        self.obs = make_observation(task, self.states, None)
+        self.lambdas = tr.lambdas[keep].astype(np.float64)
+        self.lambda_scale = task.augmentation.lambda_scale
+        self.run = tr.run[keep]
+        self.rewards = tr.rewards[keep]
+        self.runs = int(len(np.unique(self.run)))
+        self.burn_in = burn_in
+        self.steps_per_run = int(tr.step.max()) + 1 - burn_in
+
+    def __len__(self) -> int:
+        return len(self.states)
+
+    def run_halves(self, max_runs: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The run ids of the even and of the odd runs, equally many (at most ``max_runs``)."""
+        ids = np.unique(self.run)
+        n = len(ids) // 2 if max_runs is None else min(len(ids) // 2, max_runs)
+        return ids[::2][:n], ids[1::2][:n]
+
+    def split_half(self) -> tuple[np.ndarray, np.ndarray]:
+        """The states of the even and the odd runs: two independent expert samples."""
+        ids = np.unique(self.run)
+        even = np.isin(self.run, ids[::2])
+        return self.states[even], self.states[~even]
+
+
+def direction_bins(actions: np.ndarray, k: int) -> np.ndarray:
+    """The bin index in ``[0, k)`` of unit directions ``(N, 2)`` (bin j covers
+    ``[j, j + 1) * 2 pi / k``)."""
+    theta = np.mod(np.arctan2(actions[:, 1], actions[:, 0]), 2 * np.pi)
+    return np.minimum((theta / (2 * np.pi / k)).astype(np.int64), k - 1)
+
+
+def bin_directions(bins: np.ndarray, jitter: np.ndarray, k: int) -> np.ndarray:
+    """Unit directions at angle ``(bin + jitter) * 2 pi / k``, jitter in ``[0, 1)``."""
+    theta = (np.asarray(bins, dtype=np.float64) + jitter) * (2 * np.pi / k)
+    return np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+
+
+class DemoError(ValueError):
+    """Demonstrations that cannot be used; the message names the bag and the problem."""
+
+
+def check_demos(tr: Transitions, task: TaskConfig, path: str | Path) -> None:
+    """Raise :class:`DemoError` unless ``tr`` holds expert steps of ``task``."""
+    kind = tr.custom_data.get("acrl.policy_kind")
+    if kind is not None and kind != "expert":
+        raise DemoError(f"{path}: recorded from a {kind} policy, GAIL needs expert demonstrations")
+    if "acrl.task" in tr.custom_data:
+        recorded = json.loads(tr.custom_data["acrl.task"])
+        if recorded != task.to_dict():
+            diff = sorted(
+                k
+                for k in set(recorded) | set(task.to_dict())
+                if recorded.get(k) != task.to_dict().get(k)
+            )
+            raise DemoError(f"{path}: made with a different task config (differs in {diff})")
+    if tr.region_labels and tr.region_labels != task.region_names:
+        raise DemoError(f"{path}: regions {tr.region_labels}, the task has {task.region_names}")
+    world = World(task)
+    expected = world.constraint_rewards(tr.states)
+    wrong = np.flatnonzero((expected != tr.rewards).any(axis=1))
+    if len(wrong):
+        raise DemoError(
+            f"{path}: {len(wrong)} of {len(tr)} recorded region rewards disagree with this task's "
+            f"regions (first at step {wrong[0]}): made with a different task config"
+        )
+    ok = ~tr.done
+    moved = world.step(tr.states[ok], tr.actions[ok])
+    if ok.any() and np.abs(moved - tr.next_states[ok]).max() > 1e-4:
+        raise DemoError(f"{path}: recorded s' != clip(s + step * a): different dynamics")
+    if (tr.lambdas == 0).all() and len(tr) > 100:
+        raise DemoError(f"{path}: lambda is 0 throughout: no dual updater, not an expert run")
+
+
+def load_demos(paths: list[str], task: TaskConfig) -> Transitions:
+    """Read and check every bag; concatenate them (run ids kept distinct)."""
+    parts: list[Transitions] = []
+    for p in paths:
+        tr = read_bag(p, task.num_regions)
+        check_demos(tr, task, p)
+        parts.append(tr)
+    if len(parts) == 1:
+        return parts[0]
+    offset, runs = 0, []
+    for tr in parts:
+        runs.append(tr.run + offset)
+        offset += int(tr.run.max()) + 1
+    arrays = {
+        f.name: np.concatenate([getattr(tr, f.name) for tr in parts])
+        for f in fields(Transitions)
+        if f.name not in ("region_labels", "custom_data", "run")
+    }
+    return Transitions(
+        **arrays,
+        run=np.concatenate(runs),
+        region_labels=parts[0].region_labels,
+        custom_data=parts[0].custom_data,
+    )
+
+
+def imitation_js(
+    policy: Policy, task: TaskConfig, demos: Demos, seed: int, max_runs: int = 1000
+) -> dict[str, Any]:
+    """The learner's occupancy against the demos under the demos' protocol, with the yardstick
+    of the same sample size (see the module docstring)."""
+    half_a, half_b = demos.run_halves(max_runs)
+    runs = len(half_a)
+    ro = rollout(policy, task, runs, demos.burn_in + demos.steps_per_run, seed=seed)
+    a = demos.states[np.isin(demos.run, half_a)]
+    b = demos.states[np.isin(demos.run, half_b)]
+    split = occupancy_js(a, b, task.size)
+    js = occupancy_js(ro.states[demos.burn_in :], b, task.size)
+    return {
+        "imitation_js": js,
+        "demo_split_half_js": split,
+        "limit": JS_FACTOR * split,
+        "meets_js": bool(js <= JS_FACTOR * split),
+        "runs": runs,
+        "steps": demos.steps_per_run,
+    }
+
+
+def selection_margin(summary: dict[str, Any], imitation: dict[str, Any]) -> float:
+    """How far an evaluation is from failing a distilled criterion, for choosing a checkpoint:
+    the smallest time-fraction margin (:func:`criterion_margin`), or a tenth of the imitation
+    JS's margin in units of its limit when that is smaller; >= 0: both hold."""
+    js_margin = (imitation["limit"] - imitation["imitation_js"]) / max(imitation["limit"], 1e-12)
+    return min(criterion_margin(summary), 0.1 * js_margin)

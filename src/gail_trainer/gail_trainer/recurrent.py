@@ -1,0 +1,272 @@
+"""Sequence behavioural cloning of a recurrent pi(a_t | s_0 .. s_t): the expert's per-run
+guarantee without lambda. No ROS.
+
+**Why memory.** Under Algorithm 2, lambda_t is a deterministic function of the pose history
+(lambda <- [lambda - eta (r(s) - c)]_+ applied over s_0 .. s_t). The expert pi(s, lambda) is
+therefore a policy of the pose history, and a policy with memory over the pose alone can act as
+it does: leave a region when the history says so, which a memoryless pi(s) cannot (its stays have
+a long tail, and its worst run falls near 0: ``bench/occupancy_bound.py``). At execution it needs
+no lambda, no dual updater and neither eta nor c_i.
+
+Reads top to bottom: demos as whole runs -> the network (a GRU over the scaled position, a
+categorical head over K direction bins, as the memoryless learner's) -> training on whole runs
+-> evaluation under the expert's own criterion -> export to the policy file (kind
+``recurrent``, numpy inference in ``acrl_policy.policy_file``).
+
+**Whole runs, not truncated windows.** Every demo run is one sequence from its step 0, where the
+hidden state is zero exactly as at execution (``policy_node`` resets it on a pose stamped step
+0), so there is no burn-in to choose and no state to guess. Backpropagation runs through the
+whole run (1,000 steps for the demos): the clock the policy must learn integrates over the run
+(lambda_T is eta times the run's whole deficit), and a truncation shorter than a stay in a region
+(about 150-190 steps) would cut exactly the dependence that matters. Runs of different lengths
+(a recorded graph run beside 1,000-step demos) are padded and masked.
+
+**Selection.** A tenth of the runs is held out; after each epoch the held-out NLL is logged,
+and every ``eval_every_epochs`` the policy is evaluated (``eval_runs`` x ``eval_steps``,
+Algorithm 2 tracked for the report only) with the imitation JS under the demos' protocol. The
+exported weights are the evaluated epoch with the best criterion margin.
+
+**What it achieved** (``bench/distill_recurrent.py``, README "Distillation"): see the closing
+figures there; measured, not asserted here.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from acrl_policy.policy_file import Policy, make_metadata
+from acrl_sim.bag import Transitions
+from acrl_sim.world import TaskConfig
+from gail_trainer.demos import Demos, direction_bins, imitation_js, selection_margin
+from gail_trainer.evaluation import distilled_criterion, evaluate
+from gail_trainer.train_expert import EvalLog
+
+# -- demos as whole runs ----------------------------------------------------------------------
+
+
+def run_sequences(
+    demos: Demos, k: int, inputs: Policy
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Pad the demo runs into ``obs (R, T, d)`` (the network input of ``inputs``, a policy of
+    the same architecture), ``bins (R, T)`` and ``mask (R, T)``, each run from its first step,
+    in step order (the bag reader gives rows run by run, step by step)."""
+    ids, starts, lengths = np.unique(demos.run, return_index=True, return_counts=True)
+    order = np.argsort(starts)
+    ids, starts, lengths = ids[order], starts[order], lengths[order]
+    t_max = int(lengths.max())
+    x = inputs.observe(demos.states)
+    obs = np.zeros((len(ids), t_max, x.shape[1]), dtype=np.float32)
+    bins = np.zeros((len(ids), t_max), dtype=np.int64)
+    mask = np.zeros((len(ids), t_max), dtype=bool)
+    all_bins = direction_bins(demos.actions, k)
+    for i, (s, n) in enumerate(zip(starts, lengths, strict=True)):
+        obs[i, :n] = x[s : s + n]
+        bins[i, :n] = all_bins[s : s + n]
+        mask[i, :n] = True
+    return torch.from_numpy(obs), torch.from_numpy(bins), torch.from_numpy(mask)
+
+
+# -- the network --------------------------------------------------------------------------------
+
+
+class RecurrentDirectionNet(torch.nn.Module):
+    """GRU over the scaled position, then logits over K direction bins from the hidden state."""
+
+    def __init__(self, hidden_size: int, directions: int, inputs: int = 2) -> None:
+        super().__init__()
+        self.gru = torch.nn.GRU(inputs, hidden_size, batch_first=True)
+        self.logits = torch.nn.Linear(hidden_size, directions)
+
+    def forward(self, obs: torch.Tensor, h0: torch.Tensor | None = None):
+        """``obs (B, T, 2)`` -> ``logits (B, T, K)``, hidden states ``(B, T, H)``."""
+        hs, _ = self.gru(obs, h0)
+        return self.logits(hs), hs
+
+
+def masked_nll(net: RecurrentDirectionNet, obs, bins, mask) -> torch.Tensor:
+    logits, _ = net(obs)
+    logp = torch.log_softmax(logits, dim=-1).gather(-1, bins.unsqueeze(-1)).squeeze(-1)
+    return -(logp * mask).sum() / mask.sum()
+
+
+def net_to_policy(
+    net: RecurrentDirectionNet,
+    task: TaskConfig,
+    extra: dict[str, Any] | None = None,
+    region_inputs: bool = False,
+) -> Policy:
+    """The network as a ``recurrent`` :class:`Policy` (``categorical_direction_gru``), with the
+    task's discs as ``region_inputs`` when the network takes them."""
+    g = net.gru
+    w = {
+        "gru.weight_ih": g.weight_ih_l0,
+        "gru.weight_hh": g.weight_hh_l0,
+        "gru.bias_ih": g.bias_ih_l0,
+        "gru.bias_hh": g.bias_hh_l0,
+        "logits.weight": net.logits.weight,
+        "logits.bias": net.logits.bias,
+    }
+    weights = {k: v.detach().cpu().numpy().astype(np.float64) for k, v in w.items()}
+    arch = {
+        "type": "categorical_direction_gru",
+        "activation": "tanh",
+        "hidden_size": g.hidden_size,
+        "directions": net.logits.out_features,
+        "obs_dim": g.input_size,
+        "action_dim": 2,
+        "region_inputs": {
+            "centers": task.centers.tolist(),
+            "radii": task.radii.tolist(),
+        }
+        if region_inputs
+        else None,
+    }
+    meta = make_metadata(
+        "recurrent",
+        task.region_names,
+        arch,
+        task.size,
+        task.augmentation.lambda_scale,
+        {"task": task.to_dict(), **(extra or {})},
+    )
+    return Policy(meta, weights)
+
+
+# -- training -----------------------------------------------------------------------------------
+
+
+def evaluate_recurrent(
+    policy: Policy, task: TaskConfig, demos: Demos, cfg: dict[str, Any], seed: int
+) -> dict[str, Any]:
+    """The expert's criterion (per region: mean >= c_i, worst >= c_i - 0.01) and the imitation
+    JS under the demos' protocol; one flat row for the training log."""
+    summary, _ = evaluate(
+        policy, task, cfg["eval_runs"], cfg["eval_steps"], seed=seed, criterion=None
+    )
+    im = imitation_js(policy, task, demos, seed=seed + 1, max_runs=cfg["js_max_runs"])
+    row: dict[str, Any] = {}
+    for name, r in summary["regions"].items():
+        row[f"{name}_mean"] = round(r["mean"], 4)
+        row[f"{name}_worst"] = round(r["worst"], 4)
+    row["imitation_js"] = round(im["imitation_js"], 5)
+    row["demo_split_half_js"] = round(im["demo_split_half_js"], 5)
+    row["meets_criterion"] = bool(summary["meets_criterion"] and im["meets_js"])
+    row["margin"] = round(selection_margin(summary, im), 4)
+    return row
+
+
+def train_recurrent(
+    cfg: dict[str, Any],
+    task: TaskConfig,
+    tr: Transitions,
+    log_path: Path | None = None,
+    progress: bool = True,
+) -> tuple[Policy, dict[str, Any]]:
+    """Sequence BC of a recurrent policy on the demo runs ``tr``; returns the policy (the best
+    evaluated epoch) and a training report."""
+    torch.set_num_threads(cfg["torch_threads"])
+    torch.manual_seed(cfg["seed"])
+    t_start = time.monotonic()
+    k = cfg["directions"]
+    demos = Demos(tr, task)
+    regions = cfg["region_inputs"]
+    inputs = 2 + 2 * task.num_regions if regions else 2
+    net = RecurrentDirectionNet(cfg["hidden_size"], k, inputs)
+    obs, bins, mask = run_sequences(demos, k, net_to_policy(net, task, region_inputs=regions))
+    gen = torch.Generator().manual_seed(cfg["seed"])
+    perm = torch.randperm(len(obs), generator=gen)
+    n_hold = max(1, int(round(cfg["holdout"] * len(obs)))) if len(obs) > 1 else 0
+    hold, train = perm[:n_hold], perm[n_hold:]
+    opt = torch.optim.Adam(net.parameters(), lr=cfg["learning_rate"])
+    total = cfg["epochs"] * -(-len(train) // cfg["batch_runs"])  # gradient steps
+    if cfg["lr_schedule"] not in ("constant", "cosine"):
+        raise ValueError(f"lr_schedule {cfg['lr_schedule']!r}: expected constant or cosine")
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt,
+        (lambda i: 0.5 * (1 + np.cos(np.pi * min(i, total) / total)))
+        if cfg["lr_schedule"] == "cosine"
+        else (lambda i: 1.0),
+    )
+    log = EvalLog(log_path)
+    crit = distilled_criterion(task, recurrent=True)
+    best: tuple[float, dict[str, Any], Policy] | None = None
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg["epochs"], unit="epoch", desc="recurrent BC", mininterval=1.0)
+    reached_at = None
+    eval_keys = [f"{n}_{k}" for n in task.region_names for k in ("mean", "worst")]
+    eval_keys += ["imitation_js", "demo_split_half_js", "margin"]
+    for epoch in range(1, cfg["epochs"] + 1):
+        net.train()
+        order = train[torch.randperm(len(train), generator=gen)]
+        losses = []
+        for i in range(0, len(order), cfg["batch_runs"]):
+            idx = order[i : i + cfg["batch_runs"]]
+            loss = masked_nll(net, obs[idx], bins[idx], mask[idx])
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), cfg["grad_clip"])
+            opt.step()
+            sched.step()
+            losses.append(float(loss.detach()))
+        net.eval()
+        with torch.no_grad():
+            held = float(masked_nll(net, obs[hold], bins[hold], mask[hold])) if n_hold else np.nan
+        row: dict[str, Any] = {
+            "epoch": epoch,
+            "wall_s": round(time.monotonic() - t_start, 2),
+            "train_nll": round(float(np.mean(losses)), 5),
+            "heldout_nll": round(held, 5),
+        }
+        if epoch % cfg["eval_every_epochs"] and epoch != cfg["epochs"]:
+            row.update(dict.fromkeys(eval_keys, float("nan")), meets_criterion=False)
+        else:
+            policy = net_to_policy(net, task, region_inputs=regions)
+            row.update(evaluate_recurrent(policy, task, demos, cfg, seed=10_000 + epoch))
+            if best is None or row["margin"] > best[0]:
+                best = (row["margin"], dict(row), policy)
+            if row["meets_criterion"] and reached_at is None:
+                reached_at = {"epoch": epoch, "wall_s": row["wall_s"]}
+        log.append(row)
+        if bar is not None:
+            bar.update(1)
+            fr = " ".join(
+                f"{n} {row[f'{n}_mean']:.3f}/{row[f'{n}_worst']:.3f}"
+                for n in task.region_names
+                if not np.isnan(row[f"{n}_mean"])
+            )
+            bar.set_postfix_str(f"held-out NLL {held:.4f} {fr}")
+    log.close()
+    if bar is not None:
+        bar.close()
+    assert best is not None  # the last epoch is always evaluated
+    _, selected, chosen = best
+    train_info = {
+        "algorithm": "sequence behavioural cloning (torch GRU, whole runs)",
+        "config": cfg,
+        "epochs": cfg["epochs"],
+        "demo_transitions": len(demos),
+        "demo_runs": demos.runs,
+        "demo_sha256": tr.custom_data.get("acrl.policy_sha256", ""),
+        "selected": selected,
+        "criterion": crit,
+    }
+    policy = Policy({**chosen.metadata, "training": train_info}, chosen.weights)
+    report = {
+        "kind": "recurrent",
+        "demo_transitions": len(demos),
+        "demo_runs": demos.runs,
+        "heldout_runs": n_hold,
+        "wall_s": round(time.monotonic() - t_start, 2),
+        "selected": selected,
+        "reached_criterion_at": reached_at,
+        "history": log.history,
+    }
+    return policy, report

@@ -1,0 +1,46 @@
+"""The memoryless bound: the tabular occupancy imitator pi(a|s) = rho_E(s, a) / rho_E(s). No ROS.
+
+GAIL's optimum is a memoryless policy whose state-action occupancy equals the expert's. This
+builds that policy directly as a table: the expert's direction-bin frequencies in each cell of a
+``grid x grid`` partition of the square, the angle uniform within the bin (as the learners'
+categorical head). No function approximator and no adversarial training can beat its per-run
+figures by matching occupancy alone, so its worst run is the memoryless bound the reports
+show beside pi(s) (``bench/occupancy_bound.py`` measures it against the expert).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from acrl_sim.world import TaskConfig
+from gail_trainer.demos import bin_directions, direction_bins
+
+
+class TabularPolicy:
+    """pi(bin | cell) from counts, the angle uniform within the bin (like the GAIL learner)."""
+
+    is_expert = False
+    is_recurrent = False
+    kind = "tabular"
+    path = "<tabular occupancy imitator>"
+
+    def __init__(self, probs: np.ndarray, grid: int, size: float) -> None:
+        self.cdf, self.grid, self.size = probs.cumsum(axis=1), grid, size
+
+    def act(self, states, lambdas, rng, deterministic=False):
+        cells = np.clip((states / self.size * self.grid).astype(int), 0, self.grid - 1)
+        cdf = self.cdf[cells[:, 0] * self.grid + cells[:, 1]]
+        k = np.minimum((rng.random((len(states), 1)) > cdf).sum(axis=1), cdf.shape[1] - 1)
+        return bin_directions(k, rng.random(len(k)), cdf.shape[1])
+
+
+def tabular_imitator(
+    states: np.ndarray, actions: np.ndarray, task: TaskConfig, grid: int = 50, bins: int = 16
+) -> TabularPolicy:
+    """The table counted from expert ``states (N, 2)`` and unit ``actions (N, 2)``; cells the
+    expert never visits act uniformly."""
+    cells = np.clip((np.asarray(states) / task.size * grid).astype(int), 0, grid - 1)
+    counts = np.zeros((grid * grid, bins))
+    np.add.at(counts, (cells[:, 0] * grid + cells[:, 1], direction_bins(actions, bins)), 1.0)
+    counts += 1e-3
+    return TabularPolicy(counts / counts.sum(axis=1, keepdims=True), grid, task.size)

@@ -1,0 +1,255 @@
+"""The recurrent lambda-free policy: numpy inference, the file, sequence BC, the node, the swap."""
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+import torch
+from test_gail import ScriptedExpert, as_transitions
+
+from acrl_policy.policy_file import PolicyFileError, load_policy, save_policy
+from acrl_policy.step_memory import StepMemory
+from acrl_sim import bag
+from acrl_sim import interfaces as itf
+from acrl_sim.launch import NodeProcess, find_executable, graph_env, ros_args, wait_until
+from acrl_sim.world import TaskConfig
+from gail_trainer import gail, recurrent
+from gail_trainer.demos import Demos
+from gail_trainer.evaluation import evaluate, memory_probe, rollout
+from gail_trainer.profiles import config_dir, load_profile
+from gail_trainer.run_graph import run_graph
+
+TASK = TaskConfig()
+
+
+def random_recurrent(seed=0, hidden=16, region_inputs=False):
+    torch.manual_seed(seed)
+    net = recurrent.RecurrentDirectionNet(hidden, 16, 6 if region_inputs else 2)
+    return net, recurrent.net_to_policy(net, TASK, region_inputs=region_inputs)
+
+
+@pytest.fixture(scope="module")
+def recurrent_file(tmp_path_factory):
+    _, pol = random_recurrent(3, region_inputs=True)
+    return save_policy(pol, tmp_path_factory.mktemp("rec") / "recurrent.json")
+
+
+@pytest.mark.parametrize("region_inputs", [False, True])
+def test_numpy_inference_equals_the_torch_module_step_by_step(region_inputs):
+    net, pol = random_recurrent(1, region_inputs=region_inputs)
+    rng = np.random.default_rng(0)
+    states = rng.uniform(0, 10, (3, 50, 2))  # 3 runs, 50 steps
+    states[0, :10] = [2.5, 7.5] + 0.2 * np.arange(10)[:, None]  # through red's edge
+    x = states / 10.0
+    if region_inputs:  # written out here, independently of Policy.observe
+        d = np.linalg.norm(states[..., None, :] - TASK.centers, axis=-1)
+        x = np.concatenate([x, (d <= 2.0).astype(float), np.clip((d - 2.0) / 2.0, -1, 1)], -1)
+    with torch.no_grad():
+        logits, hs = net(torch.as_tensor(x, dtype=torch.float32))
+    memory = pol.initial_memory(3)
+    for t in range(50):
+        h = pol.gru_step(pol.observe(states[:, t]), memory)
+        np.testing.assert_allclose(h, hs[:, t].numpy(), atol=1e-5)
+        np.testing.assert_allclose(h @ pol._mu[0] + pol._mu[1], logits[:, t].numpy(), atol=1e-5)
+        a = pol.act(states[:, t], None, deterministic=True, memory=memory)
+        np.testing.assert_allclose(memory, h)  # act advanced the memory by exactly this step
+        best = logits[:, t].argmax(-1).numpy()
+        theta = (best + 0.5) * 2 * np.pi / 16
+        np.testing.assert_allclose(a, np.stack([np.cos(theta), np.sin(theta)], 1), atol=1e-9)
+
+
+def test_recurrent_file_round_trips_and_is_its_own_kind(tmp_path):
+    _, pol = random_recurrent(2, region_inputs=True)
+    path = save_policy(pol, tmp_path / "r.json")
+    back = load_policy(path, 2)
+    assert back.kind == "recurrent" and back.is_recurrent and not back.is_expert
+    assert back.metadata["architecture"]["region_inputs"]["radii"] == [2.0, 2.0]
+    assert json.loads(path.read_text())["observation"]["layout"] == ["x", "y"]
+    s = np.random.default_rng(1).uniform(0, 10, (4, 2))
+    m1, m2 = pol.initial_memory(4), back.initial_memory(4)
+    for _ in range(20):
+        a1 = pol.act(s, None, np.random.default_rng(5), memory=m1)
+        a2 = back.act(s, None, np.random.default_rng(5), memory=m2)
+        np.testing.assert_allclose(a1, a2, atol=1e-5)  # float32 on disk
+    with pytest.raises(ValueError, match="needs memory"):
+        back.act(s, None, np.random.default_rng(0))
+    meta = json.loads(path.read_text())
+    meta["kind"] = "distilled"  # a GRU posing as a memoryless policy
+    path.write_text(json.dumps(meta))
+    with pytest.raises(PolicyFileError, match="cannot have architecture"):
+        load_policy(path)
+
+
+def test_step_memory_counts_a_gap_and_never_absorbs_it():
+    _, pol = random_recurrent(4)
+    rng = np.random.default_rng(0)
+    mem = StepMemory(pol, rng, deterministic=True)
+    s = np.array([2.0, 3.0])
+    assert mem.on_pose(3, s) == ("no_history", None)  # joined mid-run: no history from step 0
+    assert mem.on_pose(0, s)[0] == "run_start"
+    assert mem.on_pose(1, s)[0] == "acted"
+    before = mem.memory.copy()
+    assert mem.on_pose(1, s) == ("stale", None)
+    assert mem.on_pose(3, s) == ("gap", None)  # step 2 is missing
+    np.testing.assert_array_equal(mem.memory, before)  # not absorbed
+    assert mem.on_pose(4, s) == ("no_history", None)  # stays invalid until a new run
+    event, a = mem.on_pose(0, s)
+    assert event == "run_start" and a is not None
+    # the memory after step 0 of the new run equals a fresh one's
+    fresh = pol.initial_memory(1)
+    pol.act(s[None], None, rng, True, memory=fresh)
+    np.testing.assert_allclose(mem.memory, fresh)
+
+
+def test_evaluate_gives_each_run_a_fresh_memory_and_probes_it():
+    _, pol = random_recurrent(5)
+    one = rollout(pol, TASK, 1, 200, seed=0, deterministic=True, starts=[[4.0, 4.0]])
+    two = rollout(pol, TASK, 2, 200, seed=0, deterministic=True, starts=[[4.0, 4.0], [4.0, 4.0]])
+    np.testing.assert_array_equal(two.states[:, 0], one.states[:, 0])
+    np.testing.assert_array_equal(two.states[:, 1], one.states[:, 0])
+    summary, _ = evaluate(pol, TASK, 10, 300, seed=0)
+    assert summary["criterion"]["name"] == "per run"
+    assert summary["criterion"]["worst"] == {"red": 0.39, "blue": 0.39}
+    probe = memory_probe(pol, TASK, runs=8, steps=400, every=4)
+    assert set(probe["regions"]) == {"red", "blue"}
+    assert len(probe["trace"]["lambda"][0]) == 100
+
+
+@pytest.fixture(scope="module")
+def scripted_demos():
+    return as_transitions(ScriptedExpert(), 120, 600, seed=11)
+
+
+def test_sequence_bc_beats_memoryless_bc_of_the_same_budget_on_the_worst_run(scripted_demos):
+    """The scripted expert switches regions by lambda: only a policy with memory can time it."""
+    epochs = 25
+    cfg = load_profile(config_dir() / "recurrent.yaml", "default")
+    cfg.update(
+        epochs=epochs,
+        hidden_size=32,
+        batch_runs=8,
+        learning_rate=0.01,
+        eval_every_epochs=epochs,
+        eval_runs=40,
+        eval_steps=3000,
+        js_max_runs=20,
+    )
+    rec, report = recurrent.train_recurrent(cfg, TASK, scripted_demos, progress=False)
+    assert report["history"][-1]["heldout_nll"] < report["history"][0]["heldout_nll"]
+    # memoryless BC with the same epochs over the same demos, the project's pi(s) learner
+    gcfg = load_profile(config_dir() / "gail.yaml", "default")
+    gcfg.update(num_envs=4, n_steps=8, batch_size=32)
+    demos = Demos(scripted_demos, TASK)
+    env = gail.DirectionVecEnv(4, TASK, 16, 100, demos, 0.0, 0)
+    model = gail.make_ppo(gcfg, env)
+    gail.bc_warm_start(model, demos, 16, epochs, 1024, 1e-3, 0)
+    flat = gail.ppo_to_policy(model, TASK, 16)
+    ev_rec, _ = evaluate(rec, TASK, 40, 3000, seed=1)
+    ev_flat, _ = evaluate(flat, TASK, 40, 3000, seed=1)
+    worst = {
+        k: min(r["worst"] for r in ev["regions"].values())
+        for k, ev in (("recurrent", ev_rec), ("memoryless", ev_flat))
+    }
+    assert worst["recurrent"] > worst["memoryless"] + 0.05, (ev_rec["regions"], ev_flat["regions"])
+
+
+@pytest.mark.graph
+def test_recurrent_node_reproduces_evaluate_and_its_lockstep_replay(
+    installed, recurrent_file, tmp_path
+):
+    """The live graph with a recurrent file makes evaluate's trajectory from the same start;
+    its recorded poses replayed in lock-step into a fresh policy node give the same actions."""
+    from acrl_sim.monitor import GraphMonitor
+
+    steps, start = 300, (6.0, 3.5)
+    run = run_graph(
+        recurrent_file,
+        steps,
+        seed=0,
+        deterministic=True,
+        domain_id=206,
+        start=start,
+        record_bag=tmp_path / "live",
+        expect_kind="recurrent",
+    )
+    assert run.summary["check"]["max_lambda_error"] == 0.0
+    live = bag.read_bag(tmp_path / "live", 2)
+    pol = load_policy(recurrent_file, 2)
+    ro = rollout(pol, TASK, 1, steps, deterministic=True, starts=[start], keep_actions=True)
+    np.testing.assert_allclose(live.states, ro.states[:, 0], atol=1e-9)
+    np.testing.assert_allclose(live.actions, ro.actions[:, 0], atol=1e-9)
+    env = graph_env(207)
+    monitor = GraphMonitor(2, domain_id=207)
+    node = NodeProcess(
+        "acrl_policy",
+        "policy_node",
+        {"policy_file": str(recurrent_file), "deterministic": True, "wait_action_subscribers": 2},
+        env=env,
+    )
+    try:
+        cmd = [
+            str(find_executable("acrl_sim", "play")),
+            *ros_args(
+                {
+                    "bag": str(tmp_path / "live"),
+                    "lockstep": True,
+                    "wait_subscribers": 2,
+                    "topics": "['/acrl/pose']",
+                }
+            ),
+        ]
+        p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+        assert p.returncode == 0, p.stderr
+        assert wait_until(lambda: monitor.counts()["actions"] >= steps, 10)
+    finally:
+        node.stop()
+        rec = monitor.snapshot()
+        monitor.close()
+    replayed = rec.arrays()
+    assert replayed["action_steps"].tolist() == list(range(steps))
+    np.testing.assert_allclose(replayed["actions"], live.actions, atol=1e-12)
+
+
+@pytest.mark.graph
+def test_a_gap_in_the_pose_stamps_is_counted_not_absorbed(installed, recurrent_file, domain_id):
+    """Poses of steps 0, 1, 2, then 5 and 6: the node answers 0..2, counts the gap and answers
+    nothing more until a new run starts at step 0, which it answers like a fresh node."""
+    from acrl_sim.monitor import GraphMonitor
+
+    env = graph_env(domain_id)
+    monitor = GraphMonitor(2, domain_id=domain_id)
+    answers = []  # every action, in arrival order (the monitor keeps increasing steps only)
+    monitor.node.create_subscription(
+        itf.Vector3Stamped,
+        itf.ACTION_TOPIC,
+        lambda m: answers.append((itf.stamp_ns(m.header.stamp), m.vector.x, m.vector.y)),
+        itf.STEP_QOS,
+    )
+    node = NodeProcess(
+        "acrl_policy",
+        "policy_node",
+        {"policy_file": str(recurrent_file), "deterministic": True},
+        env=env,
+    )
+    pub = monitor.node.create_publisher(itf.PoseStamped, itf.POSE_TOPIC, itf.STEP_QOS)
+    period = 100_000_000
+
+    def diag():
+        return monitor.snapshot().diagnostics.get("policy_node", {})
+
+    try:
+        assert wait_until(lambda: pub.get_subscription_count() >= 2, 30.0), "no policy node"
+        for step, x in [(0, 1.0), (1, 1.5), (2, 2.0), (5, 3.5), (6, 4.0)]:
+            pub.publish(itf.make_pose(x, 1.0, itf.step_stamp(step, period)))
+        assert wait_until(lambda: diag().get("dropped_pose_without_history") == 1, 20.0), diag()
+        assert len(answers) == 3
+        pub.publish(itf.make_pose(1.0, 1.0, itf.step_stamp(0, period)))  # a new run
+        assert wait_until(lambda: len(answers) >= 4 and diag().get("run_starts") == 2, 20.0)
+    finally:
+        node.stop()
+        final = diag()
+        monitor.close()
+    assert final["dropped_pose_gap"] == 1, final
+    assert [t // period for t, _, _ in answers] == [0, 1, 2, 0]  # nothing for steps 5 and 6
+    assert answers[3][1:] == answers[0][1:]  # the new run starts from a fresh memory
