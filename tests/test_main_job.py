@@ -61,16 +61,34 @@ def test_tiny_main_job_writes_every_output_and_resumes(installed, tmp_path):
         assert f"]({rel})" in report, rel
     summary = json.loads((out / "summary.json").read_text())
     cmp = json.loads((out / "eval_distilled" / "comparison.json").read_text())
+    rec = json.loads((out / "eval_recurrent" / "comparison.json").read_text())
     expert_eval = json.loads((out / "eval_expert" / "evaluation.json").read_text())
+    table = json.loads((out / "eval_tabular" / "evaluation.json").read_text())
+    pol = summary["policies"]
     for name in ("red", "blue"):
         for key in ("mean", "worst"):
-            d = summary["policies"]["GAIL distilled"]["regions"][name][key]
-            assert d == cmp["distilled"]["regions"][name][key]
-            assert f"{d:.4f}" in report
-            e = summary["policies"]["A-CRL expert"]["regions"][name][key]
-            assert e == expert_eval["regions"][name][key]
-    assert summary["policies"]["GAIL distilled"]["occupancy_js"] == cmp["occupancy_js"]
-    for kind in ("expert", "distilled"):
+            for label, source in [
+                ("GAIL distilled pi(s)", cmp["distilled"]),
+                ("recurrent distilled", rec["distilled"]),
+                ("A-CRL expert", expert_eval),
+                ("tabular bound", table),
+            ]:
+                v = pol[label]["regions"][name][key]
+                assert v == source["regions"][name][key], (label, name, key)
+                assert f"{v:.4f}" in report, (label, name, key)
+    for label, c in (("GAIL distilled pi(s)", cmp), ("recurrent distilled", rec)):
+        assert pol[label]["occupancy_js"] == c["occupancy_js"]
+        assert pol[label]["imitation_js"] == c["imitation"]["imitation_js"]
+        assert f"{c['imitation']['imitation_js']:.4f}" in report
+    # criteria from the task: per run for the expert and the recurrent policy, in expectation
+    # for pi(s); the recurrent evaluation carries the memory probe
+    assert pol["A-CRL expert"]["criterion"]["worst"] == {"red": 0.39, "blue": 0.39}
+    assert pol["recurrent distilled"]["criterion"] == pol["A-CRL expert"]["criterion"]
+    assert pol["GAIL distilled pi(s)"]["criterion"]["worst"] is None
+    assert set(rec["distilled"]["memory_probe"]["regions"]) == {"red", "blue"}
+    assert len(rec["distilled"]["regions"]["red"]["per_run"]) == 20
+    assert json.loads((out / "recurrent.json").read_text())["kind"] == "recurrent"
+    for kind in ("expert", "distilled", "recurrent"):
         g = json.loads((out / f"graph_{kind}.json").read_text())
         assert list(summary["graphs"][kind]["time_fraction"].values()) == g["time_fraction"]
         assert g["check"]["steps_in_order"] and g["check"]["max_lambda_error"] == 0.0

@@ -106,3 +106,19 @@ def test_categorical_direction_policy_round_trips_and_samples_its_bins(tmp_path)
     assert len(np.unique(np.round(theta, 6))) > 10000
     det = pol.act(np.full((3, 2), 5.0), None, None, deterministic=True)
     np.testing.assert_allclose(det, [[np.cos(np.pi / 8), np.sin(np.pi / 8)]] * 3)
+
+
+def test_non_finite_weights_are_refused_even_with_a_matching_sha256(tmp_path):
+    import hashlib
+
+    pol = random_policy(["a", "b"], seed=4)
+    pol.weights["mu.bias"] = np.array([np.nan, 0.0])
+    path = save_policy(pol, tmp_path / "nan.json")  # save_policy records the sha256 of the NaNs
+    meta = json.loads(path.read_text())
+    assert (
+        meta["weights"]["sha256"] == hashlib.sha256((tmp_path / "nan.npz").read_bytes()).hexdigest()
+    )
+    with pytest.raises(
+        PolicyFileError, match=r"nan\.json: weights nan\.npz: non-finite values in mu\.bias"
+    ):
+        load_policy(path)

@@ -118,21 +118,22 @@ def test_evaluate_gives_each_run_a_fresh_memory_and_probes_it():
 
 @pytest.fixture(scope="module")
 def scripted_demos():
-    return as_transitions(ScriptedExpert(), 120, 600, seed=11)
+    return as_transitions(ScriptedExpert(), 120, 600, seed=11)  # 120 runs x 600 steps
 
 
 def test_sequence_bc_beats_memoryless_bc_of_the_same_budget_on_the_worst_run(scripted_demos):
     """The scripted expert switches regions by lambda: only a policy with memory can time it."""
-    epochs = 25
+    epochs = 30
     cfg = load_profile(config_dir() / "recurrent.yaml", "default")
     cfg.update(
         epochs=epochs,
         hidden_size=32,
         batch_runs=8,
         learning_rate=0.01,
+        ema_decay=0.9,
         eval_every_epochs=epochs,
-        eval_runs=40,
-        eval_steps=3000,
+        eval_runs=20,
+        eval_steps=600,
         js_max_runs=20,
     )
     rec, report = recurrent.train_recurrent(cfg, TASK, scripted_demos, progress=False)
@@ -145,13 +146,13 @@ def test_sequence_bc_beats_memoryless_bc_of_the_same_budget_on_the_worst_run(scr
     model = gail.make_ppo(gcfg, env)
     gail.bc_warm_start(model, demos, 16, epochs, 1024, 1e-3, 0)
     flat = gail.ppo_to_policy(model, TASK, 16)
-    ev_rec, _ = evaluate(rec, TASK, 40, 3000, seed=1)
+    ev_rec, _ = evaluate(rec, TASK, 40, 3000, seed=1)  # runs 5 x the demos' length
     ev_flat, _ = evaluate(flat, TASK, 40, 3000, seed=1)
     worst = {
         k: min(r["worst"] for r in ev["regions"].values())
         for k, ev in (("recurrent", ev_rec), ("memoryless", ev_flat))
     }
-    assert worst["recurrent"] > worst["memoryless"] + 0.05, (ev_rec["regions"], ev_flat["regions"])
+    assert worst["recurrent"] > worst["memoryless"] + 0.1, (ev_rec["regions"], ev_flat["regions"])
 
 
 @pytest.mark.graph

@@ -6,8 +6,9 @@ default:
   directions: 16             # K direction bins of the categorical head, as the memoryless learner
   epochs: 16                 # passes over the training runs (whole runs, no truncation)
   batch_runs: 32             # runs per gradient step
-  learning_rate: 0.005       # Adam, at the start
-  lr_schedule: cosine        # cosine: decays to 0 over the epochs (steadier last epochs); constant
+  learning_rate: 0.01        # Adam
+  lr_schedule: constant      # constant, or cosine: decays to 0 over the epochs
+  ema_decay: 0.98            # exported and evaluated: this moving average of the weights (0: none)
   grad_clip: 1.0             # global gradient-norm clip
   holdout: 0.1               # fraction of the runs held out for the NLL
   eval_every_epochs: 4       # evaluate (criterion + imitation JS) every this many epochs and last

@@ -44,7 +44,7 @@ def compare(
     ``expert``, and the figures."""
     out_dir.mkdir(parents=True, exist_ok=True)
     summary, ro = evaluate(distilled, task, runs, steps, seed=0)
-    write_report(distilled, task, summary, ro, out_dir, label)
+    summary = write_report(distilled, task, summary, ro, out_dir, label)
     imitation = imitation_js(distilled, task, demos, seed=2)
     ex_a = rollout(expert, task, runs, steps, seed=0)
     ex_b = rollout(expert, task, runs, steps, seed=1)

@@ -36,8 +36,9 @@ def write_json(path: Path, data: Any) -> None:
 
 def write_report(
     policy: Policy, task: TaskConfig, summary: dict, ro: Rollout, out_dir: Path, label: str
-) -> dict[str, str]:
-    """Summary JSON, running-fraction CSV and figures of one evaluation; returns the files."""
+) -> dict[str, Any]:
+    """Summary JSON, running-fraction CSV and figures of one evaluation; returns the summary
+    as written (with its files, and a recurrent policy's memory probe)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     files: dict[str, str] = {}
     running = ro.running_fractions()
@@ -100,7 +101,7 @@ def write_report(
     files["constraint_satisfaction"] = "constraint_satisfaction.png"
     summary = {**summary, "policy": policy.path, "kind": policy.kind, "files": files}
     write_json(out_dir / "evaluation.json", summary)
-    return files
+    return summary
 
 
 def main(argv: list[str] | None = None) -> None:

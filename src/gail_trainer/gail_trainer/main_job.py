@@ -51,6 +51,10 @@ from gail_trainer.evaluate import write_json, write_report
 from gail_trainer.evaluation import distilled_criterion, evaluate
 from gail_trainer.profiles import config_dir, content_hash, load_profile
 
+#: The evaluation.json layout: a stage made with another version is redone (v2: per-run
+#: fractions and criteria from the task).
+EVAL_VERSION = "eval-v2"
+
 #: Profiles of the main job: which expert profile, with which overrides, and the graph run.
 PROFILES: dict[str, dict[str, Any]] = {
     "quick": {
@@ -224,18 +228,18 @@ def run_main(argv: list[str] | None = None) -> None:
 
     # 2. evaluation ---------------------------------------------------------------------------
     eval_dir = out / "eval_expert"
-    st = Stage(
+    st_ev = Stage(
         out,
         "evaluate_expert",
-        [st.hash, prof["eval_runs"], prof["eval_steps"]],
+        [st.hash, prof["eval_runs"], prof["eval_steps"], EVAL_VERSION],
         args.force,
         (eval_dir / "evaluation.json",),
     )
-    if not st.done():
-        with st:
+    if not st_ev.done():
+        with st_ev:
             summary, ro = evaluate(expert, task, prof["eval_runs"], prof["eval_steps"], seed=0)
             write_report(expert, task, summary, ro, eval_dir, "A-CRL expert")
-    walls["evaluate_expert"] = st.wall()
+    walls["evaluate_expert"] = st_ev.wall()
     expert_eval = json.loads((eval_dir / "evaluation.json").read_text())
 
     # 3. primal-dual baseline ---------------------------------------------------------------
@@ -246,7 +250,14 @@ def run_main(argv: list[str] | None = None) -> None:
     st_b = Stage(
         out,
         "baseline",
-        [expert_cfg, prof["baseline_steps"], prof["eval_runs"], prof["eval_steps"], task.to_dict()],
+        [
+            expert_cfg,
+            prof["baseline_steps"],
+            prof["eval_runs"],
+            prof["eval_steps"],
+            task.to_dict(),
+            EVAL_VERSION,
+        ],
         args.force,
         (base_dir / "evaluation.json",),
     )
@@ -341,7 +352,7 @@ def run_main(argv: list[str] | None = None) -> None:
     st_c = Stage(
         out,
         "evaluate_distilled",
-        [st_g.hash, prof["eval_runs"], prof["eval_steps"]],
+        [st_g.hash, prof["eval_runs"], prof["eval_steps"], EVAL_VERSION],
         args.force,
         (dist_dir / "comparison.json",),
     )
@@ -391,7 +402,7 @@ def run_main(argv: list[str] | None = None) -> None:
     st_rc = Stage(
         out,
         "evaluate_recurrent",
-        [st_r.hash, prof["eval_runs"], prof["eval_steps"]],
+        [st_r.hash, prof["eval_runs"], prof["eval_steps"], EVAL_VERSION],
         args.force,
         (rec_dir / "comparison.json",),
     )
@@ -422,7 +433,7 @@ def run_main(argv: list[str] | None = None) -> None:
     st_t = Stage(
         out,
         "bound",
-        [st_d.hash, prof["eval_runs"], prof["eval_steps"], "tabular-50x50x16"],
+        [st_d.hash, prof["eval_runs"], prof["eval_steps"], "tabular-50x50x16", EVAL_VERSION],
         args.force,
         (tab_dir / "evaluation.json",),
     )

@@ -186,6 +186,12 @@ def train_recurrent(
     total = cfg["epochs"] * -(-len(train) // cfg["batch_runs"])  # gradient steps
     if cfg["lr_schedule"] not in ("constant", "cosine"):
         raise ValueError(f"lr_schedule {cfg['lr_schedule']!r}: expected constant or cosine")
+    # an exponential moving average of the weights is what is evaluated and exported: the
+    # occupancy is sensitive to small changes of the policy, and SGD noise moves it between
+    # epochs (the red/blue balance); the average removes most of that noise
+    avg = torch.optim.swa_utils.AveragedModel(
+        net, multi_avg_fn=torch.optim.swa_utils.get_ema_multi_avg_fn(cfg["ema_decay"])
+    )
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt,
         (lambda i: 0.5 * (1 + np.cos(np.pi * min(i, total) / total)))
@@ -204,7 +210,6 @@ def train_recurrent(
     eval_keys = [f"{n}_{k}" for n in task.region_names for k in ("mean", "worst")]
     eval_keys += ["imitation_js", "demo_split_half_js", "margin"]
     for epoch in range(1, cfg["epochs"] + 1):
-        net.train()
         order = train[torch.randperm(len(train), generator=gen)]
         losses = []
         for i in range(0, len(order), cfg["batch_runs"]):
@@ -215,10 +220,11 @@ def train_recurrent(
             torch.nn.utils.clip_grad_norm_(net.parameters(), cfg["grad_clip"])
             opt.step()
             sched.step()
+            avg.update_parameters(net)
             losses.append(float(loss.detach()))
-        net.eval()
+        ema = avg.module if cfg["ema_decay"] > 0 else net
         with torch.no_grad():
-            held = float(masked_nll(net, obs[hold], bins[hold], mask[hold])) if n_hold else np.nan
+            held = float(masked_nll(ema, obs[hold], bins[hold], mask[hold])) if n_hold else np.nan
         row: dict[str, Any] = {
             "epoch": epoch,
             "wall_s": round(time.monotonic() - t_start, 2),
@@ -228,7 +234,7 @@ def train_recurrent(
         if epoch % cfg["eval_every_epochs"] and epoch != cfg["epochs"]:
             row.update(dict.fromkeys(eval_keys, float("nan")), meets_criterion=False)
         else:
-            policy = net_to_policy(net, task, region_inputs=regions)
+            policy = net_to_policy(ema, task, region_inputs=regions)
             row.update(evaluate_recurrent(policy, task, demos, cfg, seed=10_000 + epoch))
             if best is None or row["margin"] > best[0]:
                 best = (row["margin"], dict(row), policy)
