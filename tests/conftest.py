@@ -50,3 +50,36 @@ def random_distilled(tmp_path_factory):
         random_policy(["red", "blue"], expert=False, seed=8),
         tmp_path_factory.mktemp("pol") / "random_distilled.json",
     )
+
+
+def replay_into_policy_node(bag_path, policy_file, domain: int, topics: str, steps: int):
+    """Play ``bag_path``'s ``topics`` in lock-step into a fresh deterministic policy node and
+    return what the node answered (the monitor's arrays)."""
+    import subprocess
+
+    from acrl_sim.launch import NodeProcess, find_executable, graph_env, ros_args, wait_until
+    from acrl_sim.monitor import GraphMonitor
+
+    env = graph_env(domain)
+    monitor = GraphMonitor(2, domain_id=domain)
+    policy = NodeProcess(
+        "acrl_policy",
+        "policy_node",
+        {"policy_file": str(policy_file), "deterministic": True, "wait_action_subscribers": 2},
+        env=env,
+    )
+    try:
+        cmd = [
+            str(find_executable("acrl_sim", "play")),
+            *ros_args(
+                {"bag": str(bag_path), "lockstep": True, "wait_subscribers": 2, "topics": topics}
+            ),
+        ]
+        p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+        assert p.returncode == 0, p.stderr
+        assert wait_until(lambda: monitor.counts()["actions"] >= steps, 10)
+    finally:
+        policy.stop()
+        rec = monitor.snapshot()
+        monitor.close()
+    return rec.arrays()

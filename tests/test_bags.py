@@ -4,6 +4,7 @@ import subprocess
 
 import numpy as np
 import pytest
+from conftest import replay_into_policy_node
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim import bag
@@ -132,7 +133,6 @@ def test_lockstep_replay_into_a_policy_node_reproduces_its_actions(
     installed, random_expert, tmp_path
 ):
     """Recorded (pose, lambda) replayed step by step into a policy node give the same actions."""
-    from acrl_sim.monitor import GraphMonitor
 
     steps = 300
     run_graph(
@@ -144,34 +144,9 @@ def test_lockstep_replay_into_a_policy_node_reproduces_its_actions(
         record_bag=tmp_path / "orig",
     )
     orig = bag.read_bag(tmp_path / "orig", 2)
-    env = graph_env(205)
-    monitor = GraphMonitor(2, domain_id=205)
-    policy = NodeProcess(
-        "acrl_policy",
-        "policy_node",
-        {"policy_file": str(random_expert), "deterministic": True, "wait_action_subscribers": 2},
-        env=env,
+    replayed = replay_into_policy_node(
+        tmp_path / "orig", random_expert, 205, "['/acrl/pose','/acrl/lambda']", steps
     )
-    try:
-        cmd = [
-            str(find_executable("acrl_sim", "play")),
-            *ros_args(
-                {
-                    "bag": str(tmp_path / "orig"),
-                    "lockstep": True,
-                    "wait_subscribers": 2,
-                    "topics": "['/acrl/pose','/acrl/lambda']",
-                }
-            ),
-        ]
-        p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
-        assert p.returncode == 0, p.stderr
-        assert wait_until(lambda: monitor.counts()["actions"] >= steps, 10)
-    finally:
-        policy.stop()
-        rec = monitor.snapshot()
-        monitor.close()
-    replayed = rec.arrays()
     assert replayed["action_steps"].tolist() == list(range(steps))
     np.testing.assert_allclose(replayed["actions"], orig.actions, atol=1e-12)
 

@@ -1,18 +1,18 @@
 """The recurrent lambda-free policy: numpy inference, the file, sequence BC, the node, the swap."""
 
 import json
-import subprocess
 
 import numpy as np
 import pytest
 import torch
+from conftest import replay_into_policy_node
 from test_gail import ScriptedExpert, as_transitions
 
 from acrl_policy.policy_file import PolicyFileError, load_policy, save_policy
 from acrl_policy.step_memory import StepMemory
 from acrl_sim import bag
 from acrl_sim import interfaces as itf
-from acrl_sim.launch import NodeProcess, find_executable, graph_env, ros_args, wait_until
+from acrl_sim.launch import NodeProcess, graph_env, wait_until
 from acrl_sim.world import TaskConfig
 from gail_trainer import gail, recurrent
 from gail_trainer.demos import Demos
@@ -161,7 +161,6 @@ def test_recurrent_node_reproduces_evaluate_and_its_lockstep_replay(
 ):
     """The live graph with a recurrent file makes evaluate's trajectory from the same start;
     its recorded poses replayed in lock-step into a fresh policy node give the same actions."""
-    from acrl_sim.monitor import GraphMonitor
 
     steps, start = 300, (6.0, 3.5)
     run = run_graph(
@@ -180,34 +179,9 @@ def test_recurrent_node_reproduces_evaluate_and_its_lockstep_replay(
     ro = rollout(pol, TASK, 1, steps, deterministic=True, starts=[start], keep_actions=True)
     np.testing.assert_allclose(live.states, ro.states[:, 0], atol=1e-9)
     np.testing.assert_allclose(live.actions, ro.actions[:, 0], atol=1e-9)
-    env = graph_env(207)
-    monitor = GraphMonitor(2, domain_id=207)
-    node = NodeProcess(
-        "acrl_policy",
-        "policy_node",
-        {"policy_file": str(recurrent_file), "deterministic": True, "wait_action_subscribers": 2},
-        env=env,
+    replayed = replay_into_policy_node(
+        tmp_path / "live", recurrent_file, 207, "['/acrl/pose']", steps
     )
-    try:
-        cmd = [
-            str(find_executable("acrl_sim", "play")),
-            *ros_args(
-                {
-                    "bag": str(tmp_path / "live"),
-                    "lockstep": True,
-                    "wait_subscribers": 2,
-                    "topics": "['/acrl/pose']",
-                }
-            ),
-        ]
-        p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
-        assert p.returncode == 0, p.stderr
-        assert wait_until(lambda: monitor.counts()["actions"] >= steps, 10)
-    finally:
-        node.stop()
-        rec = monitor.snapshot()
-        monitor.close()
-    replayed = rec.arrays()
     assert replayed["action_steps"].tolist() == list(range(steps))
     np.testing.assert_allclose(replayed["actions"], live.actions, atol=1e-12)
 

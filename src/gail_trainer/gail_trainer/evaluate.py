@@ -23,7 +23,7 @@ import numpy as np
 from acrl_policy.policy_file import Policy, PolicyFileError, load_policy
 from acrl_sim.world import ConfigError, TaskConfig, load_task_config
 from gail_trainer import figures
-from gail_trainer.evaluation import Rollout, evaluate, memory_probe, rollout
+from gail_trainer.evaluation import Rollout, criterion_text, evaluate, memory_probe, rollout
 
 FIG5_LAMBDAS = [(7.0, 0.0), (0.0, 7.0), (7.0, 7.0)]
 
@@ -124,13 +124,17 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(f"evaluate: error: {exc}")
     summary, ro = evaluate(policy, task, args.runs, args.steps, args.seed, args.deterministic)
     out_dir = Path(args.out_dir)
-    write_report(policy, task, summary, ro, out_dir, args.label or policy.kind)
+    written = write_report(policy, task, summary, ro, out_dir, args.label or policy.kind)
     for name, r in summary["regions"].items():
         print(
             f"{name:>6}: mean {r['mean']:.4f}  worst {r['worst']:.4f}  "
             f"final lambda mean {r['lambda_final_mean']:.3f} max {r['lambda_final_max']:.3f}"
         )
-    print(f"criterion {summary['criterion']}: {'met' if summary['meets_criterion'] else 'NOT met'}")
+    met = "met" if summary["meets_criterion"] else "NOT met"
+    print(f"criterion ({criterion_text(summary['criterion'])}): {met}")
+    if "memory_probe" in written:
+        r2 = ", ".join(f"{n} {r['r2']:.3f}" for n, r in written["memory_probe"]["regions"].items())
+        print(f"memory probe: R^2 of a linear readout of the hidden state onto lambda: {r2}")
     print(f"summary and figures: {out_dir}")
 
 

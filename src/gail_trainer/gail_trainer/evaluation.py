@@ -60,6 +60,19 @@ def criterion_for(policy: Policy, task: TaskConfig) -> dict[str, Any]:
     return distilled_criterion(task, recurrent=policy.is_recurrent)
 
 
+def criterion_text(crit: dict[str, Any]) -> str:
+    """``per run: mean >= 0.4, worst >= 0.39`` (by region when the regions differ)."""
+
+    def fmt(d: dict[str, float]) -> str:
+        vals = set(d.values())
+        return (
+            f"{vals.pop():g}" if len(vals) == 1 else ", ".join(f"{n} {v:g}" for n, v in d.items())
+        )
+
+    text = f"{crit['name']}: mean >= {fmt(crit['mean'])}"
+    return text + (f", worst >= {fmt(crit['worst'])}" if crit["worst"] is not None else "")
+
+
 def criterion_margin(summary: dict[str, Any]) -> float:
     """The smallest margin of an evaluation summary over its criterion's bounds (>= 0: met)."""
     crit = summary["criterion"]

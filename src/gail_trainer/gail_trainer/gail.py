@@ -66,14 +66,7 @@ from acrl_sim.bag import Transitions
 from acrl_sim.envs import BatchedVecEnv, make_observation, observation_space
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import DualDynamics
-from gail_trainer.demos import (
-    Demos,
-    bin_directions,
-    direction_bins,
-    imitation_js,
-    selection_margin,
-)
-from gail_trainer.evaluation import evaluate
+from gail_trainer.demos import Demos, bin_directions, direction_bins, evaluation_row
 from gail_trainer.train_expert import EvalLog, torch_mlp_policy
 
 # -- the learner's environment ----------------------------------------------------------------
@@ -409,7 +402,16 @@ class GailCallback(BaseCallback):
         """Evaluate the current learner (or ``model`` before training); keep the best."""
         model = model or self.model
         policy = ppo_to_policy(model, self.task, self.cfg["directions"])
-        row = evaluate_learner(policy, self.task, self.cfg, self.demos, 10_000 + len(self.history))
+        c = self.cfg
+        row = evaluation_row(
+            policy,
+            self.task,
+            self.demos,
+            c["eval_runs"],
+            c["eval_steps"],
+            c["js_runs"],
+            10_000 + len(self.history),
+        )
         self.split_half_js = row["demo_split_half_js"]
         row = {
             "env_steps": self.num_timesteps if env_steps is None else env_steps,
@@ -433,24 +435,6 @@ class GailCallback(BaseCallback):
 
     def _on_training_end(self) -> None:
         self.log.close()
-
-
-def evaluate_learner(
-    policy: Policy, task: TaskConfig, cfg: dict[str, Any], demos: Demos, seed: int
-) -> dict[str, Any]:
-    """The memoryless criterion under Algorithm 2 (mean >= c_i per region: in expectation), and
-    the imitation JS to the demos under their protocol with its matched yardstick."""
-    summary, _ = evaluate(policy, task, cfg["eval_runs"], cfg["eval_steps"], seed=seed)
-    im = imitation_js(policy, task, demos, seed=seed + 1, max_runs=max(1, cfg["js_runs"]))
-    row: dict[str, Any] = {}
-    for name, r in summary["regions"].items():
-        row[f"{name}_mean"] = round(r["mean"], 4)
-        row[f"{name}_worst"] = round(r["worst"], 4)
-    row["js_to_demos"] = round(im["imitation_js"], 5)
-    row["demo_split_half_js"] = round(im["demo_split_half_js"], 5)
-    row["meets_criterion"] = bool(summary["meets_criterion"] and im["meets_js"])
-    row["margin"] = round(selection_margin(summary, im), 4)
-    return row
 
 
 def train_gail(

@@ -317,113 +317,49 @@ def run_main(argv: list[str] | None = None) -> None:
             write_json(demos_json, rep)
     walls["demos"] = st_d.wall()
 
-    # 6. GAIL from the demonstration bag --------------------------------------------------------
-    from gail_trainer.demos import Demos, load_demos
-    from gail_trainer.train_distilled import train_to_files
+    # 6-8. GAIL into pi(s), its evaluation against the expert, the swap in the live graph --------
 
-    distilled_path = out / "distilled.json"
-    gail_report = out / "distilled.report.json"
-    st_g = Stage(
+    def train_message(rep: dict[str, Any]) -> str:
+        sel = rep["selected"] or rep["history"][-1]
+        return (
+            f"{rep['env_steps']} env steps in {rep['wall_s']:.1f} s; exported the evaluation at "
+            f"{sel['env_steps']} steps"
+        )
+
+    distilled_stages(
         out,
-        "gail",
-        [st_d.hash, gail_cfg, task.to_dict()],
-        args.force,
-        (distilled_path, gail_report),
+        "memoryless",
+        ("gail", "distilled"),
+        gail_cfg,
+        "GAIL distilled",
+        train_message,
+        demos,
+        st_d,
+        expert,
+        prof,
+        args,
+        task,
+        walls,
     )
-    if not st_g.done():
-        with st_g:
-            demo_tr = load_demos([str(demos)], task)
-            rep = train_to_files("memoryless", gail_cfg, task, demo_tr, distilled_path)
-            sel = rep["selected"] or rep["history"][-1]
-            print(
-                f"[gail] {rep['env_steps']} env steps in {rep['wall_s']:.1f} s; exported the "
-                f"evaluation at {sel['env_steps']} steps"
-            )
-    walls["gail"] = st_g.wall()
-    try:
-        distilled = load_policy(distilled_path, task.num_regions)
-    except PolicyFileError as exc:
-        sys.exit(f"main_job: error: {exc}")
 
-    # 7. evaluate the distilled policy against the expert ---------------------------------------
-    from gail_trainer.compare import compare
-
-    dist_dir = out / "eval_distilled"
-    st_c = Stage(
+    # 9-11. the recurrent policy from the same demonstrations, evaluated, swapped in ------------
+    distilled_stages(
         out,
-        "evaluate_distilled",
-        [st_g.hash, prof["eval_runs"], prof["eval_steps"], EVAL_VERSION],
-        args.force,
-        (dist_dir / "comparison.json",),
-    )
-    if not st_c.done():
-        with st_c:
-            rep = json.loads(gail_report.read_text())
-            demo_tr = read_bag(demos, task.num_regions)
-            compare(
-                expert,
-                distilled,
-                task,
-                dist_dir,
-                Demos(demo_tr, task),
-                rep["history"],
-                prof["eval_runs"],
-                prof["eval_steps"],
-            )
-    walls["evaluate_distilled"] = st_c.wall()
-
-    # 8. the swap: the same live graph with the distilled policy file -------------------------
-    walls["graph_distilled"] = graph_stage(
-        out, "graph_distilled", distilled_path, "distilled", st_g.hash, prof, args, task
-    )
-
-    # 9. recurrent distillation from the same demonstrations ----------------------------------
-    rec_path = out / "recurrent.json"
-    rec_report = out / "recurrent.report.json"
-    st_r = Stage(
-        out, "recurrent", [st_d.hash, rec_cfg, task.to_dict()], args.force, (rec_path, rec_report)
-    )
-    if not st_r.done():
-        with st_r:
-            demo_tr = load_demos([str(demos)], task)
-            rep = train_to_files("recurrent", rec_cfg, task, demo_tr, rec_path)
-            print(
-                f"[recurrent] {rep['demo_runs']} demo runs in {rep['wall_s']:.1f} s; exported "
-                f"epoch {rep['selected']['epoch']}"
-            )
-    walls["recurrent"] = st_r.wall()
-    try:
-        recurrent = load_policy(rec_path, task.num_regions)
-    except PolicyFileError as exc:
-        sys.exit(f"main_job: error: {exc}")
-
-    # 10. evaluate it against the expert ------------------------------------------------------
-    rec_dir = out / "eval_recurrent"
-    st_rc = Stage(
-        out,
-        "evaluate_recurrent",
-        [st_r.hash, prof["eval_runs"], prof["eval_steps"], EVAL_VERSION],
-        args.force,
-        (rec_dir / "comparison.json",),
-    )
-    if not st_rc.done():
-        with st_rc:
-            compare(
-                expert,
-                recurrent,
-                task,
-                rec_dir,
-                Demos(read_bag(demos, task.num_regions), task),
-                None,
-                prof["eval_runs"],
-                prof["eval_steps"],
-                label="recurrent distilled",
-            )
-    walls["evaluate_recurrent"] = st_rc.wall()
-
-    # 11. the three-way swap: the same live graph with the recurrent file ---------------------
-    walls["graph_recurrent"] = graph_stage(
-        out, "graph_recurrent", rec_path, "recurrent", st_r.hash, prof, args, task
+        "recurrent",
+        ("recurrent", "recurrent"),
+        rec_cfg,
+        "recurrent distilled",
+        lambda rep: (
+            f"{rep['demo_runs']} demo runs in {rep['wall_s']:.1f} s; exported epoch "
+            f"{rep['selected']['epoch']}"
+        ),
+        demos,
+        st_d,
+        expert,
+        prof,
+        args,
+        task,
+        walls,
     )
 
     # 12. the memoryless bound: the tabular occupancy imitator of the same demos ---------------
@@ -477,6 +413,58 @@ def run_main(argv: list[str] | None = None) -> None:
     write_markdown(out, summary)
     print_summary(summary, out)
     print(f"  (this invocation {time.monotonic() - t_start:.1f} s)")
+
+
+def distilled_stages(
+    out, kind, names, cfg, label, message, demos, st_d, expert, prof, args, task, walls
+) -> None:
+    """Three stages of a lambda-free policy of ``kind``: train it from the demo bag
+    (``names[0]``, the policy file ``names[1].json``), evaluate it against the expert
+    (``evaluate_<names[1]>``) and run it in the live graph (``graph_<names[1]>``)."""
+    from acrl_sim.bag import read_bag
+    from gail_trainer.compare import compare
+    from gail_trainer.demos import Demos, load_demos
+    from gail_trainer.train_distilled import KINDS, train_to_files
+
+    train_name, file_name = names
+    path, report = out / f"{file_name}.json", out / f"{file_name}.report.json"
+    st = Stage(out, train_name, [st_d.hash, cfg, task.to_dict()], args.force, (path, report))
+    if not st.done():
+        with st:
+            rep = train_to_files(kind, cfg, task, load_demos([str(demos)], task), path)
+            print(f"[{train_name}] {message(rep)}")
+    walls[train_name] = st.wall()
+    try:
+        policy = load_policy(path, task.num_regions)
+    except PolicyFileError as exc:
+        sys.exit(f"main_job: error: {exc}")
+    eval_dir = out / f"eval_{file_name}"
+    st_c = Stage(
+        out,
+        f"evaluate_{file_name}",
+        [st.hash, prof["eval_runs"], prof["eval_steps"], EVAL_VERSION],
+        args.force,
+        (eval_dir / "comparison.json",),
+    )
+    if not st_c.done():
+        with st_c:
+            history = json.loads(report.read_text())["history"]
+            demo_set = Demos(read_bag(demos, task.num_regions), task)
+            compare(
+                expert,
+                policy,
+                task,
+                eval_dir,
+                demo_set,
+                history,
+                prof["eval_runs"],
+                prof["eval_steps"],
+                label=label,
+            )
+    walls[st_c.name] = st_c.wall()
+    walls[f"graph_{file_name}"] = graph_stage(
+        out, f"graph_{file_name}", path, KINDS[kind][1], st.hash, prof, args, task
+    )
 
 
 def bag_vs_evaluate(policy, task, bag_path: Path, seed: int, runs: int = 200) -> dict[str, Any]:

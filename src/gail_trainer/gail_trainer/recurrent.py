@@ -21,13 +21,25 @@ whole run (1,000 steps for the demos): the clock the policy must learn integrate
 (about 150-190 steps) would cut exactly the dependence that matters. Runs of different lengths
 (a recorded graph run beside 1,000-step demos) are padded and masked.
 
+**Inputs and averaging.** Besides the scaled position, the GRU sees for each disc 1[inside]
+and the scaled distance to its edge (``region_inputs``): functions of the pose, stored with the
+policy, that make the clock lambda_{t+1} = [lambda_t - eta (r(s_t) - c)]_+ one the GRU can
+integrate, instead of a sharp edge it must first find. The weights evaluated and exported are
+an exponential moving average of the trained ones (``ema_decay``): the occupancy, and so the
+imitation JS, moved with SGD noise from one epoch to the next (the red/blue balance).
+
 **Selection.** A tenth of the runs is held out; after each epoch the held-out NLL is logged,
 and every ``eval_every_epochs`` the policy is evaluated (``eval_runs`` x ``eval_steps``,
 Algorithm 2 tracked for the report only) with the imitation JS under the demos' protocol. The
-exported weights are the evaluated epoch with the best criterion margin.
+exported weights are the evaluated epoch with the best :func:`demos.selection_margin`.
 
-**What it achieved** (``bench/distill_recurrent.py``, README "Distillation"): see the closing
-figures there; measured, not asserted here.
+**What it achieved** (quick expert, 2,000 x 1,000 demos, seed 0, 16 epochs in 249 s on this
+machine): held-out NLL 2.462 nats against the expert's own 2.456 (its bin entropy given s and
+lambda: no lambda-free policy can go below it) and the uniform 2.773; over 100 runs x 5,000
+steps, five times the demo length, red 0.508 / worst 0.469 and blue 0.465 / 0.417, the expert
+0.508 / 0.463 and 0.466 / 0.410: the expert's own per-run criterion, without lambda. Imitation
+JS 0.0020 against a limit of 0.0021; a linear readout of the hidden state gives lambda with R^2
+0.98. Seeds and wall times: ``bench/distill_recurrent.py``.
 """
 
 from __future__ import annotations
@@ -42,8 +54,8 @@ import torch
 from acrl_policy.policy_file import Policy, make_metadata
 from acrl_sim.bag import Transitions
 from acrl_sim.world import TaskConfig
-from gail_trainer.demos import Demos, direction_bins, imitation_js, selection_margin
-from gail_trainer.evaluation import distilled_criterion, evaluate
+from gail_trainer.demos import Demos, direction_bins, evaluation_row
+from gail_trainer.evaluation import distilled_criterion
 from gail_trainer.train_expert import EvalLog
 
 # -- demos as whole runs ----------------------------------------------------------------------
@@ -140,26 +152,6 @@ def net_to_policy(
 # -- training -----------------------------------------------------------------------------------
 
 
-def evaluate_recurrent(
-    policy: Policy, task: TaskConfig, demos: Demos, cfg: dict[str, Any], seed: int
-) -> dict[str, Any]:
-    """The expert's criterion (per region: mean >= c_i, worst >= c_i - 0.01) and the imitation
-    JS under the demos' protocol; one flat row for the training log."""
-    summary, _ = evaluate(
-        policy, task, cfg["eval_runs"], cfg["eval_steps"], seed=seed, criterion=None
-    )
-    im = imitation_js(policy, task, demos, seed=seed + 1, max_runs=cfg["js_max_runs"])
-    row: dict[str, Any] = {}
-    for name, r in summary["regions"].items():
-        row[f"{name}_mean"] = round(r["mean"], 4)
-        row[f"{name}_worst"] = round(r["worst"], 4)
-    row["imitation_js"] = round(im["imitation_js"], 5)
-    row["demo_split_half_js"] = round(im["demo_split_half_js"], 5)
-    row["meets_criterion"] = bool(summary["meets_criterion"] and im["meets_js"])
-    row["margin"] = round(selection_margin(summary, im), 4)
-    return row
-
-
 def train_recurrent(
     cfg: dict[str, Any],
     task: TaskConfig,
@@ -208,7 +200,7 @@ def train_recurrent(
         bar = tqdm(total=cfg["epochs"], unit="epoch", desc="recurrent BC", mininterval=1.0)
     reached_at = None
     eval_keys = [f"{n}_{k}" for n in task.region_names for k in ("mean", "worst")]
-    eval_keys += ["imitation_js", "demo_split_half_js", "margin"]
+    eval_keys += ["js_to_demos", "demo_split_half_js", "margin"]
     for epoch in range(1, cfg["epochs"] + 1):
         order = train[torch.randperm(len(train), generator=gen)]
         losses = []
@@ -235,7 +227,17 @@ def train_recurrent(
             row.update(dict.fromkeys(eval_keys, float("nan")), meets_criterion=False)
         else:
             policy = net_to_policy(ema, task, region_inputs=regions)
-            row.update(evaluate_recurrent(policy, task, demos, cfg, seed=10_000 + epoch))
+            row.update(
+                evaluation_row(
+                    policy,
+                    task,
+                    demos,
+                    cfg["eval_runs"],
+                    cfg["eval_steps"],
+                    cfg["js_max_runs"],
+                    seed=10_000 + epoch,
+                )
+            )
             if best is None or row["margin"] > best[0]:
                 best = (row["margin"], dict(row), policy)
             if row["meets_criterion"] and reached_at is None:

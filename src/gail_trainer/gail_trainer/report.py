@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from gail_trainer.evaluate import write_json
+from gail_trainer.evaluation import criterion_text
 
 #: (figure, file relative to the output folder, caption) in the thesis's chapter-3 order.
 FIGURES = [
@@ -82,7 +83,9 @@ def build_summary(out: Path, profile: str, stage_names: list[str]) -> dict[str, 
     stages["baseline"]["env_steps"] = base_meta["total_steps"]
     stages["gail"]["env_steps"] = distilled_meta["env_steps"]
     rec_meta = _read(out / "recurrent.json")["training"]
-    stages["recurrent"]["env_steps"] = rec_meta["demo_transitions"] * rec_meta["epochs"]
+    stages["recurrent"]["offline"] = (
+        f"{rec_meta['epochs']} epochs over {rec_meta['demo_transitions']} demo transitions"
+    )
     graphs = {k: _read(out / f"graph_{k}.json") for k in ("expert", "distilled", "recurrent")}
     for k in graphs:
         stages[f"graph_{k}"]["env_steps"] = graphs[k]["steps"]
@@ -122,19 +125,6 @@ def build_summary(out: Path, profile: str, stage_names: list[str]) -> dict[str, 
     }
 
 
-def _criterion_text(crit: dict[str, Any]) -> str:
-    """``per run: mean >= 0.4, worst >= 0.39`` (per region when they differ)."""
-
-    def fmt(d: dict[str, float]) -> str:
-        vals = set(d.values())
-        return (
-            f"{vals.pop():g}" if len(vals) == 1 else ", ".join(f"{n} {v:g}" for n, v in d.items())
-        )
-
-    text = f"{crit['name']}: mean >= {fmt(crit['mean'])}"
-    return text + (f", worst >= {fmt(crit['worst'])}" if crit["worst"] is not None else "")
-
-
 def _table(summary: dict[str, Any]) -> list[str]:
     regions = list(next(iter(summary["policies"].values()))["regions"])
     head = "| policy | criterion | " + " | ".join(
@@ -146,7 +136,7 @@ def _table(summary: dict[str, Any]) -> list[str]:
     ]
     for label, p in summary["policies"].items():
         met = "met" if p["meets_criterion"] else "**not met**"
-        cells = [label, f"{met} ({_criterion_text(p['criterion'])})"]
+        cells = [label, f"{met} ({criterion_text(p['criterion'])})"]
         for n in regions:
             r = p["regions"][n]
             cells += [
@@ -172,7 +162,8 @@ def write_markdown(out: Path, summary: dict[str, Any]) -> Path:
         f"# acrl report ({s['profile']} profile)",
         "",
         "A-CRL expert pi(s, lambda) trained with SAC (thesis Alg. 1), executed with the dual "
-        "dynamics (Alg. 2), distilled with GAIL into pi(s) (Alg. 3). Evaluation: "
+        "dynamics (Alg. 2), distilled with GAIL into pi(s) (Alg. 3) and, beyond the thesis, by "
+        "sequence behavioural cloning into a recurrent pi over the pose history. Evaluation: "
         f"{s['policies']['A-CRL expert']['runs']} runs x "
         f"{s['policies']['A-CRL expert']['steps']} steps from uniform starts, lambda_0 = 0.",
         "",
@@ -210,7 +201,7 @@ def write_markdown(out: Path, summary: dict[str, Any]) -> Path:
         "| stage | wall time (s) | env steps |",
         "|---|---|---|",
         *(
-            f"| {name} | {st['wall_s']:.1f} | {st.get('env_steps', '')} |"
+            f"| {name} | {st['wall_s']:.1f} | {st.get('env_steps', st.get('offline', ''))} |"
             for name, st in s["stages"].items()
         ),
         f"| total | {s['total_wall_s']:.1f} | |",
@@ -265,7 +256,7 @@ def print_summary(summary: dict[str, Any], out: Path) -> None:
             )
         )
         met = "met" if p["meets_criterion"] else "NOT met"
-        print(f"  {label}: criterion {met} ({_criterion_text(p['criterion'])}){js}")
+        print(f"  {label}: criterion {met} ({criterion_text(p['criterion'])}){js}")
         for n, r in p["regions"].items():
             print(
                 f"    {n:>6}: mean {r['mean']:.4f} worst {r['worst']:.4f} "

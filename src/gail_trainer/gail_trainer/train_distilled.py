@@ -87,14 +87,14 @@ def main(argv: list[str] | None = None, kind: str | None = None) -> None:
         sys.exit(f"{prog}: error: {exc}")
     report = train_to_files(kind, cfg, task, tr, out, progress=not args.no_progress)
     sel = report["selected"] or report["history"][-1]
-    js = sel.get("js_to_demos", sel.get("imitation_js"))
     print(
         f"{kind} policy in {report['wall_s']:.1f} s -> {out}; "
         + ", ".join(
             f"{n} mean {sel[f'{n}_mean']:.3f} worst {sel[f'{n}_worst']:.3f}"
             for n in task.region_names
         )
-        + f", imitation JS {js:.4f} (demo split-half {sel['demo_split_half_js']:.4f}); "
+        + f", imitation JS {sel['js_to_demos']:.4f} (demo split-half "
+        + f"{sel['demo_split_half_js']:.4f}); "
         + f"criterion {'met' if sel['meets_criterion'] else 'NOT met'}"
     )
 
