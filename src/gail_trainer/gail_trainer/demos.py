@@ -47,6 +47,7 @@ class Demos:
         self.lambdas = tr.lambdas[keep].astype(np.float64)
         self.lambda_scale = task.augmentation.lambda_scale
         self.run = tr.run[keep]
+        self.step = tr.step[keep]
         self.rewards = tr.rewards[keep]
         self.runs = int(len(np.unique(self.run)))
         self.burn_in = burn_in

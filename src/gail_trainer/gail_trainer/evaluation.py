@@ -57,7 +57,7 @@ def distilled_criterion(task: TaskConfig, recurrent: bool = False) -> dict[str, 
 def criterion_for(policy: Policy, task: TaskConfig) -> dict[str, Any]:
     if policy.is_expert:
         return expert_criterion(task)
-    return distilled_criterion(task, recurrent=policy.is_recurrent)
+    return distilled_criterion(task, recurrent=getattr(policy, "is_recurrent", False))
 
 
 def criterion_text(crit: dict[str, Any]) -> str:

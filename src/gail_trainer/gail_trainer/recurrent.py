@@ -77,6 +77,8 @@ def run_sequences(
     mask = np.zeros((len(ids), t_max), dtype=bool)
     all_bins = direction_bins(demos.actions, k)
     for i, (s, n) in enumerate(zip(starts, lengths, strict=True)):
+        if not np.array_equal(demos.step[s : s + n], np.arange(n) + demos.burn_in):
+            raise ValueError(f"demo run {ids[i]}: its steps are not one stretch in step order")
         obs[i, :n] = x[s : s + n]
         bins[i, :n] = all_bins[s : s + n]
         mask[i, :n] = True
@@ -87,7 +89,8 @@ def run_sequences(
 
 
 class RecurrentDirectionNet(torch.nn.Module):
-    """GRU over the scaled position, then logits over K direction bins from the hidden state."""
+    """GRU over the scaled position (and the region-edge features), then logits over K direction
+    bins from the hidden state."""
 
     def __init__(self, hidden_size: int, directions: int, inputs: int = 2) -> None:
         super().__init__()
@@ -95,7 +98,7 @@ class RecurrentDirectionNet(torch.nn.Module):
         self.logits = torch.nn.Linear(hidden_size, directions)
 
     def forward(self, obs: torch.Tensor, h0: torch.Tensor | None = None):
-        """``obs (B, T, 2)`` -> ``logits (B, T, K)``, hidden states ``(B, T, H)``."""
+        """``obs (B, T, d)`` -> ``logits (B, T, K)``, hidden states ``(B, T, H)``."""
         hs, _ = self.gru(obs, h0)
         return self.logits(hs), hs
 
