@@ -62,12 +62,6 @@ class Demos:
         n = len(ids) // 2 if max_runs is None else min(len(ids) // 2, max_runs)
         return ids[::2][:n], ids[1::2][:n]
 
-    def split_half(self) -> tuple[np.ndarray, np.ndarray]:
-        """The states of the even and the odd runs: two independent expert samples."""
-        ids = np.unique(self.run)
-        even = np.isin(self.run, ids[::2])
-        return self.states[even], self.states[~even]
-
 
 def direction_bins(actions: np.ndarray, k: int) -> np.ndarray:
     """The bin index in ``[0, k)`` of unit directions ``(N, 2)`` (bin j covers
