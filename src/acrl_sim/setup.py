@@ -11,7 +11,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("share/" + package_name + "/config", glob("config/*.yaml") + glob("config/*.json")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
@@ -28,6 +28,7 @@ setup(
             "record = acrl_sim.recorder:main",
             "play = acrl_sim.player:main",
             "reindex = acrl_sim.bag_recover:main",
+            "foxglove_bridge = acrl_sim.foxglove_bridge:main",
         ],
     },
 )

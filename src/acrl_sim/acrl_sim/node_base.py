@@ -70,14 +70,18 @@ def make_executor() -> Any:
         return SingleThreadedExecutor()
 
 
-def run_node(factory: Callable[[], AcrlNode], args: list[str] | None = None) -> int:
+def run_node(
+    factory: Callable[[], AcrlNode],
+    args: list[str] | None = None,
+    executor_factory: Callable[[], Any] = make_executor,
+) -> int:
     """The Jazzy ``main()``: init, spin until shutdown or ``node.done``, clean up."""
     rclpy.init(args=args)
     node = None
     code = 0
     try:
         node = factory()
-        executor = make_executor()
+        executor = executor_factory()
         executor.add_node(node)
         # spin_once in a loop: EventsExecutor.spin_until_future_complete busy-waits forever
         # in this rclpy (7.1.6) when a timer completes the future

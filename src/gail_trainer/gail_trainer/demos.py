@@ -27,7 +27,7 @@ from acrl_policy.policy_file import Policy
 from acrl_sim.bag import Transitions, read_bag
 from acrl_sim.envs import make_observation
 from acrl_sim.world import TaskConfig, World
-from gail_trainer.evaluation import criterion_margin, evaluate, occupancy_js, rollout
+from gail_trainer.evaluation import criterion_margin, evaluate, log_columns, occupancy_js, rollout
 
 #: the imitation criterion: JS(learner, demos) <= JS_FACTOR x the demos' split-half JS
 JS_FACTOR = 2.0
@@ -178,14 +178,11 @@ def evaluation_row(
     seed: int,
 ) -> dict[str, Any]:
     """A training log's evaluation of a lambda-free policy: its kind's criterion under
-    Algorithm 2 (``runs`` x ``steps``), the imitation JS (at most ``js_runs`` a side), whether
-    both hold, and the :func:`selection_margin`; one flat row."""
+    Algorithm 2 (``runs`` x ``steps``) with the mean final lambda, the imitation JS (at most
+    ``js_runs`` a side), whether both hold, and the :func:`selection_margin`; one flat row."""
     summary, _ = evaluate(policy, task, runs, steps, seed=seed)
     im = imitation_js(policy, task, demos, seed=seed + 1, max_runs=max(1, js_runs))
-    row: dict[str, Any] = {}
-    for name, r in summary["regions"].items():
-        row[f"{name}_mean"] = round(r["mean"], 4)
-        row[f"{name}_worst"] = round(r["worst"], 4)
+    row: dict[str, Any] = log_columns(summary)
     row["js_to_demos"] = round(im["imitation_js"], 5)
     row["demo_split_half_js"] = round(im["demo_split_half_js"], 5)
     row["meets_criterion"] = bool(summary["meets_criterion"] and im["meets_js"])

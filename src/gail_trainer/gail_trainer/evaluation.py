@@ -186,6 +186,17 @@ def summarize(ro: Rollout, task: TaskConfig, criterion: dict[str, Any]) -> dict[
     return out
 
 
+def log_columns(summary: dict[str, Any]) -> dict[str, float]:
+    """A training log's columns of an evaluation summary: per region the mean and worst-run
+    time fraction and the mean final lambda."""
+    row: dict[str, float] = {}
+    for name, r in summary["regions"].items():
+        row[f"{name}_mean"] = round(r["mean"], 4)
+        row[f"{name}_worst"] = round(r["worst"], 4)
+        row[f"{name}_lambda_final_mean"] = round(r["lambda_final_mean"], 3)
+    return row
+
+
 def evaluate(
     policy: Policy,
     task: TaskConfig,

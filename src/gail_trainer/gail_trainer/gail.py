@@ -67,7 +67,7 @@ from acrl_sim.envs import BatchedVecEnv, make_observation, observation_space
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import DualDynamics
 from gail_trainer.demos import Demos, bin_directions, direction_bins, evaluation_row
-from gail_trainer.train_expert import EvalLog, torch_mlp_policy
+from gail_trainer.train_expert import EvalLog, tensorboard_logger, torch_mlp_policy
 
 # -- the learner's environment ----------------------------------------------------------------
 
@@ -358,7 +358,7 @@ class GailCallback(BaseCallback):
     """Between PPO rollouts: train D on the rollout's pairs vs the expert's; evaluate every
     ``eval_every`` env steps (criterion of the distilled policy, JS to the demos); log."""
 
-    def __init__(self, cfg, task, demos, disc, log_path, t_start, progress) -> None:
+    def __init__(self, cfg, task, demos, disc, log_path, t_start, progress, tb=None) -> None:
         super().__init__()
         self.cfg, self.task, self.demos, self.disc = cfg, task, demos, disc
         self.progress, self.t_start = progress, t_start
@@ -371,7 +371,7 @@ class GailCallback(BaseCallback):
         self.reached_at: dict[str, Any] | None = None
         self.last_disc = {"disc_loss": float("nan"), "disc_accuracy": float("nan")}
         self.best: tuple[float, dict[str, Any], dict[str, np.ndarray]] | None = None
-        self.log = EvalLog(log_path)
+        self.log = EvalLog(log_path, tb)
         self.history = self.log.history
 
     def _on_step(self) -> bool:
@@ -394,6 +394,8 @@ class GailCallback(BaseCallback):
             self.cfg["grad_penalty"],
             self.gen,
         )
+        for key, value in self.last_disc.items():  # dumped by PPO after this rollout
+            self.logger.record(f"gail/{key}", value)
         if self.num_timesteps >= self.next_eval:
             self.next_eval += self.cfg["eval_every"]
             self.evaluate_now()
@@ -443,8 +445,11 @@ def train_gail(
     tr: Transitions,
     log_path: Path | None = None,
     progress: bool = True,
+    tensorboard: str | Path | None = None,
 ) -> tuple[Policy, dict[str, Any]]:
-    """Distil the demonstrations ``tr`` with GAIL; return the policy and a training report."""
+    """Distil the demonstrations ``tr`` with GAIL; return the policy and a training report.
+    ``tensorboard``: a folder for SB3's TensorBoard logger (PPO's scalars, ``gail/disc_loss``
+    and ``gail/disc_accuracy`` per rollout, and every evaluation row as ``eval/<column>``)."""
     torch.set_num_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
     t_start = time.monotonic()
@@ -462,6 +467,9 @@ def train_gail(
     )
     env.seed(cfg["seed"])
     model = make_ppo(cfg, env)
+    tb = tensorboard_logger(tensorboard)
+    if tb is not None:
+        model.set_logger(tb)
     disc = Discriminator(
         expert_inputs(demos, cfg).numpy(), list(cfg["disc_net_arch"]), cfg["normalize_inputs"]
     )
@@ -478,7 +486,7 @@ def train_gail(
         bar = tqdm(
             total=cfg["total_steps"], unit="step", unit_scale=True, desc="gail", mininterval=1.0
         )
-    cb = GailCallback(cfg, task, demos, disc, log_path, t_start, bar)
+    cb = GailCallback(cfg, task, demos, disc, log_path, t_start, bar, tb)
     report: dict[str, Any] = {"demo_transitions": len(demos), "demo_runs": demos.runs}
     if cfg["bc_epochs"] > 0:
         report["bc"] = bc_warm_start(

@@ -29,6 +29,10 @@ Stages (each skipped when its output exists and was made with the same config ha
     bound on the worst run -> ``eval_tabular/``
 13. ``report``: ``summary.json`` and ``report.md`` from the stages' JSON files
 
+Training curves: TensorBoard event files under ``tb/<stage>`` (``tensorboard --logdir
+out/quick/tb``): SB3's own scalars, the discriminator's loss and accuracy, and every row of
+the training logs as ``eval/<column>``.
+
 Outputs are written under temporary names and renamed; a stage's marker is written last.
 """
 
@@ -109,6 +113,12 @@ PROFILES: dict[str, dict[str, Any]] = {
         "recurrent_set": [],
     },
 }
+
+
+def fresh_dir(path: Path) -> Path:
+    """``path`` emptied: a stage that is redone logs TensorBoard curves of its own run only."""
+    shutil.rmtree(path, ignore_errors=True)
+    return path
 
 
 class Stage:
@@ -210,7 +220,13 @@ def run_main(argv: list[str] | None = None) -> None:
     st = Stage(out, "expert", [expert_cfg, task.to_dict()], args.force, (expert_path,))
     if not st.done():
         with st:
-            _, report = train_expert(expert_cfg, task, expert_path, out / "expert.train.csv")
+            _, report = train_expert(
+                expert_cfg,
+                task,
+                expert_path,
+                out / "expert.train.csv",
+                tensorboard=fresh_dir(out / "tb" / "expert"),
+            )
             reached = report["reached_criterion_at"]
             print(
                 f"[expert] {report['env_steps']} env steps in {report['wall_s']:.1f} s; "
@@ -264,7 +280,12 @@ def run_main(argv: list[str] | None = None) -> None:
     if not st_b.done():
         with st_b:
             base, _ = train_primal_dual(
-                expert_cfg, task, prof["baseline_steps"], base_path, out / "baseline.train.csv"
+                expert_cfg,
+                task,
+                prof["baseline_steps"],
+                base_path,
+                out / "baseline.train.csv",
+                tensorboard=fresh_dir(out / "tb" / "baseline"),
             )
             summary, ro = evaluate(
                 base,
@@ -431,7 +452,8 @@ def distilled_stages(
     st = Stage(out, train_name, [st_d.hash, cfg, task.to_dict()], args.force, (path, report))
     if not st.done():
         with st:
-            rep = train_to_files(kind, cfg, task, load_demos([str(demos)], task), path)
+            tb = fresh_dir(out / "tb" / train_name)
+            rep = train_to_files(kind, cfg, task, load_demos([str(demos)], task), path, True, tb)
             print(f"[{train_name}] {message(rep)}")
     walls[train_name] = st.wall()
     try:

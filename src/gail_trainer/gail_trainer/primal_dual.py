@@ -22,7 +22,7 @@ from acrl_sim.envs import RegionsVecEnv
 from acrl_sim.world import TaskConfig
 from dual_updater.dual import DualDynamics
 from gail_trainer.profiles import content_hash
-from gail_trainer.train_expert import make_sac, sac_to_policy
+from gail_trainer.train_expert import make_sac, sac_to_policy, tensorboard_logger
 
 
 class PrimalDualVecEnv(VecEnvWrapper):
@@ -53,16 +53,23 @@ def train_primal_dual(
     total_steps: int,
     out: str | Path | None = None,
     log_path: str | Path | None = None,
+    tensorboard: str | Path | None = None,
 ) -> tuple[Policy, dict[str, Any]]:
-    """Train the baseline with the expert profile's SAC settings; returns policy and report."""
+    """Train the baseline with the expert profile's SAC settings; returns policy and report.
+    ``tensorboard``: a folder for SB3's TensorBoard logger (SB3's own scalars)."""
     torch.set_num_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
     venv = RegionsVecEnv(cfg["num_envs"], task, augmented=False, seed=cfg["seed"])
     venv.seed(cfg["seed"])
     env = PrimalDualVecEnv(venv, task)
     model = make_sac(cfg, env)
+    tb = tensorboard_logger(tensorboard)
+    if tb is not None:
+        model.set_logger(tb)
     t0 = time.monotonic()
     model.learn(total_steps)
+    if tb is not None:
+        tb.close()
     trace = np.array(env.trace)
     if log_path is not None:
         header = ",".join(f"lambda_{n}" for n in task.region_names)

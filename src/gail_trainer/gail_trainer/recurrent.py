@@ -56,7 +56,7 @@ from acrl_sim.bag import Transitions
 from acrl_sim.world import TaskConfig
 from gail_trainer.demos import Demos, direction_bins, evaluation_row
 from gail_trainer.evaluation import distilled_criterion
-from gail_trainer.train_expert import EvalLog
+from gail_trainer.train_expert import EvalLog, tensorboard_logger
 
 # -- demos as whole runs ----------------------------------------------------------------------
 
@@ -161,9 +161,11 @@ def train_recurrent(
     tr: Transitions,
     log_path: Path | None = None,
     progress: bool = True,
+    tensorboard: str | Path | None = None,
 ) -> tuple[Policy, dict[str, Any]]:
     """Sequence BC of a recurrent policy on the demo runs ``tr``; returns the policy (the best
-    evaluated epoch) and a training report."""
+    evaluated epoch) and a training report. ``tensorboard``: a folder for SB3's TensorBoard
+    logger (each epoch's row as ``eval/<column>`` at its epoch, ``train/nll`` per update)."""
     torch.set_num_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
     t_start = time.monotonic()
@@ -193,7 +195,8 @@ def train_recurrent(
         if cfg["lr_schedule"] == "cosine"
         else (lambda i: 1.0),
     )
-    log = EvalLog(log_path)
+    tb = tensorboard_logger(tensorboard)
+    log = EvalLog(log_path, tb, step_key="epoch")
     crit = distilled_criterion(task, recurrent=True)
     best: tuple[float, dict[str, Any], Policy] | None = None
     bar = None
@@ -202,7 +205,10 @@ def train_recurrent(
 
         bar = tqdm(total=cfg["epochs"], unit="epoch", desc="recurrent BC", mininterval=1.0)
     reached_at = None
-    eval_keys = [f"{n}_{k}" for n in task.region_names for k in ("mean", "worst")]
+    updates = 0
+    eval_keys = [
+        f"{n}_{k}" for n in task.region_names for k in ("mean", "worst", "lambda_final_mean")
+    ]
     eval_keys += ["js_to_demos", "demo_split_half_js", "margin"]
     for epoch in range(1, cfg["epochs"] + 1):
         order = train[torch.randperm(len(train), generator=gen)]
@@ -217,6 +223,10 @@ def train_recurrent(
             sched.step()
             avg.update_parameters(net)
             losses.append(float(loss.detach()))
+            updates += 1
+            if tb is not None:
+                tb.record("train/nll", losses[-1])
+                tb.dump(updates)
         ema = avg.module if cfg["ema_decay"] > 0 else net
         with torch.no_grad():
             held = float(masked_nll(ema, obs[hold], bins[hold], mask[hold])) if n_hold else np.nan

@@ -1,7 +1,7 @@
 """train_distilled: distil expert demonstration bags into a lambda-free policy.
 
     train_distilled --kind memoryless|recurrent --demos out/quick/bags/demos [BAG ...] \\
-        --out out/distilled.json [--profile NAME] [--set key=value ...]
+        --out out/distilled.json [--profile NAME] [--set key=value ...] [--tensorboard DIR]
     train_gail --demos BAG ... --out F.json      # the same, --kind memoryless
 
 ``memoryless``: GAIL into pi(s) (thesis Algorithm 3, :mod:`gail_trainer.gail`, profiles in
@@ -38,23 +38,27 @@ def train(
     tr: Transitions,
     log_path: Path | None,
     progress: bool = True,
+    tensorboard: str | Path | None = None,
 ):
     """Train a policy of ``kind`` on the demos ``tr``: (policy, report)."""
     if kind == "memoryless":
         from gail_trainer.gail import train_gail
 
-        return train_gail(cfg, task, tr, log_path, progress=progress)
+        return train_gail(cfg, task, tr, log_path, progress, tensorboard)
     from gail_trainer.recurrent import train_recurrent
 
-    return train_recurrent(cfg, task, tr, log_path, progress=progress)
+    return train_recurrent(cfg, task, tr, log_path, progress, tensorboard)
 
 
-def train_to_files(kind, cfg, task, tr, out: Path, progress: bool = True) -> dict[str, Any]:
-    """Train, then write ``out`` (+ ``.npz``), ``.train.csv`` and ``.report.json``."""
+def train_to_files(
+    kind, cfg, task, tr, out: Path, progress: bool = True, tensorboard: str | Path | None = None
+) -> dict[str, Any]:
+    """Train, then write ``out`` (+ ``.npz``), ``.train.csv`` and ``.report.json``;
+    ``tensorboard``: a folder for the TensorBoard event files (written as training goes)."""
     out.parent.mkdir(parents=True, exist_ok=True)
     log = out.with_suffix(".train.csv")
     tmp_log = log.with_name(f".{log.name}.partial")
-    policy, report = train(kind, cfg, task, tr, tmp_log, progress)
+    policy, report = train(kind, cfg, task, tr, tmp_log, progress, tensorboard)
     save_policy(policy, out)
     tmp_log.replace(log)
     write_json(out.with_suffix(".report.json"), {"config": cfg, **report})
@@ -72,6 +76,7 @@ def main(argv: list[str] | None = None, kind: str | None = None) -> None:
     ap.add_argument("--config", default=None, help="profiles YAML (default: the installed one)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--task-config", default=None)
+    ap.add_argument("--tensorboard", default=None, metavar="DIR", help="TensorBoard log folder")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     kind = kind or args.kind
@@ -85,7 +90,7 @@ def main(argv: list[str] | None = None, kind: str | None = None) -> None:
         tr = load_demos(args.demos, task)
     except (ConfigError, BagError, DemoError) as exc:
         sys.exit(f"{prog}: error: {exc}")
-    report = train_to_files(kind, cfg, task, tr, out, progress=not args.no_progress)
+    report = train_to_files(kind, cfg, task, tr, out, not args.no_progress, args.tensorboard)
     sel = report["selected"] or report["history"][-1]
     print(
         f"{kind} policy in {report['wall_s']:.1f} s -> {out}; "

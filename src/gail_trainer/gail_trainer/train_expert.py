@@ -9,6 +9,10 @@ amortised over ``num_envs / gradient_steps`` transitions, the networks are small
 the machine's 2 threads: the ``default`` profile meets the criterion in about a minute.
 
     train_expert --out out/expert.json [--profile default] [--set seed=1 --set total_steps=...]
+        [--tensorboard out/tb/expert]
+
+``--tensorboard DIR``: SB3's TensorBoard logger writes SB3's own scalars (``train/``,
+``time/``) and every evaluation row of the CSV log as ``eval/<column>`` at its env step.
 """
 
 from __future__ import annotations
@@ -26,12 +30,13 @@ import numpy as np
 import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger, configure
 
 from acrl_policy.policy_file import Policy, make_metadata, save_policy
 from acrl_sim.bag import BagError, read_bag
 from acrl_sim.envs import RegionsVecEnv
 from acrl_sim.world import ConfigError, TaskConfig, load_task_config
-from gail_trainer.evaluation import criterion_margin, evaluate, expert_criterion
+from gail_trainer.evaluation import criterion_margin, evaluate, expert_criterion, log_columns
 from gail_trainer.profiles import config_dir, content_hash, load_profile
 from gail_trainer.relabel import fill_replay_buffer, relabel
 
@@ -106,17 +111,41 @@ def make_sac(cfg: dict[str, Any], env) -> SAC:
     )
 
 
+def tensorboard_logger(folder: str | Path | None) -> Logger | None:
+    """SB3's logger writing TensorBoard event files into ``folder`` (None: no logger)."""
+    if folder is None:
+        return None
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    return configure(str(folder), ["tensorboard"])
+
+
 class EvalLog:
     """The periodic evaluations of a training run: kept in ``history`` and, given a path,
-    written as CSV (header from the first row), flushed row by row."""
+    written as CSV (header from the first row), flushed row by row.
 
-    def __init__(self, path: str | Path | None) -> None:
+    Given an SB3 ``tensorboard`` logger, each row's finite numeric values (booleans as 0/1) are
+    also logged as ``eval/<column>`` at the row's ``step_key`` value, and the logger is dumped,
+    so the event files hold what the CSV holds."""
+
+    def __init__(
+        self,
+        path: str | Path | None,
+        tensorboard: Logger | None = None,
+        step_key: str = "env_steps",
+    ) -> None:
         self.history: list[dict[str, Any]] = []
         self._file = open(path, "w", newline="") if path else None  # noqa: SIM115
         self._writer: csv.DictWriter | None = None
+        self.tensorboard, self.step_key = tensorboard, step_key
 
     def append(self, row: dict[str, Any]) -> None:
         self.history.append(row)
+        if self.tensorboard is not None:
+            for key, value in row.items():
+                numeric = isinstance(value, (bool, int, float, np.number))
+                if key != self.step_key and numeric and np.isfinite(value):
+                    self.tensorboard.record(f"eval/{key}", float(value))
+            self.tensorboard.dump(int(row[self.step_key]))
         if self._file is None:
             return
         if self._writer is None:
@@ -128,19 +157,27 @@ class EvalLog:
     def close(self) -> None:
         if self._file is not None:
             self._file.close()
+        if self.tensorboard is not None:
+            self.tensorboard.close()
 
 
 class EvalCallback(BaseCallback):
     """Evaluate every ``every`` transitions under the dual dynamics; log; stop at the criterion."""
 
     def __init__(
-        self, cfg: dict[str, Any], task: TaskConfig, log_path: Path | None, t_start: float, progress
+        self,
+        cfg: dict[str, Any],
+        task: TaskConfig,
+        log_path: Path | None,
+        t_start: float,
+        progress,
+        tensorboard: Logger | None = None,
     ) -> None:
         super().__init__()
         self.cfg, self.task, self.progress, self.t_start = cfg, task, progress, t_start
         self.next_eval = cfg["eval_every"]
         self.reached_at: dict[str, Any] | None = None
-        self.log = EvalLog(log_path)
+        self.log = EvalLog(log_path, tensorboard)
         self.history = self.log.history
 
     def evaluate_now(self) -> dict[str, Any]:
@@ -159,11 +196,8 @@ class EvalCallback(BaseCallback):
             "updates": int(self.model._n_updates),
             "meets_criterion": summary["meets_criterion"],
             "margin": round(criterion_margin(summary), 4),
+            **log_columns(summary),
         }
-        for name, r in summary["regions"].items():
-            row[f"{name}_mean"] = round(r["mean"], 4)
-            row[f"{name}_worst"] = round(r["worst"], 4)
-            row[f"{name}_lambda_final_mean"] = round(r["lambda_final_mean"], 3)
         self.log.append(row)
         return row
 
@@ -196,11 +230,14 @@ def train_expert(
     log_path: str | Path | None = None,
     show_progress: bool = True,
     bags: list[str | Path] | None = None,
+    tensorboard: str | Path | None = None,
 ) -> tuple[Policy, dict[str, Any]]:
     """Train with profile ``cfg``; returns the exported policy and a training report.
 
     ``bags``: recorded transitions (any policy, any lambda) relabelled with fresh lambda fill
-    the replay buffer before online training starts (see :mod:`gail_trainer.relabel`)."""
+    the replay buffer before online training starts (see :mod:`gail_trainer.relabel`).
+    ``tensorboard``: a folder for SB3's TensorBoard logger (SB3's scalars and the evaluations).
+    """
     torch.set_num_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
     env = RegionsVecEnv(
@@ -212,6 +249,9 @@ def train_expert(
     )
     env.seed(cfg["seed"])
     model = make_sac(cfg, env)
+    tb = tensorboard_logger(tensorboard)
+    if tb is not None:
+        model.set_logger(tb)
     prefilled = 0
     for path in bags or []:
         tr = read_bag(path, task.num_regions)
@@ -233,7 +273,7 @@ def train_expert(
             mininterval=1.0,
         )
     t0 = time.monotonic()
-    cb = EvalCallback(cfg, task, Path(log_path) if log_path else None, t0, progress)
+    cb = EvalCallback(cfg, task, Path(log_path) if log_path else None, t0, progress, tb)
     try:
         model.learn(cfg["total_steps"], callback=cb)
     finally:
@@ -269,6 +309,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--log", default=None, help="training log CSV (default: beside --out)")
     ap.add_argument("--bag", action="append", default=[], help="prefill replay from a bag")
+    ap.add_argument("--tensorboard", default=None, metavar="DIR", help="TensorBoard log folder")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -283,7 +324,9 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(f"train_expert: error: {exc}")
     log = Path(args.log) if args.log else out.with_suffix(".train.csv")
     out.parent.mkdir(parents=True, exist_ok=True)
-    _, report = train_expert(cfg, task, out, log, show_progress=not args.no_progress, bags=args.bag)
+    _, report = train_expert(
+        cfg, task, out, log, not args.no_progress, args.bag, tensorboard=args.tensorboard
+    )
     reached = report["reached_criterion_at"]
     print(
         f"trained {report['env_steps']} env steps, {report['updates']} updates in "

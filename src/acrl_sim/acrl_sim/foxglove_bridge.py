@@ -1,0 +1,182 @@
+"""foxglove_bridge: the live graph (or a bag replayed with ``play``) in the Foxglove app.
+
+A thin adapter over :mod:`acrl_sim.live_view`: it subscribes to the pose, the action and
+lambda, and serves them over foxglove-sdk's WebSocket server (the app's "Foxglove WebSocket"
+connection, ``ws://127.0.0.1:8765`` by default) as JSON channels, each payload with its step,
+plus a ``foxglove.SceneUpdate`` of the square, the regions, the agent and its path. Open the
+shipped layout (``share/acrl_sim/config/foxglove_layout.json``) in the app for a 3D panel and
+plots of each region's running time fraction against c_i and of lambda.
+
+It is off the lock-step path: the sim waits for no subscriber of its (none of ``wait_*``
+counts it), its callbacks only encode and hand over to the server's own threads, and the scene
+goes out on a wall-clock timer (``scene_rate_hz``), only while a client is subscribed.
+
+    ros2run acrl_sim foxglove_bridge [--ros-args -p port:=8765 -p task_config:=TASK.yaml]
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import foxglove
+from foxglove.channels import SceneUpdateChannel
+from rclpy.executors import SingleThreadedExecutor
+
+from acrl_sim import interfaces as itf
+from acrl_sim.live_view import LiveView
+from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
+from acrl_sim.world import ConfigError, load_task_config
+
+CHANNELS = {
+    "pose": "/acrl/pose",
+    "action": "/acrl/action",
+    "lambda": "/acrl/lambda",
+    "time_fraction": "/acrl/time_fraction",
+}
+SCENE_CHANNEL = "/acrl/scene"
+POSE_WARNINGS = {
+    "pose_gaps": "steps missing; the time fraction now counts from this step",
+    "dropped_stale_poses": "older than the run on view, dropped",
+}
+
+
+class SubscriptionLog:
+    """The server's listener: logs each client's (un)subscription (called from its threads)."""
+
+    def __init__(self, logger) -> None:
+        self.logger = logger
+
+    def on_subscribe(self, client, channel) -> None:
+        self.logger.info(f"client {client.id} subscribed to {channel.topic}")
+
+    def on_unsubscribe(self, client, channel) -> None:
+        self.logger.info(f"client {client.id} unsubscribed from {channel.topic}")
+
+
+class FoxgloveBridge(AcrlNode):
+    def __init__(self) -> None:
+        super().__init__("foxglove_bridge")
+        task_path = self.param("task_config", "", "Task YAML; empty: the installed thesis task.")
+        host = self.param("host", "127.0.0.1", "Address the WebSocket server binds to.")
+        port = self.param("port", 8765, "WebSocket port (0: any free port, logged).")
+        period = self.param("step_period", 0.1, "Sim-time seconds per step (pose stamp -> step).")
+        rate = self.param("scene_rate_hz", 10.0, "Scene updates per wall-clock second (0: off).")
+        path_length = self.param("path_length", 200, "Poses kept in the scene's path.")
+        if not period > 0:
+            raise FatalNodeError("parameter step_period must be > 0")
+        try:
+            self.task = load_task_config(task_path)
+        except ConfigError as exc:
+            raise FatalNodeError(str(exc)) from None
+        self.period_ns = round(period * 1e9)
+        self.view = LiveView(self.task, self.period_ns, path_length)
+        self.m = self.task.num_regions
+        try:
+            self.server = foxglove.start_server(
+                name="acrl",
+                host=host,
+                port=port,
+                server_listener=SubscriptionLog(self.get_logger()),
+            )
+        except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
+            raise FatalNodeError(f"foxglove server on {host}:{port}: {exc}") from None
+        self.channels = {
+            key: foxglove.Channel(
+                topic,
+                schema=foxglove.Schema(
+                    name=f"acrl.{key}",
+                    encoding="jsonschema",
+                    data=json.dumps(schema).encode(),
+                ),
+                message_encoding="json",
+            )
+            for (key, topic), schema in zip(
+                CHANNELS.items(), self.view.schemas().values(), strict=True
+            )
+        }
+        self.scene = SceneUpdateChannel(SCENE_CHANNEL)
+        self.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, self.on_pose, itf.STEP_QOS)
+        self.create_subscription(itf.Vector3Stamped, itf.ACTION_TOPIC, self.on_action, itf.STEP_QOS)
+        # with the message info: lambda's step is its writer's publication sequence number - 1
+        self.create_subscription(
+            itf.Float64MultiArray, itf.LAMBDA_TOPIC, self.on_lambda, itf.STEP_QOS
+        )
+        if rate > 0:
+            self.create_timer(1.0 / rate, self.publish_scene)
+        self.get_logger().info(
+            f"serving ws://{host}:{self.server.port} (Foxglove WebSocket): "
+            f"{', '.join([*CHANNELS.values(), SCENE_CHANNEL])}"
+        )
+
+    def _step(self, stamp: itf.Time, what: str) -> int | None:
+        step, rest = divmod(itf.stamp_ns(stamp), self.period_ns)
+        if rest or step < 0:
+            self.drop(what, f"stamp {itf.stamp_ns(stamp)} ns is not a step of {self.period_ns} ns")
+            return None
+        return step
+
+    def _log(self, key: str, payload: dict) -> None:
+        self.channels[key].log(payload, log_time=self.view.log_time(payload["step"]))
+
+    def on_pose(self, msg: itf.PoseStamped) -> None:
+        try:
+            x, y = itf.read_pose(msg)
+        except itf.BadMessage as exc:
+            return self.drop("pose", str(exc))
+        step = self._step(msg.header.stamp, "pose")
+        if step is None:
+            return
+        last = self.view.step
+        before = dict(self.view.counters)
+        out = self.view.on_pose(step, x, y)
+        for key, n in self.view.counters.items():
+            if n != before[key]:
+                self.count(key, n - before[key])
+                if key in POSE_WARNINGS:
+                    self.get_logger().warning(
+                        f"pose of step {step} after step {last}: {POSE_WARNINGS[key]}",
+                        throttle_duration_sec=1.0,
+                    )
+        if out is not None:
+            pose, fraction = out
+            self._log("pose", pose)
+            self._log("time_fraction", fraction)
+
+    def on_action(self, msg: itf.Vector3Stamped) -> None:
+        try:
+            ax, ay = itf.read_action(msg)
+        except itf.BadMessage as exc:
+            return self.drop("action", str(exc))
+        step = self._step(msg.header.stamp, "action")
+        if step is not None:
+            self._log("action", self.view.on_action(step, ax, ay))
+
+    def on_lambda(self, msg: itf.Float64MultiArray, info) -> None:
+        try:
+            values = itf.read_array(msg, self.m, "lambda")
+        except itf.BadMessage as exc:
+            return self.drop("lambda", str(exc))
+        seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
+        if not seq:
+            return self.drop("lambda", "no publication sequence number: its step is unknown")
+        self._log("lambda", self.view.on_lambda(int(seq), values))
+
+    def publish_scene(self) -> None:
+        """The whole scene, while a client is subscribed (so a viewer that joins gets it)."""
+        if self.scene.has_sinks():
+            self.scene.log(self.view.scene(), log_time=self.view.log_time(self.view.step or 0))
+
+    def destroy_node(self) -> None:
+        self.server.stop()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    # SingleThreadedExecutor: rclpy 7.1.6's EventsExecutor fails ("SystemError: null argument
+    # to internal routine") on a callback that takes the message info
+    sys.exit(run_node(FoxgloveBridge, args, SingleThreadedExecutor))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,141 @@
+"""foxglove_bridge: a Foxglove WebSocket client sees the graph's pose, action, lambda and time
+fractions step by step, exactly as the monitor recorded them; the shipped layout is current."""
+
+import json
+
+import numpy as np
+import pytest
+
+from acrl_sim.foxglove_client import FoxgloveClient
+from acrl_sim.launch import NodeProcess, graph_env, wait_until
+from acrl_sim.live_view import LiveView, layout_json
+from acrl_sim.world import TaskConfig, World
+from gail_trainer.run_graph import run_graph
+
+TASK = TaskConfig()
+JSON_TOPICS = {"/acrl/pose", "/acrl/action", "/acrl/lambda", "/acrl/time_fraction"}
+STEPS = 400
+
+
+def start_bridge(env, log_path, **params):
+    bridge = NodeProcess(
+        "acrl_sim", "foxglove_bridge", {"port": 0, **params}, env=env, log_path=log_path
+    )
+
+    def url():
+        text = log_path.read_text() if log_path.exists() else ""
+        for line in text.splitlines():
+            if "serving ws://" in line:
+                return line.split("serving ", 1)[1].split(" ", 1)[0]
+        return None
+
+    if not wait_until(lambda: url() is not None or bridge.poll() is not None, 30):
+        bridge.stop()
+        pytest.fail(f"the bridge did not start:\n{bridge.log_tail()}")
+    assert bridge.poll() is None, bridge.log_tail()
+    return bridge, url()
+
+
+def subscribed(log_path, topics):
+    text = log_path.read_text()
+    return all(f"subscribed to {t}" in text for t in topics)
+
+
+@pytest.mark.graph
+def test_a_websocket_client_gets_every_step_as_the_monitor_recorded_it(
+    installed, random_expert, domain_id, tmp_path
+):
+    env = graph_env(domain_id)
+    log = tmp_path / "bridge.log"
+    bridge, url = start_bridge(env, log, scene_rate_hz=20.0)
+    try:
+        with FoxgloveClient(url) as client:
+            assert client.wait_for_channels(JSON_TOPICS | {"/acrl/scene"}, 10)
+            assert wait_until(lambda: subscribed(log, JSON_TOPICS | {"/acrl/scene"}), 10)
+            bag_path = tmp_path / "bag"
+            run = run_graph(random_expert, STEPS, seed=3, domain_id=domain_id, record_bag=bag_path)
+
+            def complete(n):
+                return lambda: all(len(client.json(t)) >= n for t in JSON_TOPICS)
+
+            assert wait_until(complete(STEPS), 30), {t: len(client.json(t)) for t in JSON_TOPICS}
+            got = {t: client.json(t) for t in JSON_TOPICS}
+            pose_log_times = [t for t, _ in client.raw("/acrl/pose")]
+            scenes = client.raw("/acrl/scene")
+            # the recorded bag replayed with play: the same run again, from step 0
+            n_lam = len(got["/acrl/lambda"])
+            topics = "['/acrl/pose','/acrl/action','/acrl/lambda']"
+            player = NodeProcess(
+                "acrl_sim",
+                "play",
+                {"bag": str(bag_path), "topics": topics, "wait_subscribers": 1},
+                env=env,
+                log_path=tmp_path / "play.log",
+            )
+            assert player.wait(120) == 0, player.log_tail()
+            counts = {t: len(client.json(t)) for t in JSON_TOPICS}
+            assert wait_until(complete(2 * STEPS), 30), counts
+            replayed = {t: client.json(t) for t in JSON_TOPICS}
+    finally:
+        bridge.stop()
+    for t in ("/acrl/pose", "/acrl/action", "/acrl/time_fraction"):
+        assert replayed[t][STEPS:] == got[t], t  # payload for payload, step for step
+    lam_again = replayed["/acrl/lambda"][n_lam:]  # the player's writer: its own sequence
+    assert len(lam_again) >= STEPS and lam_again == got["/acrl/lambda"][: len(lam_again)]
+    rec = run.recording.arrays()
+    assert len(rec["poses"]) == STEPS and len(rec["lambdas"]) >= STEPS
+    poses = got["/acrl/pose"]
+    assert [p["step"] for p in poses] == list(range(STEPS))
+    assert np.array_equal([[p["x"], p["y"]] for p in poses], rec["poses"])  # exact floats
+    assert pose_log_times == [k * 100_000_000 for k in range(STEPS)]  # on the sim's clock
+    actions = got["/acrl/action"]
+    assert [a["step"] for a in actions] == list(range(STEPS))
+    assert np.array_equal([[a["x"], a["y"]] for a in actions], rec["actions"])
+    lam = got["/acrl/lambda"]  # lambda_0 .. lambda_STEPS: the steps from the DDS sequence
+    assert [m["step"] for m in lam] == list(range(len(lam)))
+    k = min(len(lam), len(rec["lambdas"]))
+    assert np.array_equal([[m[n] for n in TASK.region_names] for m in lam[:k]], rec["lambdas"][:k])
+    assert rec["lambdas"][1:].max() > 0  # the check sees moving multipliers, not zeros only
+    frac = got["/acrl/time_fraction"]
+    inside = World(TASK).constraint_rewards(rec["poses"])
+    expected = np.cumsum(inside, axis=0) / np.arange(1, STEPS + 1)[:, None]
+    assert [f["from_step"] for f in frac] == [0] * STEPS
+    assert np.allclose([[f[n] for n in TASK.region_names] for f in frac], expected, atol=1e-12)
+    assert all(f["requirement"] == {"red": 0.4, "blue": 0.4} for f in frac)
+    assert scenes and all(b"red" in p and b"blue" in p and b"map" in p for _, p in scenes)
+    # the graph's own summary (from the monitor) agrees with the bridge's last time fraction
+    last = frac[-1]
+    assert [last[n] for n in TASK.region_names] == pytest.approx(run.summary["time_fraction"])
+
+
+def test_live_view_counts_gaps_repeats_and_stale_poses_never_absorbs_them():
+    view = LiveView(TASK, 100_000_000, path_length=3)
+    view.on_pose(5, 2.5, 7.5)  # joined a run under way
+    _, f = view.on_pose(6, 2.5, 7.5)
+    assert f["from_step"] == 5 and f["red"] == 1.0
+    assert view.on_pose(6, 9.0, 9.0) is None  # a re-send of step 6
+    assert view.on_pose(4, 9.0, 9.0) is None  # older than the run on view
+    _, f = view.on_pose(9, 9.0, 9.0)  # steps 7, 8 missing: the count restarts
+    assert (f["from_step"], f["red"], f["blue"]) == (9, 0.0, 0.0)
+    _, f = view.on_pose(0, 7.5, 2.5)  # a new run
+    assert view.on_pose(0, 7.5, 2.5) is None  # its first pose re-sent
+    assert (f["from_step"], f["blue"], f["met"]["blue"], f["met"]["red"]) == (0, 1.0, True, False)
+    assert view.counters == {
+        "run_starts": 1,
+        "pose_gaps": 1,
+        "repeated_poses": 2,
+        "dropped_stale_poses": 1,
+    }
+    assert list(view.path) == [(7.5, 2.5)]
+    assert view.on_lambda(1, [0.0, 0.3]) == {"step": 0, "red": 0.0, "blue": 0.3}
+
+
+def test_shipped_layout_is_the_one_the_code_makes(installed):
+    shipped = installed / "acrl_sim" / "share" / "acrl_sim" / "config" / "foxglove_layout.json"
+    assert shipped.read_text() == layout_json(TASK)
+    paths = [
+        p["value"]
+        for item in json.loads(shipped.read_text())["content"]["items"][1]["content"]["items"]
+        for p in item["content"]["config"]["paths"]
+    ]
+    assert "/acrl/time_fraction.red" in paths and "/acrl/lambda.blue" in paths
