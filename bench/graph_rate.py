@@ -112,8 +112,31 @@ def bare_ring(steps: int, executor_kind: str, domain: int) -> float:
     return rates[0]
 
 
-def project_graph(steps: int, domain: int) -> float:
-    """The three nodes alone (no monitor): the rate the sim logs between step 0 and the end."""
+def start_bridge(env, d: str):
+    """foxglove_bridge on a free port, and a client subscribed to all its channels."""
+    from acrl_sim.foxglove_client import FoxgloveClient
+    from acrl_sim.launch import NodeProcess, wait_until
+
+    log = Path(d, "bridge.log")
+    bridge = NodeProcess("acrl_sim", "foxglove_bridge", {"port": 0}, env=env, log_path=log)
+
+    def url() -> str | None:
+        for line in log.read_text().splitlines() if log.exists() else []:
+            if "serving ws://" in line:
+                return line.split("serving ", 1)[1].split(" ", 1)[0]
+        return None
+
+    if not wait_until(lambda: url() is not None, 30):
+        raise RuntimeError(f"the bridge did not start: {bridge.log_tail()}")
+    client = FoxgloveClient(url())
+    if not wait_until(lambda: log.read_text().count("subscribed to") >= 5, 30):
+        raise RuntimeError(f"the client did not subscribe: {bridge.log_tail()}")
+    return bridge, client
+
+
+def project_graph(steps: int, domain: int, bridge: bool = False) -> float:
+    """The three nodes (no monitor), with the Foxglove bridge and a client if ``bridge``: the
+    rate the sim logs between step 0 and the end."""
     import re
 
     from acrl_policy.policy_file import random_policy, save_policy
@@ -121,13 +144,14 @@ def project_graph(steps: int, domain: int) -> float:
 
     env = graph_env(domain)
     with tempfile.TemporaryDirectory() as d:
+        viewer = start_bridge(env, d) if bridge else None
         pol = save_policy(random_policy(["red", "blue"], seed=1), os.path.join(d, "p.json"))
         dual = NodeProcess("dual_updater", "dual_updater_node", env=env)
         policy = NodeProcess("acrl_policy", "policy_node", {"policy_file": str(pol)}, env=env)
         sim = NodeProcess(
             "acrl_sim",
             "sim_node",
-            {"max_steps": steps, "seed": 1},
+            {"max_steps": steps, "seed": 1, "wait_pose_subscribers": 1 + int(bridge)},
             env=env,
             log_path=os.path.join(d, "sim.log"),
         )
@@ -136,7 +160,13 @@ def project_graph(steps: int, domain: int) -> float:
         finally:
             for p in (sim, policy, dual):
                 p.stop()
+            if viewer is not None:
+                received = len(viewer[1].raw("/acrl/pose"))
+                viewer[1].close()
+                viewer[0].stop()
         log = Path(d, "sim.log").read_text()
+        if viewer is not None and received < steps:
+            raise RuntimeError(f"the client received {received} of {steps} poses")
     m = re.search(r"done after (\d+) steps .* ([0-9.]+) steps/s", log)
     if not m or int(m.group(1)) != steps:
         raise RuntimeError(f"graph did not finish: {log[-500:]}")
@@ -153,11 +183,17 @@ def main() -> None:
     if args.ring_node:
         ring_node(args.ring_node, args.steps, args.executor)
         return
-    results: dict[str, list[float]] = {"graph": [], "ring_events": [], "ring_single": []}
+    results: dict[str, list[float]] = {
+        "graph": [],
+        "graph_bridge": [],
+        "ring_events": [],
+        "ring_single": [],
+    }
     for r in range(args.rounds):  # interleaved, so drift of the machine hits all alike
         results["ring_events"].append(bare_ring(args.steps, "events", 150 + r))
         results["ring_single"].append(bare_ring(args.steps, "single", 160 + r))
         results["graph"].append(project_graph(args.steps, 170 + r))
+        results["graph_bridge"].append(project_graph(args.steps, 180 + r, bridge=True))
     best = {k: max(v) for k, v in results.items()}
     print(f"lock-step steps/s over {args.steps} steps, best of {args.rounds} rounds")
     print(f"  bare ring, SingleThreadedExecutor : {best['ring_single']:8.0f}")
@@ -168,6 +204,11 @@ def main() -> None:
         "   goal >= 0.5"
     )
     print(f"  ratio graph / ring (single)       : {best['graph'] / best['ring_single']:8.2f}")
+    print(f"  acrl graph + foxglove_bridge      : {best['graph_bridge']:8.0f}")
+    print(
+        f"graph with the Foxglove bridge / without: {best['graph_bridge'] / best['graph']:.3f}"
+        "   goal >= 0.95"
+    )
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -27,11 +28,25 @@ def main_job_cmd(out, *extra: str) -> list[str]:
     ]
 
 
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def test_tiny_main_job_writes_every_output_and_resumes(installed, tmp_path):
+    port = free_port()
     cmd = main_job_cmd(tmp_path)
-    first = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    first = subprocess.run(
+        [*cmd, "--foxglove", f"127.0.0.1:{port}"], capture_output=True, text=True, timeout=600
+    )
     assert first.returncode == 0, first.stderr[-2000:]
     out = tmp_path / "tiny"
+    for name in ("graph_expert", "graph_distilled", "graph_recurrent"):  # one bridge each
+        log = (out / "logs" / name / "foxglove_bridge.log").read_text()
+        assert f"serving ws://127.0.0.1:{port}" in log, log
+    for stage in ("expert", "baseline", "gail", "recurrent"):  # the training curves
+        assert list((out / "tb" / stage).glob("events.out.tfevents.*")), stage
     for f in [
         "expert.json",
         "expert.npz",

@@ -7,9 +7,10 @@ plus a ``foxglove.SceneUpdate`` of the square, the regions, the agent and its pa
 shipped layout (``share/acrl_sim/config/foxglove_layout.json``) in the app for a 3D panel and
 plots of each region's running time fraction against c_i and of lambda.
 
-It is off the lock-step path: the sim waits for no subscriber of its (none of ``wait_*``
-counts it), its callbacks only encode and hand over to the server's own threads, and the scene
-goes out on a wall-clock timer (``scene_rate_hz``), only while a client is subscribed.
+It is off the lock-step path: nothing waits for its answer (``run_graph --foxglove`` counts it
+among the subscribers the nodes wait for before step 0, so it is served a run from its start),
+its callbacks only encode and hand over to the server's own threads, and the scene goes out
+on a wall-clock timer (``scene_rate_hz``), only while a client is subscribed.
 
     ros2run acrl_sim foxglove_bridge [--ros-args -p port:=8765 -p task_config:=TASK.yaml]
 """

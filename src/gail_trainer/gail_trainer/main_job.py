@@ -1,7 +1,7 @@
 """The main job: expert -> live graph -> demos -> GAIL and recurrent BC -> three-way swap ->
 evaluation -> report.md.
 
-    ./run.sh [--profile quick|tiny|thesis] [--out out] [--seed 0] [--force]
+    ./run.sh [--profile quick|tiny|thesis] [--out out] [--seed 0] [--force] [--foxglove]
 
 Stages (each skipped when its output exists and was made with the same config hash):
 
@@ -175,6 +175,14 @@ def run_main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--task-config", default=None)
     ap.add_argument("--force", action="store_true", help="redo every stage")
+    ap.add_argument(
+        "--foxglove",
+        nargs="?",
+        const="127.0.0.1:8765",
+        default=None,
+        metavar="HOST:PORT",
+        help="serve each live-graph stage to the Foxglove app (default 127.0.0.1:8765)",
+    )
     ap.add_argument(
         "--gail-set",
         action="append",
@@ -542,6 +550,7 @@ def graph_stage(
                 log_dir=out / "logs" / name,
                 record_bag=graph_bag,
                 expect_kind=kind,
+                foxglove=args.foxglove,
             )
             policy = load_policy(policy_path, task.num_regions)
             write_json(

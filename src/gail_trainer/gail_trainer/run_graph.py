@@ -107,13 +107,16 @@ def run_graph(
     record_bag: str | Path | None = None,
     storage: str = "mcap",
     expect_kind: str | None = None,
+    foxglove: str | None = None,
 ) -> GraphRun:
     """Run the three-node graph for ``steps`` lock-step steps and return what it did.
 
     ``domain_id`` isolates the run (localhost discovery); ``monitor_hook(monitor)`` is called
     once the graph is up (tests use it to inject messages); ``sim_params`` override the sim's
     parameters (e.g. ``mode=free_running``). ``record_bag`` also runs the recorder (``record``)
-    into that bag folder, matched before step 0 and closed after the last step.
+    into that bag folder, matched before step 0 and closed after the last step. ``foxglove``
+    (``HOST:PORT``) also runs ``foxglove_bridge`` serving there, matched before step 0 (the
+    Foxglove app reconnects by itself when a later run's bridge takes the port).
     ``full_record=False`` records poses only (benchmarks): the summary then has no reward-based
     figures.
     """
@@ -125,6 +128,10 @@ def run_graph(
         )
     if policy.is_expert and not with_dual:
         raise ValueError(f"{policy_file}: an expert policy needs the dual updater")
+    if foxglove is not None:
+        fox_host, _, fox_port = foxglove.rpartition(":")
+        if not fox_host or not fox_port.isdigit():
+            raise ValueError(f"foxglove {foxglove!r}: expected HOST:PORT")
     domain = random.Random().randrange(1, 200) if domain_id is None else domain_id
     env = graph_env(domain)
     logs = Path(log_dir) if log_dir else None
@@ -132,6 +139,7 @@ def run_graph(
     monitor = GraphMonitor(task.num_regions, domain_id=domain, full=full_record)
     mon = int(full_record)
     rec_n = int(record_bag is not None)
+    fox_n = int(foxglove is not None)
     procs: list[NodeProcess] = []
     t0 = time.monotonic()
     try:
@@ -150,12 +158,25 @@ def run_graph(
                     log_path=logs and logs / "record.log",
                 )
             )
+        if foxglove is not None:
+            procs.append(
+                NodeProcess(
+                    "acrl_sim",
+                    "foxglove_bridge",
+                    {**task_param, "host": fox_host, "port": int(fox_port)},
+                    env=env,
+                    log_path=logs and logs / "foxglove_bridge.log",
+                )
+            )
         if with_dual:
             procs.append(
                 NodeProcess(
                     "dual_updater",
                     "dual_updater_node",
-                    {**task_param, "wait_lambda_subscribers": mon + rec_n + int(policy.is_expert)},
+                    {
+                        **task_param,
+                        "wait_lambda_subscribers": mon + rec_n + fox_n + int(policy.is_expert),
+                    },
                     env=env,
                     log_path=logs and logs / "dual_updater_node.log",
                 )
@@ -169,7 +190,7 @@ def run_graph(
                     "policy_file": str(policy_file),
                     "seed": seed,
                     "deterministic": deterministic,
-                    "wait_action_subscribers": 1 + mon + rec_n,
+                    "wait_action_subscribers": 1 + mon + rec_n + fox_n,
                 },
                 env=env,
                 log_path=logs and logs / "policy_node.log",
@@ -180,7 +201,7 @@ def run_graph(
             **task_param,
             "max_steps": steps,
             "seed": seed,
-            "wait_pose_subscribers": 2 + rec_n,
+            "wait_pose_subscribers": 2 + rec_n + fox_n,
             "wait_reward_subscribers": mon + rec_n + int(with_dual),
             "wait_action_publishers": 1,
         }
@@ -249,6 +270,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--summary", default=None, help="write the JSON summary here")
     ap.add_argument("--record", default=None, help="also record the run into this bag folder")
     ap.add_argument(
+        "--foxglove",
+        nargs="?",
+        const="127.0.0.1:8765",
+        default=None,
+        metavar="HOST:PORT",
+        help="also serve the run to the Foxglove app (default 127.0.0.1:8765)",
+    )
+    ap.add_argument(
         "--expect",
         choices=("expert", "distilled", "recurrent"),
         default=None,
@@ -271,6 +300,7 @@ def main(argv: list[str] | None = None) -> None:
             args.log_dir,
             record_bag=args.record,
             expect_kind=args.expect,
+            foxglove=args.foxglove,
         )
     except (ConfigError, PolicyFileError, LaunchError, ValueError) as exc:
         sys.exit(f"run_graph: error: {exc}")
