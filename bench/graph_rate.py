@@ -140,7 +140,7 @@ def project_graph(steps: int, domain: int, bridge: bool = False) -> float:
     import re
 
     from acrl_policy.policy_file import random_policy, save_policy
-    from acrl_sim.launch import NodeProcess, graph_env
+    from acrl_sim.launch import NodeProcess, graph_env, wait_until
 
     env = graph_env(domain)
     with tempfile.TemporaryDirectory() as d:
@@ -160,7 +160,8 @@ def project_graph(steps: int, domain: int, bridge: bool = False) -> float:
         finally:
             for p in (sim, policy, dual):
                 p.stop()
-            if viewer is not None:
+            if viewer is not None:  # the bridge may still be serving the last steps
+                wait_until(lambda: len(viewer[1].raw("/acrl/pose")) >= steps, 30)
                 received = len(viewer[1].raw("/acrl/pose"))
                 viewer[1].close()
                 viewer[0].stop()

@@ -8,9 +8,13 @@ shipped layout (``share/acrl_sim/config/foxglove_layout.json``) in the app for a
 plots of each region's running time fraction against c_i and of lambda.
 
 It is off the lock-step path: nothing waits for its answer (``run_graph --foxglove`` counts it
-among the subscribers the nodes wait for before step 0, so it is served a run from its start),
-its callbacks only encode and hand over to the server's own threads, and the scene goes out
-on a wall-clock timer (``scene_rate_hz``), only while a client is subscribed.
+among the subscribers the nodes wait for before step 0, so it is served a run from its start).
+It runs at niceness 19 (``nice``), so on a busy machine the graph's nodes go first; it has no
+per-message callback: a timer (``poll_hz``) takes what its readers hold in batches, and their
+queues (``queue_depth``) and each client's (``client_backlog``) are deep enough to catch up
+after a run at full speed without losing a message. The scene goes out on a wall-clock timer
+(``scene_rate_hz``), only while a client is subscribed. ``bench/graph_rate.py`` measures the
+graph with and without it.
 
     ros2run acrl_sim foxglove_bridge [--ros-args -p port:=8765 -p task_config:=TASK.yaml]
 """
@@ -18,11 +22,13 @@ on a wall-clock timer (``scene_rate_hz``), only while a client is subscribed.
 from __future__ import annotations
 
 import json
+import os
 import sys
 
 import foxglove
+import rclpy
 from foxglove.channels import SceneUpdateChannel
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from acrl_sim import interfaces as itf
 from acrl_sim.live_view import LiveView
@@ -64,8 +70,18 @@ class FoxgloveBridge(AcrlNode):
         period = self.param("step_period", 0.1, "Sim-time seconds per step (pose stamp -> step).")
         rate = self.param("scene_rate_hz", 10.0, "Scene updates per wall-clock second (0: off).")
         path_length = self.param("path_length", 200, "Poses kept in the scene's path.")
-        if not period > 0:
-            raise FatalNodeError("parameter step_period must be > 0")
+        poll_hz = self.param("poll_hz", 50.0, "Batches of received messages taken per second.")
+        queue_depth = self.param("queue_depth", 20000, "Messages each reader holds until taken.")
+        backlog = self.param(
+            "client_backlog", 100000, "Messages queued per client before the oldest is dropped."
+        )
+        niceness = self.param(
+            "nice", 19, "Scheduling niceness added to this process: the graph's nodes go first."
+        )
+        if niceness:
+            os.nice(niceness)
+        if not (period > 0 and poll_hz > 0 and queue_depth > 0):
+            raise FatalNodeError("parameters step_period, poll_hz and queue_depth must be > 0")
         try:
             self.task = load_task_config(task_path)
         except ConfigError as exc:
@@ -79,6 +95,7 @@ class FoxgloveBridge(AcrlNode):
                 host=host,
                 port=port,
                 server_listener=SubscriptionLog(self.get_logger()),
+                message_backlog_size=backlog,
             )
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
             raise FatalNodeError(f"foxglove server on {host}:{port}: {exc}") from None
@@ -97,18 +114,42 @@ class FoxgloveBridge(AcrlNode):
             )
         }
         self.scene = SceneUpdateChannel(SCENE_CHANNEL)
-        self.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, self.on_pose, itf.STEP_QOS)
-        self.create_subscription(itf.Vector3Stamped, itf.ACTION_TOPIC, self.on_action, itf.STEP_QOS)
-        # with the message info: lambda's step is its writer's publication sequence number - 1
-        self.create_subscription(
-            itf.Float64MultiArray, itf.LAMBDA_TOPIC, self.on_lambda, itf.STEP_QOS
+        # The readers live on a node no executor spins: a timer takes what they hold in batches
+        # (no per-message callback), with the message info (lambda's step is its writer's
+        # publication sequence number - 1). Deeper than the writers' history, so a bridge that
+        # falls behind while the graph runs at full speed catches up without losing a message.
+        self.reader = rclpy.create_node("foxglove_bridge_reader", context=self.context)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=queue_depth,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
+        self.readers = [
+            (self.reader.create_subscription(t, topic, _never_called, qos), handler)
+            for t, topic, handler in (
+                (itf.Float64MultiArray, itf.LAMBDA_TOPIC, self.on_lambda),
+                (itf.PoseStamped, itf.POSE_TOPIC, self.on_pose),
+                (itf.Vector3Stamped, itf.ACTION_TOPIC, self.on_action),
+            )
+        ]
+        self.create_timer(1.0 / poll_hz, self.take_all)
         if rate > 0:
             self.create_timer(1.0 / rate, self.publish_scene)
         self.get_logger().info(
             f"serving ws://{host}:{self.server.port} (Foxglove WebSocket): "
             f"{', '.join([*CHANNELS.values(), SCENE_CHANNEL])}"
         )
+
+    def take_all(self) -> None:
+        """Hand every message the readers hold to its handler, topic by topic, in order."""
+        for sub, handler in self.readers:
+            while True:
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    break
+                handler(*taken)
 
     def _step(self, stamp: itf.Time, what: str) -> int | None:
         step, rest = divmod(itf.stamp_ns(stamp), self.period_ns)
@@ -120,7 +161,7 @@ class FoxgloveBridge(AcrlNode):
     def _log(self, key: str, payload: dict) -> None:
         self.channels[key].log(payload, log_time=self.view.log_time(payload["step"]))
 
-    def on_pose(self, msg: itf.PoseStamped) -> None:
+    def on_pose(self, msg: itf.PoseStamped, _info=None) -> None:
         try:
             x, y = itf.read_pose(msg)
         except itf.BadMessage as exc:
@@ -144,7 +185,7 @@ class FoxgloveBridge(AcrlNode):
             self._log("pose", pose)
             self._log("time_fraction", fraction)
 
-    def on_action(self, msg: itf.Vector3Stamped) -> None:
+    def on_action(self, msg: itf.Vector3Stamped, _info=None) -> None:
         try:
             ax, ay = itf.read_action(msg)
         except itf.BadMessage as exc:
@@ -170,13 +211,16 @@ class FoxgloveBridge(AcrlNode):
 
     def destroy_node(self) -> None:
         self.server.stop()
+        self.reader.destroy_node()
         super().destroy_node()
 
 
+def _never_called(_msg) -> None:  # the readers' node is not spun
+    raise AssertionError("unreachable")
+
+
 def main(args: list[str] | None = None) -> None:
-    # SingleThreadedExecutor: rclpy 7.1.6's EventsExecutor fails ("SystemError: null argument
-    # to internal routine") on a callback that takes the message info
-    sys.exit(run_node(FoxgloveBridge, args, SingleThreadedExecutor))
+    sys.exit(run_node(FoxgloveBridge, args))
 
 
 if __name__ == "__main__":
