@@ -78,10 +78,16 @@ def run_node(pkg, exe, params, timeout=30):
 
 
 def test_policy_node_exits_with_one_line_error_for_bad_files(installed, tmp_path):
+    from test_policy_file import pickled_zip, with_weights
+
     three = save_policy(random_policy(["a", "b", "c"]), tmp_path / "three.json")
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
+    zipped = with_weights(
+        save_policy(random_policy(["a", "b"]), tmp_path / "z.json"), pickled_zip()
+    )
     cases = [
+        ({"policy_file": str(zipped)}, "z.json: weights z.npz: member"),
         ({}, "policy_file is required"),
         ({"policy_file": str(tmp_path / "missing.json")}, "missing.json: cannot read"),
         ({"policy_file": str(bad)}, "bad.json: not a policy JSON"),

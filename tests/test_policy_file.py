@@ -53,7 +53,7 @@ def test_pickled_weights_are_refused(tmp_path):
 
     meta["weights"]["sha256"] = hashlib.sha256(npz.read_bytes()).hexdigest()
     path.write_text(json.dumps(meta))
-    with pytest.raises(PolicyFileError, match="malformed"):
+    with pytest.raises(PolicyFileError, match="unreadable without unpickling"):
         load_policy(path)
 
 
@@ -122,3 +122,100 @@ def test_non_finite_weights_are_refused_even_with_a_matching_sha256(tmp_path):
         PolicyFileError, match=r"nan\.json: weights nan\.npz: non-finite values in mu\.bias"
     ):
         load_policy(path)
+
+
+def with_weights(path, blob: bytes):
+    """Replace ``path``'s weights by ``blob``, with a matching sha256 (an attacker's file)."""
+    import hashlib
+
+    npz = path.with_suffix(".npz")
+    npz.write_bytes(blob)
+    meta = json.loads(path.read_text())
+    meta["weights"]["sha256"] = hashlib.sha256(blob).hexdigest()
+    path.write_text(json.dumps(meta))
+    return path
+
+
+def pickled_zip() -> bytes:
+    """A ``torch.save`` file: a zip whose members are a pickle and raw storages."""
+    import io
+
+    import torch
+
+    buf = io.BytesIO()
+    torch.save({"hidden.0.weight": torch.zeros(2, 2)}, buf)
+    return buf.getvalue()
+
+
+def npy_member_with_pickle_body() -> bytes:
+    import io
+    import pickle
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr("hidden.0.weight.npy", pickle.dumps({"x": 1}))
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("blob", [pickled_zip, npy_member_with_pickle_body])
+def test_finding_7_zip_weights_with_pickle_members_are_a_one_line_error(tmp_path, blob):
+    path = with_weights(save_policy(random_policy(["a", "b"]), tmp_path / "p.json"), blob())
+    with pytest.raises(PolicyFileError, match=r"p\.json: weights p\.npz: ") as exc:
+        load_policy(path)
+    assert "\n" not in str(exc.value)
+
+
+def test_finding_8_a_renamed_pair_loads_and_weights_stay_beside_the_json(tmp_path):
+    import shutil
+
+    pol = random_policy(["a", "b"], seed=2)
+    path = save_policy(pol, tmp_path / "expert.json")
+    shutil.copy(path, tmp_path / "copy.json")
+    shutil.copy(path.with_suffix(".npz"), tmp_path / "copy.npz")
+    path.with_suffix(".npz").unlink()  # the original pair is gone: only the renamed one
+    loaded = load_policy(tmp_path / "copy.json")
+    assert all(np.array_equal(loaded.weights[k], np.float32(v)) for k, v in pol.weights.items())
+    (tmp_path / "sub").mkdir()
+    for ref in ("../expert.npz", "/etc/passwd", "sub/copy.npz", ".."):
+        meta = json.loads((tmp_path / "copy.json").read_text())
+        meta["weights"]["file"] = ref
+        (tmp_path / "sub" / "p.json").write_text(json.dumps(meta))
+        with pytest.raises(PolicyFileError, match="must be a file name beside the JSON"):
+            load_policy(tmp_path / "sub" / "p.json")
+
+
+def test_finding_9_a_moved_disc_is_refused(tmp_path):
+    import dataclasses
+
+    from acrl_sim.world import Region, TaskConfig
+
+    task = TaskConfig()
+    pol = random_policy(task.region_names)
+    pol = type(pol)({**pol.metadata, "task": task.to_dict()}, pol.weights)
+    path = save_policy(pol, tmp_path / "p.json")
+    assert load_policy(path, task=task).kind == "expert"
+    other_c = dataclasses.replace(
+        task, regions=tuple(dataclasses.replace(r, requirement=0.3) for r in task.regions)
+    )
+    load_policy(path, task=other_c)  # other requirements: the same geometry, accepted
+    red, blue = task.regions
+    moved = dataclasses.replace(task, regions=(Region("red", (3.0, 7.5), 2.0, 0.4), blue))
+    with pytest.raises(PolicyFileError, match=r"p\.json: made for another task: its regions"):
+        load_policy(path, task=moved)
+    with pytest.raises(PolicyFileError, match="its size"):
+        load_policy(path, task=dataclasses.replace(task, size=12.0))
+
+
+def test_finding_10_policy_files_get_the_umask_default_mode(tmp_path):
+    import os
+
+    old = os.umask(0o022)
+    try:
+        path = save_policy(random_policy(["a", "b"]), tmp_path / "p.json")
+    finally:
+        os.umask(old)
+    assert (path.stat().st_mode & 0o777, path.with_suffix(".npz").stat().st_mode & 0o777) == (
+        0o644,
+        0o644,
+    )

@@ -49,6 +49,7 @@ import hashlib
 import json
 import os
 import tempfile
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -323,11 +324,20 @@ def random_policy(
     return Policy(meta, weights)
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _atomic_write(path: Path, write) -> None:
+    """Write ``path`` through a temporary file and a rename, with the mode a plain ``open``
+    would give it (``mkstemp`` makes 0600)."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -352,6 +362,29 @@ def save_policy(policy: Policy, path: str | os.PathLike) -> Path:
     text = json.dumps(meta, indent=2, sort_keys=True) + "\n"
     _atomic_write(json_path, lambda f: f.write(text.encode()))
     return json_path
+
+
+def _read_arrays(npz: Path) -> dict[str, np.ndarray]:
+    """The float arrays of an ``.npz``, never unpickling; anything else is a one-line error."""
+    try:
+        with np.load(npz, allow_pickle=False) as data:
+            if not hasattr(data, "files"):
+                raise PolicyFileError(f"weights {npz.name} are not an .npz archive")
+            out = {}
+            for k in data.files:
+                v = data[k]
+                if not isinstance(v, np.ndarray) or v.dtype.kind not in "fiu":
+                    raise PolicyFileError(
+                        f"weights {npz.name}: member {k!r} is not a numeric array"
+                    )
+                out[k] = v.astype(np.float64)
+            return out
+    except PolicyFileError:
+        raise
+    except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:
+        raise PolicyFileError(
+            f"weights {npz.name}: unreadable without unpickling ({exc})"
+        ) from None
 
 
 def _expected_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
@@ -383,9 +416,37 @@ def _expected_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
     return shapes
 
 
-def load_policy(path: str | os.PathLike, num_regions: int | None = None) -> Policy:
-    """Load and validate a policy file; ``num_regions`` checks it fits the task's regions."""
+def _geometry(world: dict[str, Any]) -> dict[str, Any]:
+    """What of a task's ``world`` a policy depends on: the square, the step, the discs."""
+    return {
+        "size": float(world["size"]),
+        "step_length": float(world["step_length"]),
+        "regions": [
+            (r["name"], [float(c) for c in r["center"]], float(r["radius"]))
+            for r in world["regions"]
+        ],
+    }
+
+
+def _weights_path(p: Path, name: Any) -> Path:
+    """The weights file named in ``p``'s metadata, beside ``p``; a renamed pair (``NEW.json``,
+    ``NEW.npz``) loads too: the sha256 check decides whether it is the right file."""
+    if not isinstance(name, str) or not name or Path(name).name != name or name in (".", ".."):
+        raise PolicyFileError(f"weights file {name!r} must be a file name beside the JSON")
+    named = p.parent / name
+    pair = p.with_suffix(".npz")
+    return named if named.exists() or not pair.exists() else pair
+
+
+def load_policy(
+    path: str | os.PathLike, num_regions: int | None = None, task: Any = None
+) -> Policy:
+    """Load and validate a policy file; ``num_regions`` checks it fits the task's regions;
+    ``task`` (a ``TaskConfig``) checks that and, for a file that stores the task it was made
+    for, the same square, step length and discs (the requirements may differ)."""
     p = Path(path)
+    if task is not None:
+        num_regions = task.num_regions
     try:
         meta = json.loads(p.read_text())
     except OSError as exc:
@@ -425,15 +486,23 @@ def load_policy(path: str | os.PathLike, num_regions: int | None = None) -> Poli
             raise PolicyFileError(
                 f"policy is for {len(regions)} region(s) {regions}, the task has {num_regions}"
             )
-        npz = p.parent / meta["weights"]["file"]
+        if task is not None and isinstance(meta.get("task"), dict):
+            made, given = _geometry(meta["task"]["world"]), _geometry(task.to_dict()["world"])
+            diff = [k for k in made if made[k] != given[k]]
+            if diff:
+                raise PolicyFileError(
+                    f"made for another task: its {', '.join(diff)} "
+                    f"{', '.join(str(made[k]) for k in diff)} differ from the task's "
+                    f"{', '.join(str(given[k]) for k in diff)}"
+                )
+        npz = _weights_path(p, meta["weights"]["file"])
         try:
             blob = npz.read_bytes()
         except OSError as exc:
             raise PolicyFileError(f"cannot read weights {npz.name} ({exc.strerror})") from None
         if hashlib.sha256(blob).hexdigest() != meta["weights"]["sha256"]:
             raise PolicyFileError(f"weights {npz.name} do not match their sha256 (truncated?)")
-        with np.load(npz, allow_pickle=False) as data:
-            weights = {k: data[k].astype(np.float64) for k in data.files}
+        weights = _read_arrays(npz)
         expected = _expected_shapes(arch)
         got = {k: tuple(v.shape) for k, v in weights.items()}
         if got != expected:

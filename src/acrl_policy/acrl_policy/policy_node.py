@@ -55,7 +55,7 @@ class PolicyNode(AcrlNode):
         self.period_ns = round(period * 1e9)
         try:
             task = load_task_config(task_path)
-            self.policy = load_policy(policy_path, task.num_regions)
+            self.policy = load_policy(policy_path, task=task)
         except (ConfigError, PolicyFileError) as exc:
             raise FatalNodeError(str(exc)) from None
         if expect and self.policy.kind != expect:

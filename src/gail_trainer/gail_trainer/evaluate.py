@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit("evaluate: error: --runs and --steps must be >= 1")
     try:
         task = load_task_config(args.task_config)
-        policy = load_policy(args.policy, task.num_regions)
+        policy = load_policy(args.policy, task=task)
     except (ConfigError, PolicyFileError) as exc:
         sys.exit(f"evaluate: error: {exc}")
     summary, ro = evaluate(policy, task, args.runs, args.steps, args.seed, args.deterministic)

@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     try:
         task = load_task_config(args.task_config)
-        policy = load_policy(args.policy, task.num_regions)
+        policy = load_policy(args.policy, task=task)
         if not policy.is_expert:
             raise PolicyFileError(f"{args.policy}: a distilled policy; demos need an expert")
         if Path(args.out).exists():

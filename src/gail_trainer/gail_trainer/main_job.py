@@ -246,7 +246,7 @@ def run_main(argv: list[str] | None = None) -> None:
             )
     walls["expert"] = st.wall()
     try:
-        expert = load_policy(expert_path, task.num_regions)
+        expert = load_policy(expert_path, task=task)
     except PolicyFileError as exc:
         sys.exit(f"main_job: error: {exc}")
 
@@ -465,7 +465,7 @@ def distilled_stages(
             print(f"[{train_name}] {message(rep)}")
     walls[train_name] = st.wall()
     try:
-        policy = load_policy(path, task.num_regions)
+        policy = load_policy(path, task=task)
     except PolicyFileError as exc:
         sys.exit(f"main_job: error: {exc}")
     eval_dir = out / f"eval_{file_name}"
@@ -552,7 +552,7 @@ def graph_stage(
                 expect_kind=kind,
                 foxglove=args.foxglove,
             )
-            policy = load_policy(policy_path, task.num_regions)
+            policy = load_policy(policy_path, task=task)
             write_json(
                 graph_json,
                 {

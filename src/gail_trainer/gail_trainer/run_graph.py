@@ -121,7 +121,7 @@ def run_graph(
     figures.
     """
     task = load_task_config(task_config)
-    policy = load_policy(policy_file, task.num_regions)
+    policy = load_policy(policy_file, task=task)
     if expect_kind is not None and policy.kind != expect_kind:
         raise PolicyFileError(
             f"{policy_file}: a {policy.kind} policy file, but {expect_kind} is required"
