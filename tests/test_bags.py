@@ -254,3 +254,27 @@ def test_recorder_keeps_the_clock(recorded):
         clock = [c for c in r.connections if c.topic == "/clock"][0]
         # /clock is a depth-1 topic: a busy recorder may skip some, but it records them
         assert 0 < clock.msgcount <= steps
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_finding_1_a_message_logged_a_step_late_fails_the_read_naming_it(tmp_path, storage):
+    """Before: on sqlite3 the reader skipped the late action and left actions[-1] as
+    uninitialised memory. Every row is filled, or the read names the topic and the step."""
+    task = TaskConfig()
+    n = 20
+    rng = np.random.default_rng(0)
+    states = rng.uniform(0, 10, (n, 2))
+    angle = rng.uniform(0, 2 * np.pi, n)
+    actions = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    msgs = bag.StepEncoder(task.region_names).encode(
+        np.arange(n), states, actions, np.zeros((n, 2)), np.zeros((n, 2))
+    )
+    path = tmp_path / "late"
+    with bag.BagWriter(path, storage) as w:
+        for i in range(n):
+            for topic in (bag.REWARDS_TOPIC, bag.POSE_TOPIC, bag.CLOCK_TOPIC, bag.LAMBDA_TOPIC):
+                w.write(topic, i, msgs[topic][i].data)
+            w.write(bag.ACTION_TOPIC, i + 1 if i == n - 1 else i, msgs[bag.ACTION_TOPIC][i].data)
+    late = r"late: /acrl/action (has no message logged at step 19|message 19 is logged at step 20)"
+    with pytest.raises(bag.BagError, match=late):
+        bag.read_bag(path, 2)

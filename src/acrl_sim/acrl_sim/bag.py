@@ -417,9 +417,9 @@ def _read_slow(reader, topics, n, m, step_period_ns, p) -> dict:
     for conn, t_log, raw in reader.messages(connections=[topics[t] for t in _STEP_TOPICS]):
         topic = conn.topic
         k = (t_log - SCHEMA[topic][1]) // step_period_ns
-        if k >= n:  # lambda_T after the last step
+        if k == n and topic == LAMBDA_TOPIC:  # lambda_T after the last step
             continue
-        if k != seen[topic]:
+        if k != seen[topic] or k >= n:
             raise BagError(f"{p}: {topic} message {seen[topic]} is logged at step {k}")
         seen[topic] += 1
         msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
@@ -442,6 +442,9 @@ def _read_slow(reader, topics, n, m, step_period_ns, p) -> dict:
                 if msg.layout.dim:
                     labels = _region_names(msg.layout.dim[0].label)
             arrays[topic][k] = data
+    for topic, k in seen.items():  # every row filled, or the read fails
+        if k != n:
+            raise BagError(f"{p}: {topic} has no message logged at step {k} (of 0..{n - 1})")
     return {
         "states": states,
         "actions": actions,
@@ -532,7 +535,9 @@ def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
         if len(k) == n + 1 and topic == LAMBDA_TOPIC:  # lambda_T after the last step
             k, vals = k[:n], vals[:n]
         if len(k) != n or not np.array_equal(k, np.arange(n)):
-            raise BagError(f"{p}: {topic} steps are not 0..{n - 1} in order")
+            wrong = np.flatnonzero(k[:n] != np.arange(min(n, len(k))))
+            first = int(wrong[0]) if len(wrong) else min(n, len(k))
+            raise BagError(f"{p}: {topic} has no message logged at step {first} (of 0..{n - 1})")
         if topic == POSE_TOPIC:
             out["states"] = vals[:, :2]
             out["pose_steps"] = np.rint(vals[:, 2] / step_period_ns).astype(np.int64)
