@@ -278,3 +278,41 @@ def test_finding_1_a_message_logged_a_step_late_fails_the_read_naming_it(tmp_pat
     late = r"late: /acrl/action (has no message logged at step 19|message 19 is logged at step 20)"
     with pytest.raises(bag.BagError, match=late):
         bag.read_bag(path, 2)
+
+
+@pytest.mark.graph
+def test_finding_4_a_recording_names_its_policy_and_task(
+    recorded, random_expert, random_distilled, tmp_path
+):
+    """Before: the recorder wrote no custom_data, so load_demos took a recording of the
+    distilled policy as expert demonstrations."""
+    import json
+
+    from gail_trainer.demos import DemoError, load_demos
+
+    path, _, _ = recorded  # the random expert's run
+    custom = bag.read_bag(path, 2).custom_data
+    assert custom["acrl.policy_kind"] == "expert"
+    assert json.loads(custom["acrl.task"]) == TASK.to_dict()
+    assert custom["acrl.policy_sha256"] == load_policy(random_expert, 2).sha256
+    load_demos([str(path)], TASK)  # an expert recording is accepted
+    distilled_bag = tmp_path / "graph_distilled"
+    run_graph(random_distilled, 300, seed=1, domain_id=203, record_bag=distilled_bag)
+    custom = bag.read_bag(distilled_bag, 2).custom_data
+    assert custom["acrl.policy_kind"] == "distilled"
+    assert custom["acrl.policy_sha256"] == load_policy(random_distilled, 2).sha256
+    with pytest.raises(DemoError, match="recorded from a distilled policy"):
+        load_demos([str(distilled_bag)], TASK)
+
+
+def test_finding_4_reindex_keeps_the_provenance(random_expert, tmp_path):
+    from acrl_sim.bag_recover import reindex
+
+    path = tmp_path / "demos"
+    generate_demos(load_policy(random_expert, 2), TASK, path, 5, 100, seed=0)
+    before = bag.read_bag(path, 2)
+    reindex(path)
+    after = bag.read_bag(path, 2)
+    assert after.custom_data == before.custom_data
+    assert after.custom_data["acrl.policy_kind"] == "expert"
+    np.testing.assert_array_equal(after.states, before.states)

@@ -155,6 +155,11 @@ class Policy:
         return self.metadata["kind"]
 
     @property
+    def sha256(self) -> str:
+        """The sha256 of the weights file ('' for a policy not saved yet)."""
+        return str(self.metadata.get("weights", {}).get("sha256", ""))
+
+    @property
     def is_expert(self) -> bool:
         return self.kind == "expert"
 

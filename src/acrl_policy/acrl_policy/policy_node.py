@@ -73,6 +73,13 @@ class PolicyNode(AcrlNode):
         self.lambdas: deque[np.ndarray] = deque()
         self.last_answer: itf.Vector3Stamped | None = None
         self.action_pub = self.create_publisher(itf.Vector3Stamped, itf.ACTION_TOPIC, itf.STEP_QOS)
+        # latched: a recorder writes it into the bag, so a bag says which policy made it
+        self.info_pub = self.create_publisher(itf.String, itf.POLICY_INFO_TOPIC, itf.LATCHED_QOS)
+        self.info_pub.publish(
+            itf.make_policy_info(
+                itf.provenance(self.policy.kind, self.policy.sha256, task.to_dict())
+            )
+        )
         if self.policy.is_expert:
             self.create_subscription(
                 itf.Float64MultiArray, itf.LAMBDA_TOPIC, self.on_lambda, itf.STEP_QOS

@@ -189,6 +189,10 @@ class BagWriter:
             storage.close_chunk()
             self.count += k * len(order)
 
+    def set_custom_data(self, key: str, value: str) -> None:
+        """A ``metadata.yaml`` custom_data entry (written when the bag is closed)."""
+        self.writer.set_custom_data(key, value)
+
     def write_raw(self, topic: str, log_time_ns: int, raw: bytes | memoryview) -> None:
         """Write at an explicit log time (recovery keeps the recorded ones)."""
         self.writer.write(self.connections[topic], log_time_ns, raw)

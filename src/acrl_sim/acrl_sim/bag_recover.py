@@ -17,6 +17,8 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
+import yaml
+
 from acrl_sim import bag
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -86,6 +88,19 @@ def _scan_records(records, channels, messages) -> None:
         pos = body + length
 
 
+def recorded_custom_data(folder: Path) -> dict[str, str]:
+    """The provenance (``custom_data``) of the bag's ``metadata.yaml``, if it has one: kept
+    through the recovery, so a recovered bag meets the same kind and task checks."""
+    meta = folder / "metadata.yaml"
+    if not meta.exists():
+        return {}
+    try:
+        info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+    except (yaml.YAMLError, KeyError, TypeError) as exc:
+        raise bag.BagError(f"{meta}: unreadable ({exc}); its provenance would be lost") from None
+    return {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
+
+
 def reindex(path: str | Path, storage: str = "mcap") -> dict[str, int]:
     """Rewrite the bag folder ``path`` from the complete chunks of its MCAP file."""
     folder = Path(path)
@@ -102,8 +117,9 @@ def reindex(path: str | Path, storage: str = "mcap") -> dict[str, int]:
     orig = folder.with_name(folder.name + ".orig")
     if orig.exists():
         raise bag.BagError(f"{orig}: exists already; move it away first")
+    custom = recorded_custom_data(folder)
     folder.rename(orig)
-    writer = bag.BagWriter(folder, storage)
+    writer = bag.BagWriter(folder, storage, custom_data=custom)
     out = sorted(
         (t, topic, raw)
         for topic, msgs in by_topic.items()

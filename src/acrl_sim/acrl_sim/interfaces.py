@@ -17,6 +17,11 @@ topic                       type                            content
                                                             stamp of the pose it answers
 ``/clock``                  rosgraph_msgs/Clock             sim time, one tick per step
 ``/diagnostics``            diagnostic_msgs/DiagnosticArray per-node counters of dropped input
+``/acrl/policy_info``       std_msgs/String (latched)       the running policy's provenance, JSON:
+                                                            ``acrl.policy_kind``,
+                                                            ``acrl.policy_sha256``, ``acrl.task``
+                                                            (the recorder writes it into the bag's
+                                                            ``custom_data``)
 ==========================  ==============================  ======================================
 
 Array layout: ``layout.dim`` has one dimension, ``label = "region:<name>,<name>,..."`` (the
@@ -29,6 +34,7 @@ than the lock-step pipeline can fill, so the k-th lambda belongs to the k-th pos
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 
@@ -38,7 +44,7 @@ from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from nav_msgs.msg import Path
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension, String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from acrl_sim.world import MIN_ACTION_NORM
@@ -49,6 +55,7 @@ LAMBDA_TOPIC = "/acrl/lambda"
 ACTION_TOPIC = "/acrl/action"
 CLOCK_TOPIC = "/clock"
 DIAGNOSTICS_TOPIC = "/diagnostics"
+POLICY_INFO_TOPIC = "/acrl/policy_info"
 #: For RViz / Foxglove (fixed frame ``map``, z = 0): the regions (transient-local, published
 #: once), the agent as a marker and its recent path (at ``viz_rate_hz``, off the step loop).
 REGIONS_TOPIC = "/acrl/regions"
@@ -160,6 +167,32 @@ def read_action(msg: Vector3Stamped, min_norm: float = MIN_ACTION_NORM) -> tuple
     if math.hypot(ax, ay) < min_norm:
         raise BadMessage(f"action: zero-length vector ({ax}, {ay})")
     return ax, ay
+
+
+def provenance(kind: str, sha256: str, task: dict) -> dict[str, str]:
+    """What a bag records of the policy that made it (its ``custom_data``)."""
+    return {
+        "acrl.policy_kind": kind,
+        "acrl.policy_sha256": sha256,
+        "acrl.task": json.dumps(task, sort_keys=True),
+    }
+
+
+def make_policy_info(info: dict[str, str]) -> String:
+    return String(data=json.dumps(info, sort_keys=True))
+
+
+def read_policy_info(msg: String) -> dict[str, str]:
+    try:
+        info = json.loads(msg.data)
+    except json.JSONDecodeError as exc:
+        raise BadMessage(f"policy info: not JSON ({exc})") from None
+    keys = {"acrl.policy_kind", "acrl.policy_sha256", "acrl.task"}
+    if not isinstance(info, dict) or set(info) != keys:
+        raise BadMessage(f"policy info: expected the keys {sorted(keys)}")
+    if not all(isinstance(v, str) for v in info.values()):
+        raise BadMessage("policy info: values must be strings")
+    return info
 
 
 def make_clock(stamp: Time) -> Clock:

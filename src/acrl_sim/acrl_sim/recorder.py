@@ -52,7 +52,25 @@ class Recorder(AcrlNode):
             self.create_subscription(
                 itf.TOPIC_TYPES[topic], topic, self._callback(topic), qos, raw=True
             )
+        self.policy_info: dict[str, str] | None = None
+        self.create_subscription(
+            itf.String, itf.POLICY_INFO_TOPIC, self._on_policy_info, itf.LATCHED_QOS
+        )
         self.get_logger().info(f"recording {', '.join(bag.SCHEMA)} to {output} ({storage})")
+
+    def _on_policy_info(self, msg) -> None:
+        """The policy's provenance goes into the bag's custom_data; a second, different one
+        (a policy swapped during the recording) makes the kind ``mixed``."""
+        try:
+            info = itf.read_policy_info(msg)
+        except itf.BadMessage as exc:
+            return self.drop("policy_info", str(exc))
+        if self.policy_info is not None and info != self.policy_info:
+            info = {**info, "acrl.policy_kind": "mixed"}
+            self.get_logger().warning("a second policy during the recording: kind 'mixed'")
+        self.policy_info = info
+        for key, value in info.items():
+            self.writer.set_custom_data(key, value)
 
     def _callback(self, topic: str):
         stamped = topic in (itf.POSE_TOPIC, itf.ACTION_TOPIC)

@@ -12,7 +12,6 @@ when complete, so an interrupted run never leaves a bag that looks finished.
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 import time
@@ -22,6 +21,7 @@ import numpy as np
 
 from acrl_policy.policy_file import Policy, PolicyFileError, load_policy
 from acrl_sim import bag
+from acrl_sim.interfaces import provenance
 from acrl_sim.world import ConfigError, TaskConfig, World, load_task_config
 from gail_trainer.evaluation import rollout
 
@@ -52,9 +52,7 @@ def generate_demos(
     t0 = time.monotonic()
     custom = {
         "acrl.source": "generate_demos",
-        "acrl.policy_kind": policy.kind,
-        "acrl.policy_sha256": str(policy.metadata.get("weights", {}).get("sha256", "")),
-        "acrl.task": json.dumps(task.to_dict(), sort_keys=True),
+        **provenance(policy.kind, policy.sha256, task.to_dict()),
     }
     with bag.BagWriter(tmp, storage, custom_data=custom) as writer:
         done = 0
