@@ -23,9 +23,9 @@ from gail_trainer.run_graph import run_graph
 TASK = TaskConfig()
 
 
-def random_recurrent(seed=0, hidden=16, region_inputs=False):
+def random_recurrent(seed=0, hidden=16, region_inputs=False, head_hidden=0):
     torch.manual_seed(seed)
-    net = recurrent.RecurrentDirectionNet(hidden, 16, 6 if region_inputs else 2)
+    net = recurrent.RecurrentDirectionNet(hidden, 16, 6 if region_inputs else 2, head_hidden)
     return net, recurrent.net_to_policy(net, TASK, region_inputs=region_inputs)
 
 
@@ -35,9 +35,9 @@ def recurrent_file(tmp_path_factory):
     return save_policy(pol, tmp_path_factory.mktemp("rec") / "recurrent.json")
 
 
-@pytest.mark.parametrize("region_inputs", [False, True])
-def test_numpy_inference_equals_the_torch_module_step_by_step(region_inputs):
-    net, pol = random_recurrent(1, region_inputs=region_inputs)
+@pytest.mark.parametrize("region_inputs, head_hidden", [(False, 0), (True, 0), (True, 12)])
+def test_numpy_inference_equals_the_torch_module_step_by_step(region_inputs, head_hidden):
+    net, pol = random_recurrent(1, region_inputs=region_inputs, head_hidden=head_hidden)
     rng = np.random.default_rng(0)
     states = rng.uniform(0, 10, (3, 50, 2))  # 3 runs, 50 steps
     states[0, :10] = [2.5, 7.5] + 0.2 * np.arange(10)[:, None]  # through red's edge
@@ -51,7 +51,8 @@ def test_numpy_inference_equals_the_torch_module_step_by_step(region_inputs):
     for t in range(50):
         h = pol.gru_step(pol.observe(states[:, t]), memory)
         np.testing.assert_allclose(h, hs[:, t].numpy(), atol=1e-5)
-        np.testing.assert_allclose(h @ pol._mu[0] + pol._mu[1], logits[:, t].numpy(), atol=1e-5)
+        obs = pol.observe(states[:, t])
+        np.testing.assert_allclose(pol.memory_logits(obs, h), logits[:, t].numpy(), atol=1e-5)
         a = pol.act(states[:, t], None, deterministic=True, memory=memory)
         np.testing.assert_allclose(memory, h)  # act advanced the memory by exactly this step
         best = logits[:, t].argmax(-1).numpy()
@@ -59,8 +60,9 @@ def test_numpy_inference_equals_the_torch_module_step_by_step(region_inputs):
         np.testing.assert_allclose(a, np.stack([np.cos(theta), np.sin(theta)], 1), atol=1e-9)
 
 
-def test_recurrent_file_round_trips_and_is_its_own_kind(tmp_path):
-    _, pol = random_recurrent(2, region_inputs=True)
+@pytest.mark.parametrize("head_hidden", [0, 8])
+def test_recurrent_file_round_trips_and_is_its_own_kind(tmp_path, head_hidden):
+    _, pol = random_recurrent(2, region_inputs=True, head_hidden=head_hidden)
     path = save_policy(pol, tmp_path / "r.json")
     back = load_policy(path, 2)
     assert back.kind == "recurrent" and back.is_recurrent and not back.is_expert

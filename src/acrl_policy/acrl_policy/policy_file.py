@@ -132,6 +132,12 @@ class Policy:
             self._gru_ih = (np.ascontiguousarray(w["gru.weight_ih"].T), w["gru.bias_ih"])
             self._gru_hh = (np.ascontiguousarray(w["gru.weight_hh"].T), w["gru.bias_hh"])
             self._mu = (np.ascontiguousarray(w["logits.weight"].T), w["logits.bias"])
+            # optional head layer: tanh(W [h_t, x_t] + b) before the logits
+            self._gru_head = (
+                (np.ascontiguousarray(w["head.weight"].T), w["head.bias"])
+                if arch.get("head_hidden")
+                else None
+            )
             self.hidden_size = int(arch["hidden_size"])
             ri = arch.get("region_inputs")
             self._centers = None if ri is None else np.asarray(ri["centers"], dtype=np.float64)
@@ -186,6 +192,15 @@ class Policy:
         z = _sigmoid(gi[:, hs : 2 * hs] + gh[:, hs : 2 * hs])
         n = np.tanh(gi[:, 2 * hs :] + r * gh[:, 2 * hs :])
         return (1.0 - z) * n + z * h
+
+    def memory_logits(self, obs: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """A recurrent policy's ``(N, K)`` bin logits from the input and the memory of the
+        same step (the memory already advanced by that input)."""
+        feat = h
+        if self._gru_head is not None:
+            w, b = self._gru_head
+            feat = np.tanh(np.concatenate([h, obs], axis=-1) @ w + b)
+        return feat @ self._mu[0] + self._mu[1]
 
     def observe(self, states: np.ndarray, lambdas: np.ndarray | None = None) -> np.ndarray:
         """The network input for positions ``(N, 2)`` and, for an expert, lambda ``(N, m)``."""
@@ -254,7 +269,7 @@ class Policy:
                     f"({len(obs)}, {self.hidden_size}) (initial_memory)"
                 )
             memory[...] = self.gru_step(obs, memory)
-            p = softmax(memory @ self._mu[0] + self._mu[1])
+            p = softmax(self.memory_logits(obs, memory))
             a = sample_directions(p, rng, deterministic)
         else:
             a = self.raw_action(obs, rng, deterministic)
@@ -395,7 +410,7 @@ def _read_arrays(npz: Path) -> dict[str, np.ndarray]:
 def _expected_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
     if arch["type"] == "categorical_direction_gru":
         h, k = int(arch["hidden_size"]), int(arch["directions"])
-        return {
+        shapes = {
             "gru.weight_ih": (3 * h, arch["obs_dim"]),
             "gru.weight_hh": (3 * h, h),
             "gru.bias_ih": (3 * h,),
@@ -403,6 +418,12 @@ def _expected_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
             "logits.weight": (k, h),
             "logits.bias": (k,),
         }
+        width = int(arch.get("head_hidden") or 0)
+        if width:  # a tanh layer over [hidden state, input] before the logits
+            shapes["head.weight"] = (width, h + arch["obs_dim"])
+            shapes["head.bias"] = (width,)
+            shapes["logits.weight"] = (k, width)
+        return shapes
     sizes = [arch["obs_dim"], *arch["hidden"]]
     shapes: dict[str, tuple[int, ...]] = {}
     for k in range(len(arch["hidden"])):

@@ -2,6 +2,7 @@
 # key=value overrides): sequence behavioural cloning of a GRU over the pose (recurrent.py).
 default:
   hidden_size: 64            # GRU units
+  head_hidden: 0             # > 0: a tanh layer of this width over [memory, input] before the logits
   region_inputs: true        # also feed 1[inside disc i] and the scaled distance to its edge
   directions: 16             # K direction bins of the categorical head, as the memoryless learner
   epochs: 16                 # passes over the training runs (whole runs, no truncation)

@@ -90,17 +90,23 @@ def run_sequences(
 
 class RecurrentDirectionNet(torch.nn.Module):
     """GRU over the scaled position (and the region-edge features), then logits over K direction
-    bins from the hidden state."""
+    bins from the hidden state; with ``head_hidden`` > 0, from a tanh layer over the hidden
+    state and the current input instead (more room for the action's nonlinear dependence on
+    the position than a linear readout of the memory)."""
 
-    def __init__(self, hidden_size: int, directions: int, inputs: int = 2) -> None:
+    def __init__(
+        self, hidden_size: int, directions: int, inputs: int = 2, head_hidden: int = 0
+    ) -> None:
         super().__init__()
         self.gru = torch.nn.GRU(inputs, hidden_size, batch_first=True)
-        self.logits = torch.nn.Linear(hidden_size, directions)
+        self.head = torch.nn.Linear(hidden_size + inputs, head_hidden) if head_hidden else None
+        self.logits = torch.nn.Linear(head_hidden or hidden_size, directions)
 
     def forward(self, obs: torch.Tensor, h0: torch.Tensor | None = None):
         """``obs (B, T, d)`` -> ``logits (B, T, K)``, hidden states ``(B, T, H)``."""
         hs, _ = self.gru(obs, h0)
-        return self.logits(hs), hs
+        feat = hs if self.head is None else torch.tanh(self.head(torch.cat([hs, obs], dim=-1)))
+        return self.logits(feat), hs
 
 
 def masked_nll(net: RecurrentDirectionNet, obs, bins, mask) -> torch.Tensor:
@@ -126,12 +132,15 @@ def net_to_policy(
         "logits.weight": net.logits.weight,
         "logits.bias": net.logits.bias,
     }
+    if net.head is not None:
+        w["head.weight"], w["head.bias"] = net.head.weight, net.head.bias
     weights = {k: v.detach().cpu().numpy().astype(np.float64) for k, v in w.items()}
     arch = {
         "type": "categorical_direction_gru",
         "activation": "tanh",
         "hidden_size": g.hidden_size,
         "directions": net.logits.out_features,
+        "head_hidden": net.head.out_features if net.head is not None else 0,
         "obs_dim": g.input_size,
         "action_dim": 2,
         "region_inputs": {
@@ -173,7 +182,7 @@ def train_recurrent(
     demos = Demos(tr, task)
     regions = cfg["region_inputs"]
     inputs = 2 + 2 * task.num_regions if regions else 2
-    net = RecurrentDirectionNet(cfg["hidden_size"], k, inputs)
+    net = RecurrentDirectionNet(cfg["hidden_size"], k, inputs, cfg["head_hidden"])
     obs, bins, mask = run_sequences(demos, k, net_to_policy(net, task, region_inputs=regions))
     gen = torch.Generator().manual_seed(cfg["seed"])
     perm = torch.randperm(len(obs), generator=gen)
