@@ -187,6 +187,7 @@ def test_sigkilled_recorder_bag_is_recovered_but_for_the_last_chunk(
     np.testing.assert_array_equal(tr.actions, a["actions"][:n])
     np.testing.assert_array_equal(tr.lambdas, a["lambdas"][:n])
     assert (tmp_path / "killed.orig").is_dir()
+    assert tr.custom_data["acrl.policy_kind"] == "expert"  # finding 4: the provenance is kept
 
 
 def test_fast_mcap_reader_equals_the_message_by_message_decoder(

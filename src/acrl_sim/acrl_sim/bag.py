@@ -23,6 +23,7 @@ rewards, and the next step's pose in the same run (the last step of a run has ``
 
 from __future__ import annotations
 
+import json
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -93,6 +94,18 @@ def stamp_step(raw: bytes | memoryview, step_period_ns: int = DEFAULT_STEP_PERIO
     """The step of a stamped message (PoseStamped, Vector3Stamped, Clock) from its raw CDR."""
     sec, nanosec = struct.unpack_from("<iI", raw, 4)  # after the 4-byte encapsulation header
     return round((sec * 1_000_000_000 + nanosec) / step_period_ns)
+
+
+PROVENANCE_SIDECAR = "acrl_provenance.json"
+
+
+def write_provenance_sidecar(folder: str | Path, info: dict[str, str]) -> None:
+    """``folder/acrl_provenance.json`` (atomically): the bag's provenance before its
+    ``metadata.yaml`` exists. rosbag2 tools ignore files the metadata does not list."""
+    path = Path(folder) / PROVENANCE_SIDECAR
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(info, sort_keys=True) + "\n")
+    tmp.replace(path)
 
 
 class BagWriter:

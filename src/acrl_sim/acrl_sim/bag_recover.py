@@ -12,6 +12,7 @@ original folder is kept beside it as ``BAG.orig`` (nothing is deleted).
 from __future__ import annotations
 
 import argparse
+import json
 import struct
 import sys
 from collections import defaultdict
@@ -89,11 +90,19 @@ def _scan_records(records, channels, messages) -> None:
 
 
 def recorded_custom_data(folder: Path) -> dict[str, str]:
-    """The provenance (``custom_data``) of the bag's ``metadata.yaml``, if it has one: kept
-    through the recovery, so a recovered bag meets the same kind and task checks."""
+    """The provenance (``custom_data``) of the bag's ``metadata.yaml`` or, for a recorder
+    killed before it wrote one, of its ``acrl_provenance.json``: kept through the recovery, so
+    a recovered bag meets the same kind and task checks."""
     meta = folder / "metadata.yaml"
     if not meta.exists():
-        return {}
+        sidecar = folder / bag.PROVENANCE_SIDECAR
+        if not sidecar.exists():
+            return {}
+        try:
+            info = json.loads(sidecar.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise bag.BagError(f"{sidecar}: unreadable ({exc})") from None
+        return {str(k): str(v) for k, v in info.items()}
     try:
         info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
     except (yaml.YAMLError, KeyError, TypeError) as exc:

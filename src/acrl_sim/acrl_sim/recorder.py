@@ -5,7 +5,9 @@ sim time of its step (see :mod:`acrl_sim.bag`). A pose or action re-sent by the 
 protocol (same stamp as the previous one) is recorded once. SIGINT/SIGTERM close the bag
 completely (metadata.yaml written). With ``exit_after_steps`` N it also closes and exits by
 itself once it holds N steps (and lambda_0 .. lambda_N when ``expect_lambda``), so a launcher
-can wait for a complete bag. The counts go to the log.
+can wait for a complete bag. The counts go to the log. The running policy's provenance
+(``/acrl/policy_info``: kind, weights sha256, task) goes into the bag's ``custom_data``, and
+into ``acrl_provenance.json`` beside the MCAP file as soon as it arrives (for ``reindex``).
 
     ros2run acrl_sim record --ros-args -p output:=out/run1 [-p storage:=sqlite3]
 """
@@ -71,6 +73,9 @@ class Recorder(AcrlNode):
         self.policy_info = info
         for key, value in info.items():
             self.writer.set_custom_data(key, value)
+        # metadata.yaml is written at close; a recorder killed before that leaves this beside
+        # the MCAP file, and reindex restores the provenance from it
+        bag.write_provenance_sidecar(self.output, info)
 
     def _callback(self, topic: str):
         stamped = topic in (itf.POSE_TOPIC, itf.ACTION_TOPIC)
