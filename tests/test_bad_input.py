@@ -217,3 +217,71 @@ def test_policy_kind_mismatches_are_refused(random_expert, random_distilled, tmp
         "gail_trainer.run_graph", "--policy", random_distilled, "--steps", 10, "--expect", "expert"
     )
     _one_line_error(proc, "but expert is required")
+
+
+def rewrite_bag(src, dst, change):
+    """``src`` (a generated demo bag) written again to ``dst`` with its provenance, after
+    ``change(arrays)`` edited the arrays in place."""
+    from acrl_sim import bag
+
+    tr = bag.read_bag(src, 2)
+    arrays = {
+        "states": tr.states.copy(),
+        "actions": tr.actions.copy(),
+        "lambdas": tr.lambdas.copy(),
+    }
+    arrays["rewards"] = tr.rewards.copy()
+    change(arrays)
+    enc = bag.StepEncoder(TaskConfig().region_names)
+    msgs = enc.encode(
+        tr.step, arrays["states"], arrays["actions"], arrays["rewards"], arrays["lambdas"]
+    )
+    with bag.BagWriter(dst, custom_data=tr.custom_data) as w:
+        w.write_steps(msgs, 0)
+    return dst
+
+
+@pytest.mark.parametrize(
+    "name, change, message",
+    [
+        (
+            "flipped",
+            lambda a: a["lambdas"].__setitem__(slice(60, 160), -a["lambdas"][60:160]),
+            r"/acrl/lambda: negative multiplier at run 1 step \d+",
+        ),
+        (
+            "shifted",
+            lambda a: a["lambdas"].__setitem__((137, 0), a["lambdas"][137, 0] + 0.5),
+            "/acrl/lambda: not Algorithm 2 on the recorded rewards at run 2 step 37",
+        ),
+        (
+            "nan",
+            lambda a: a["actions"].__setitem__((75, 1), np.nan),
+            "/acrl/action: non-finite value at run 1 step 25",
+        ),
+        (
+            "long",
+            lambda a: a["actions"].__setitem__(90, a["actions"][90] * 1.5),
+            "/acrl/action: action not of unit length at run 1 step 40",
+        ),
+        (
+            "outside",
+            lambda a: a["states"].__setitem__((120, 0), 10.5),
+            r"/acrl/pose: state outside the square \[0, 10\]\^2 at run 2 step 20",
+        ),
+    ],
+)
+def test_finding_3_values_a_trainer_relies_on_are_checked(
+    small_demos, tmp_path, name, change, message
+):
+    """Before: a demo bag with 100 lambda values' signs flipped was read and trained on."""
+    from gail_trainer.demos import DemoError, load_demos
+
+    load_demos([str(small_demos)], TaskConfig())  # the untouched bag is accepted
+    bad = rewrite_bag(small_demos, tmp_path / name, change)
+    with pytest.raises(DemoError, match=f"{name}: {message}"):
+        load_demos([str(bad)], TaskConfig())
+    out = tmp_path / "pi.json"
+    proc = _cli("gail_trainer.train_distilled", "--demos", bad, "--out", out)
+    _one_line_error(proc, "/acrl/")
+    assert not out.exists()

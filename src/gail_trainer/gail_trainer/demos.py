@@ -27,6 +27,7 @@ from acrl_policy.policy_file import Policy
 from acrl_sim.bag import Transitions, read_bag
 from acrl_sim.envs import make_observation
 from acrl_sim.world import TaskConfig, World
+from dual_updater.dual import dual_trajectory
 from gail_trainer.evaluation import criterion_margin, evaluate, log_columns, occupancy_js, rollout
 
 #: the imitation criterion: JS(learner, demos) <= JS_FACTOR x the demos' split-half JS
@@ -96,6 +97,7 @@ def check_demos(tr: Transitions, task: TaskConfig, path: str | Path) -> None:
             raise DemoError(f"{path}: made with a different task config (differs in {diff})")
     if tr.region_labels and tr.region_labels != task.region_names:
         raise DemoError(f"{path}: regions {tr.region_labels}, the task has {task.region_names}")
+    check_values(tr, task, path)
     world = World(task)
     expected = world.constraint_rewards(tr.states)
     wrong = np.flatnonzero((expected != tr.rewards).any(axis=1))
@@ -104,12 +106,69 @@ def check_demos(tr: Transitions, task: TaskConfig, path: str | Path) -> None:
             f"{path}: {len(wrong)} of {len(tr)} recorded region rewards disagree with this task's "
             f"regions (first at step {wrong[0]}): made with a different task config"
         )
-    ok = ~tr.done
+    ok = np.flatnonzero(~tr.done)
     moved = world.step(tr.states[ok], tr.actions[ok])
-    if ok.any() and np.abs(moved - tr.next_states[ok]).max() > 1e-4:
-        raise DemoError(f"{path}: recorded s' != clip(s + step * a): different dynamics")
+    off = np.flatnonzero(np.abs(moved - tr.next_states[ok]).max(axis=1) > 1e-4)
+    if len(off):
+        raise DemoError(
+            f"{path}: /acrl/pose: s' != clip(s + step * a) after {_where(tr, ok[off[0]])}: "
+            "different dynamics"
+        )
     if (tr.lambdas == 0).all() and len(tr) > 100:
         raise DemoError(f"{path}: lambda is 0 throughout: no dual updater, not an expert run")
+
+
+def _where(tr: Transitions, i: int) -> str:
+    return f"run {int(tr.run[i])} step {int(tr.step[i])}"
+
+
+def check_values(tr: Transitions, task: TaskConfig, path: str | Path) -> None:
+    """The values a trainer relies on, each failure one line naming the topic and the first bad
+    step: everything finite, lambda >= 0, unit actions, states inside the square and, for a bag
+    that says it comes from this task's graph (``acrl.task``), lambda as Algorithm 2 makes it
+    from the recorded rewards, run by run from lambda_0 = 0."""
+    for topic, values in (
+        ("/acrl/pose", tr.states),
+        ("/acrl/action", tr.actions),
+        ("/acrl/lambda", tr.lambdas),
+        ("/acrl/constraint_rewards", tr.rewards),
+    ):
+        bad = np.flatnonzero(~np.isfinite(values).all(axis=1))
+        if len(bad):
+            raise DemoError(f"{path}: {topic}: non-finite value at {_where(tr, bad[0])}")
+    checks = (
+        ("/acrl/lambda", (tr.lambdas < 0).any(axis=1), "negative multiplier"),
+        (
+            "/acrl/action",
+            np.abs(np.linalg.norm(tr.actions, axis=1) - 1.0) > 1e-6,
+            "action not of unit length",
+        ),
+        (
+            "/acrl/pose",
+            ((tr.states < 0) | (tr.states > task.size)).any(axis=1),
+            f"state outside the square [0, {task.size:g}]^2",
+        ),
+    )
+    for topic, bad, what in checks:
+        if bad.any():
+            raise DemoError(f"{path}: {topic}: {what} at {_where(tr, np.flatnonzero(bad)[0])}")
+    if "acrl.task" not in tr.custom_data:
+        return
+    starts = np.flatnonzero(tr.step == 0)
+    ends = np.append(starts[1:], len(tr))
+    for length in np.unique(ends - starts):  # runs of one length in one batch
+        first = starts[(ends - starts) == length]
+        idx = first[:, None] + np.arange(length)  # (runs, T)
+        r = tr.rewards[idx].transpose(1, 0, 2)  # (T, runs, m)
+        lam = dual_trajectory(r, task.requirements, task.dual.eta, task.dual.epoch)
+        err = np.abs(lam - tr.lambdas[idx].transpose(1, 0, 2)).max(axis=2)  # (T, runs)
+        bad = err > 1e-6 * (1.0 + np.abs(lam).max(axis=2))
+        if bad.any():
+            t, j = np.argwhere(bad)[np.argmin(idx.T[bad])]
+            raise DemoError(
+                f"{path}: /acrl/lambda: not Algorithm 2 on the recorded rewards at "
+                f"{_where(tr, idx[j, t])} (off by {err[t, j]:.3g})"
+            )
 
 
 def load_demos(paths: list[str], task: TaskConfig) -> Transitions:
