@@ -160,9 +160,13 @@ def test_sigkilled_recorder_bag_is_recovered_but_for_the_last_chunk(
     out = tmp_path / "killed"
     killed_at = {}
 
+    def recorded(monitor) -> int:  # what the recorder says it has written (1 Hz, so <= it)
+        return monitor.snapshot().diagnostics.get("recorder", {}).get("recorded_steps", 0)
+
     def kill_recorder_mid_run(monitor):
-        assert wait_until(lambda: monitor.counts()["poses"] >= 4000, 60)
+        assert wait_until(lambda: recorded(monitor) >= 3000, 120)
         rec_pid = int(subprocess.check_output(["pgrep", "-f", f"output:={out}"]).split()[0])
+        killed_at["reported"] = recorded(monitor)
         subprocess.run(["kill", "-9", str(rec_pid)], check=True)
         killed_at["steps"] = monitor.counts()["actions"]
 
@@ -181,8 +185,9 @@ def test_sigkilled_recorder_bag_is_recovered_but_for_the_last_chunk(
     a = run.recording.arrays()
     n = len(tr)
     assert n == rep["steps"]
-    # at most one chunk (1 MiB, about 1,400 steps of five messages) is lost
-    assert killed_at["steps"] - 1500 <= n <= killed_at["steps"] + 50
+    # at most one chunk (1 MiB, about 1,400 steps of five messages) of what the recorder had
+    # written is lost, however far behind the graph it was (finding 13: not the graph's count)
+    assert killed_at["reported"] - 1500 <= n <= killed_at["steps"] + 50
     np.testing.assert_array_equal(tr.states, a["poses"][:n])
     np.testing.assert_array_equal(tr.actions, a["actions"][:n])
     np.testing.assert_array_equal(tr.lambdas, a["lambdas"][:n])

@@ -5,7 +5,10 @@ sim time of its step (see :mod:`acrl_sim.bag`). A pose or action re-sent by the 
 protocol (same stamp as the previous one) is recorded once. SIGINT/SIGTERM close the bag
 completely (metadata.yaml written). With ``exit_after_steps`` N it also closes and exits by
 itself once it holds N steps (and lambda_0 .. lambda_N when ``expect_lambda``), so a launcher
-can wait for a complete bag. The counts go to the log. The running policy's provenance
+can wait for a complete bag. The counts go to the log, and ``/diagnostics`` says how many
+steps are written (``recorded_steps``): a recorder killed with SIGKILL loses at most the MCAP
+chunk it was filling (1 MiB, about 1,400 steps), counted from what it had written, however far
+behind the graph it was. The running policy's provenance
 (``/acrl/policy_info``: kind, weights sha256, task) goes into the bag's ``custom_data``, and
 into ``acrl_provenance.json`` beside the MCAP file as soon as it arrives (for ``reindex``).
 
@@ -95,6 +98,8 @@ class Recorder(AcrlNode):
                 step = self.counts[topic]
             self.writer.write(topic, step, raw)
             self.counts[topic] += 1
+            if topic == itf.ACTION_TOPIC:  # a step is whole once its answer is written
+                self.count("recorded_steps")
             if self.exit_after and not self.done.done() and self._complete():
                 self.get_logger().info(f"recorded {self.exit_after} steps: closing")
                 self.done.set_result(0)
