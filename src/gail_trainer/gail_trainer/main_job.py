@@ -169,20 +169,15 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def run_main(argv: list[str] | None = None) -> None:
+    from gail_trainer.run_graph import add_foxglove_argument
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--profile", default="quick", choices=sorted(PROFILES))
     ap.add_argument("--out", default="out")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--task-config", default=None)
     ap.add_argument("--force", action="store_true", help="redo every stage")
-    ap.add_argument(
-        "--foxglove",
-        nargs="?",
-        const="127.0.0.1:8765",
-        default=None,
-        metavar="HOST:PORT",
-        help="serve each live-graph stage to the Foxglove app (default 127.0.0.1:8765)",
-    )
+    add_foxglove_argument(ap, "serve each live-graph stage to the Foxglove app")
     ap.add_argument(
         "--gail-set",
         action="append",

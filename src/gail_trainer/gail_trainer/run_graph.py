@@ -257,6 +257,18 @@ def run_graph(
     return GraphRun(rec, summary, wall, rate)
 
 
+def add_foxglove_argument(ap: argparse.ArgumentParser, what: str) -> None:
+    """``--foxglove [HOST:PORT]``: off by default, 127.0.0.1:8765 (the app's default) if bare."""
+    ap.add_argument(
+        "--foxglove",
+        nargs="?",
+        const="127.0.0.1:8765",
+        default=None,
+        metavar="HOST:PORT",
+        help=f"{what} (default 127.0.0.1:8765)",
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--policy", required=True, help="policy .json (expert, distilled, recurrent)")
@@ -269,14 +281,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--log-dir", default=None)
     ap.add_argument("--summary", default=None, help="write the JSON summary here")
     ap.add_argument("--record", default=None, help="also record the run into this bag folder")
-    ap.add_argument(
-        "--foxglove",
-        nargs="?",
-        const="127.0.0.1:8765",
-        default=None,
-        metavar="HOST:PORT",
-        help="also serve the run to the Foxglove app (default 127.0.0.1:8765)",
-    )
+    add_foxglove_argument(ap, "also serve the run to the Foxglove app")
     ap.add_argument(
         "--expect",
         choices=("expert", "distilled", "recurrent"),
