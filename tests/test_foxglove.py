@@ -139,3 +139,55 @@ def test_shipped_layout_is_the_one_the_code_makes(installed):
         for p in item["content"]["config"]["paths"]
     ]
     assert "/acrl/time_fraction.red" in paths and "/acrl/lambda.blue" in paths
+
+
+@pytest.mark.graph
+def test_bad_input_is_dropped_counted_and_the_bridge_keeps_serving(installed, domain_id, tmp_path):
+    import math
+
+    from acrl_sim import interfaces as itf
+    from acrl_sim.monitor import GraphMonitor
+
+    env = graph_env(domain_id)
+    log = tmp_path / "bridge.log"
+    bridge, url = start_bridge(env, log)
+    monitor = GraphMonitor(2, domain_id=domain_id)
+    try:
+        with FoxgloveClient(url) as client:
+            assert client.wait_for_channels(JSON_TOPICS, 10)
+            assert wait_until(lambda: subscribed(log, JSON_TOPICS), 10)
+            node = monitor.node
+            pose_pub = node.create_publisher(itf.PoseStamped, itf.POSE_TOPIC, itf.STEP_QOS)
+            lam_pub = node.create_publisher(itf.Float64MultiArray, itf.LAMBDA_TOPIC, itf.STEP_QOS)
+            assert wait_until(
+                lambda: (
+                    pose_pub.get_subscription_count() >= 2 and lam_pub.get_subscription_count() >= 2
+                ),
+                10,
+            )
+            nan_pose = itf.make_pose(0.0, 0.0, itf.step_stamp(0, 100_000_000))
+            nan_pose.pose.position.x = math.nan
+            pose_pub.publish(nan_pose)
+            off_step = itf.make_pose(1.0, 1.0, itf.step_stamp(0, 100_000_000))
+            off_step.header.stamp.nanosec = 50_000_000  # half a step: no step of 0.1 s
+            pose_pub.publish(off_step)
+            lam_pub.publish(itf.make_array([1.0, 2.0, 3.0], ["a", "b", "c"]))  # 3 values
+            for k in range(3):  # and the valid ones after them are served
+                pose_pub.publish(itf.make_pose(2.5, 7.5, itf.step_stamp(k, 100_000_000)))
+
+            def counted():
+                d = monitor.snapshot().diagnostics.get("foxglove_bridge", {})
+                return d.get("dropped_pose") == 2 and d.get("dropped_lambda") == 1
+
+            assert wait_until(counted, 20), monitor.snapshot().diagnostics
+            assert wait_until(lambda: len(client.json("/acrl/pose")) >= 3, 10)
+            assert [p["step"] for p in client.json("/acrl/pose")] == [0, 1, 2]
+            assert client.json("/acrl/lambda") == []
+            assert bridge.poll() is None
+    finally:
+        monitor.close()
+        bridge.stop()
+    text = log.read_text()  # one line for the first drop (then at most one a second)
+    assert "dropped lambda message: lambda: expected 2 values, got 3" in text
+    assert "Exception" not in text and "Traceback" not in text  # and a clean shutdown
+    assert bridge.proc.returncode == 0

@@ -51,14 +51,16 @@ POSE_WARNINGS = {
 class SubscriptionLog:
     """The server's listener: logs each client's (un)subscription (called from its threads)."""
 
-    def __init__(self, logger) -> None:
-        self.logger = logger
+    def __init__(self, logger, context) -> None:
+        self.logger, self.context = logger, context
 
     def on_subscribe(self, client, channel) -> None:
-        self.logger.info(f"client {client.id} subscribed to {channel.topic}")
+        if self.context.ok():  # the node's logger is gone once rclpy shut down
+            self.logger.info(f"client {client.id} subscribed to {channel.topic}")
 
     def on_unsubscribe(self, client, channel) -> None:
-        self.logger.info(f"client {client.id} unsubscribed from {channel.topic}")
+        if self.context.ok():
+            self.logger.info(f"client {client.id} unsubscribed from {channel.topic}")
 
 
 class FoxgloveBridge(AcrlNode):
@@ -94,7 +96,7 @@ class FoxgloveBridge(AcrlNode):
                 name="acrl",
                 host=host,
                 port=port,
-                server_listener=SubscriptionLog(self.get_logger()),
+                server_listener=SubscriptionLog(self.get_logger(), self.context),
                 message_backlog_size=backlog,
             )
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
@@ -144,9 +146,14 @@ class FoxgloveBridge(AcrlNode):
     def take_all(self) -> None:
         """Hand every message the readers hold to its handler, topic by topic, in order."""
         for sub, handler in self.readers:
-            while True:
-                with sub.handle:
-                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            while self.context.ok():  # not once a signal has shut the context down
+                try:
+                    with sub.handle:
+                        taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                except Exception:  # noqa: BLE001 - destroyed under us while shutting down
+                    if self.context.ok():
+                        raise
+                    return
                 if taken is None:
                     break
                 handler(*taken)
