@@ -112,23 +112,14 @@ def bare_ring(steps: int, executor_kind: str, domain: int) -> float:
     return rates[0]
 
 
-def start_bridge(env, d: str):
+def start_viewer(env, d: str):
     """foxglove_bridge on a free port, and a client subscribed to all its channels."""
-    from acrl_sim.foxglove_client import FoxgloveClient
-    from acrl_sim.launch import NodeProcess, wait_until
+    from acrl_sim.foxglove_client import FoxgloveClient, start_bridge
+    from acrl_sim.launch import wait_until
 
     log = Path(d, "bridge.log")
-    bridge = NodeProcess("acrl_sim", "foxglove_bridge", {"port": 0}, env=env, log_path=log)
-
-    def url() -> str | None:
-        for line in log.read_text().splitlines() if log.exists() else []:
-            if "serving ws://" in line:
-                return line.split("serving ", 1)[1].split(" ", 1)[0]
-        return None
-
-    if not wait_until(lambda: url() is not None, 30):
-        raise RuntimeError(f"the bridge did not start: {bridge.log_tail()}")
-    client = FoxgloveClient(url())
+    bridge, url = start_bridge(env, log)
+    client = FoxgloveClient(url)
     if not wait_until(lambda: log.read_text().count("subscribed to") >= 5, 30):
         raise RuntimeError(f"the client did not subscribe: {bridge.log_tail()}")
     return bridge, client
@@ -144,7 +135,7 @@ def project_graph(steps: int, domain: int, bridge: bool = False) -> float:
 
     env = graph_env(domain)
     with tempfile.TemporaryDirectory() as d:
-        viewer = start_bridge(env, d) if bridge else None
+        viewer = start_viewer(env, d) if bridge else None
         pol = save_policy(random_policy(["red", "blue"], seed=1), os.path.join(d, "p.json"))
         dual = NodeProcess("dual_updater", "dual_updater_node", env=env)
         policy = NodeProcess("acrl_policy", "policy_node", {"policy_file": str(pol)}, env=env)

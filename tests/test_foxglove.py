@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from acrl_sim.foxglove_client import FoxgloveClient
+from acrl_sim.foxglove_client import FoxgloveClient, start_bridge
 from acrl_sim.launch import NodeProcess, graph_env, wait_until
 from acrl_sim.live_view import LiveView, layout_json
 from acrl_sim.world import TaskConfig, World
@@ -15,25 +15,6 @@ from gail_trainer.run_graph import run_graph
 TASK = TaskConfig()
 JSON_TOPICS = {"/acrl/pose", "/acrl/action", "/acrl/lambda", "/acrl/time_fraction"}
 STEPS = 400
-
-
-def start_bridge(env, log_path, **params):
-    bridge = NodeProcess(
-        "acrl_sim", "foxglove_bridge", {"port": 0, **params}, env=env, log_path=log_path
-    )
-
-    def url():
-        text = log_path.read_text() if log_path.exists() else ""
-        for line in text.splitlines():
-            if "serving ws://" in line:
-                return line.split("serving ", 1)[1].split(" ", 1)[0]
-        return None
-
-    if not wait_until(lambda: url() is not None or bridge.poll() is not None, 30):
-        bridge.stop()
-        pytest.fail(f"the bridge did not start:\n{bridge.log_tail()}")
-    assert bridge.poll() is None, bridge.log_tail()
-    return bridge, url()
 
 
 def subscribed(log_path, topics):

@@ -177,16 +177,14 @@ class FoxgloveBridge(AcrlNode):
         if step is None:
             return
         last = self.view.step
-        before = dict(self.view.counters)
         out = self.view.on_pose(step, x, y)
-        for key, n in self.view.counters.items():
-            if n != before[key]:
-                self.count(key, n - before[key])
-                if key in POSE_WARNINGS:
-                    self.get_logger().warning(
-                        f"pose of step {step} after step {last}: {POSE_WARNINGS[key]}",
-                        throttle_duration_sec=1.0,
-                    )
+        if self.view.event is not None:
+            self.count(self.view.event)
+            if self.view.event in POSE_WARNINGS:
+                self.get_logger().warning(
+                    f"pose of step {step} after step {last}: {POSE_WARNINGS[self.view.event]}",
+                    throttle_duration_sec=1.0,
+                )
         if out is not None:
             pose, fraction = out
             self._log("pose", pose)

@@ -18,6 +18,7 @@ import json
 import struct
 import threading
 import time
+from pathlib import Path
 
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
@@ -25,6 +26,29 @@ from websockets.sync.client import connect
 SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 1
 HEADER = struct.Struct("<BIQ")
+
+
+def start_bridge(env: dict[str, str], log_path: Path, **params):
+    """``foxglove_bridge`` as a child process on any free port (unless ``port`` is given):
+    ``(process, url)`` once its log names the address it serves."""
+    from acrl_sim.launch import NodeProcess, wait_until
+
+    bridge = NodeProcess(
+        "acrl_sim", "foxglove_bridge", {"port": 0, **params}, env=env, log_path=log_path
+    )
+
+    def url() -> str | None:
+        for line in log_path.read_text().splitlines() if log_path.exists() else []:
+            if "serving ws://" in line:
+                return line.split("serving ", 1)[1].split(" ", 1)[0]
+        return None
+
+    if not wait_until(lambda: url() is not None or bridge.poll() is not None, 30):
+        bridge.stop()
+        raise RuntimeError(f"foxglove_bridge did not start:\n{bridge.log_tail()}")
+    if bridge.poll() is not None:
+        raise RuntimeError(f"foxglove_bridge exited with {bridge.poll()}:\n{bridge.log_tail()}")
+    return bridge, url()
 
 
 class FoxgloveClient:

@@ -59,6 +59,7 @@ class LiveView:
             "repeated_poses": 0,
             "dropped_stale_poses": 0,
         }
+        self.event: str | None = None  #: the counter the last pose moved, if any
 
     # -- schemas of the JSON channels ----------------------------------------------------------
     def schemas(self) -> dict[str, dict[str, Any]]:
@@ -87,19 +88,18 @@ class LiveView:
     # -- messages ------------------------------------------------------------------------------
     def on_pose(self, step: int, x: float, y: float) -> tuple[dict, dict] | None:
         """(pose payload, time-fraction payload) for the pose of ``step``, or None if dropped."""
+        self.event = None
         if step == self.step:
-            self.counters["repeated_poses"] += 1  # a lock-step re-send (step 0's too)
-            return None
+            return self._count("repeated_poses")  # a lock-step re-send (step 0's too)
         if step == 0:
-            self.counters["run_starts"] += 1
+            self._count("run_starts")
             self._restart(0)
         elif self.step is None:
             self._restart(step)  # joined a run under way
         elif step < self.step:
-            self.counters["dropped_stale_poses"] += 1
-            return None
+            return self._count("dropped_stale_poses")
         elif step > self.step + 1:
-            self.counters["pose_gaps"] += 1
+            self._count("pose_gaps")
             self._restart(step)
         self.step = step
         self.inside += self.world.constraint_rewards(np.array([[x, y]]))[0].astype(np.int64)
@@ -115,6 +115,10 @@ class LiveView:
             "met": {name: frac[name] >= req[name] for name in self.names},
         }
         return {"step": step, "x": x, "y": y}, fraction
+
+    def _count(self, event: str) -> None:
+        self.counters[event] += 1
+        self.event = event
 
     def _restart(self, step: int) -> None:
         self.from_step, self.step = step, None

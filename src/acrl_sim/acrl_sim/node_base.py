@@ -70,18 +70,14 @@ def make_executor() -> Any:
         return SingleThreadedExecutor()
 
 
-def run_node(
-    factory: Callable[[], AcrlNode],
-    args: list[str] | None = None,
-    executor_factory: Callable[[], Any] = make_executor,
-) -> int:
+def run_node(factory: Callable[[], AcrlNode], args: list[str] | None = None) -> int:
     """The Jazzy ``main()``: init, spin until shutdown or ``node.done``, clean up."""
     rclpy.init(args=args)
     node = None
     code = 0
     try:
         node = factory()
-        executor = executor_factory()
+        executor = make_executor()
         executor.add_node(node)
         # spin_once in a loop: EventsExecutor.spin_until_future_complete busy-waits forever
         # in this rclpy (7.1.6) when a timer completes the future

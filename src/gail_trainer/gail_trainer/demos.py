@@ -155,20 +155,20 @@ def check_values(tr: Transitions, task: TaskConfig, path: str | Path) -> None:
     if "acrl.task" not in tr.custom_data:
         return
     starts = np.flatnonzero(tr.step == 0)
-    ends = np.append(starts[1:], len(tr))
-    for length in np.unique(ends - starts):  # runs of one length in one batch
-        first = starts[(ends - starts) == length]
-        idx = first[:, None] + np.arange(length)  # (runs, T)
+    lengths = np.diff(np.append(starts, len(tr)))
+    offline = np.empty_like(tr.lambdas)
+    for length in np.unique(lengths):  # runs of one length in one batch
+        idx = starts[lengths == length][:, None] + np.arange(length)  # (runs, T)
         r = tr.rewards[idx].transpose(1, 0, 2)  # (T, runs, m)
         lam = dual_trajectory(r, task.requirements, task.dual.eta, task.dual.epoch)
-        err = np.abs(lam - tr.lambdas[idx].transpose(1, 0, 2)).max(axis=2)  # (T, runs)
-        bad = err > 1e-6 * (1.0 + np.abs(lam).max(axis=2))
-        if bad.any():
-            t, j = np.argwhere(bad)[np.argmin(idx.T[bad])]
-            raise DemoError(
-                f"{path}: /acrl/lambda: not Algorithm 2 on the recorded rewards at "
-                f"{_where(tr, idx[j, t])} (off by {err[t, j]:.3g})"
-            )
+        offline[idx] = lam.transpose(1, 0, 2)
+    err = np.abs(offline - tr.lambdas).max(axis=1)
+    bad = np.flatnonzero(err > 1e-6 * (1.0 + np.abs(offline).max(axis=1)))
+    if len(bad):
+        raise DemoError(
+            f"{path}: /acrl/lambda: not Algorithm 2 on the recorded rewards at "
+            f"{_where(tr, bad[0])} (off by {err[bad[0]]:.3g})"
+        )
 
 
 def load_demos(paths: list[str], task: TaskConfig) -> Transitions:
