@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import signal
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -70,6 +71,19 @@ def make_executor() -> Any:
         return SingleThreadedExecutor()
 
 
+def _stop_between_callbacks(node: AcrlNode) -> None:
+    """Ctrl-C (SIGINT) completes ``node.done``: the node stops when its current callback has
+    returned, not with a KeyboardInterrupt raised inside it (which the executor would log as a
+    failed callback); a second Ctrl-C interrupts at once."""
+
+    def on_sigint(signum, frame) -> None:
+        if node.done.done():
+            signal.default_int_handler(signum, frame)
+        node.done.set_result(0)
+
+    signal.signal(signal.SIGINT, on_sigint)
+
+
 def run_node(factory: Callable[[], AcrlNode], args: list[str] | None = None) -> int:
     """The Jazzy ``main()``: init, spin until shutdown or ``node.done``, clean up."""
     rclpy.init(args=args)
@@ -77,6 +91,7 @@ def run_node(factory: Callable[[], AcrlNode], args: list[str] | None = None) -> 
     code = 0
     try:
         node = factory()
+        _stop_between_callbacks(node)
         executor = make_executor()
         executor.add_node(node)
         # spin_once in a loop: EventsExecutor.spin_until_future_complete busy-waits forever
@@ -92,7 +107,7 @@ def run_node(factory: Callable[[], AcrlNode], args: list[str] | None = None) -> 
         pass
     finally:
         if node is not None:
-            # final counters, while the context is still up (after a signal it is not)
+            # final counters, while the context is still up
             with contextlib.suppress(Exception):
                 node.publish_diagnostics()
             node.destroy_node()
