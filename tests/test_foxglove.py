@@ -168,7 +168,10 @@ def test_bad_input_is_dropped_counted_and_the_bridge_keeps_serving(installed, do
     finally:
         monitor.close()
         bridge.stop()
-    text = log.read_text()  # one line for the first drop (then at most one a second)
-    assert "dropped lambda message: lambda: expected 2 values, got 3" in text
+    text = log.read_text()  # a line for the first drop taken (then at most one a second)
+    assert (
+        "dropped lambda message: lambda: expected 2 values, got 3" in text
+        or "dropped pose message: pose: non-finite position (nan, 0.0)" in text
+    ), text
     assert "Exception" not in text and "Traceback" not in text  # and a clean shutdown
     assert bridge.proc.returncode == 0
