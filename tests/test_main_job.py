@@ -38,7 +38,10 @@ def test_tiny_main_job_writes_every_output_and_resumes(installed, tmp_path):
     port = free_port()
     cmd = main_job_cmd(tmp_path)
     first = subprocess.run(
-        [*cmd, "--foxglove", f"127.0.0.1:{port}"], capture_output=True, text=True, timeout=600
+        [*cmd, "--foxglove", f"127.0.0.1:{port}", "--eta", "yes"],
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert first.returncode == 0, first.stderr[-2000:]
     out = tmp_path / "tiny"
@@ -114,6 +117,13 @@ def test_tiny_main_job_writes_every_output_and_resumes(installed, tmp_path):
             assert r["bag"] == pytest.approx(g["time_fraction"][g["regions"].index(name)])
             assert abs(r["z"]) < 4.5, bve
     assert json.loads((out / "distilled.json").read_text())["kind"] == "distilled"
+    # the ETA printed first, then beside every stage's wall time and budget
+    assert first.stdout.startswith("[eta] tiny profile on this machine")
+    plan = json.loads((out / "eta.json").read_text())
+    for name, st in summary["stages"].items():
+        assert st["eta_s"] == plan["stages"][name]["eta_s"] >= 0 and st["budget"], name
+        assert f"| {name} | {st['budget']} | {st['wall_s']:.1f} |" in report, name
+    assert summary["total_eta_s"] == plan["total_eta_s"]
     assert "report" in first.stdout and str(out / "report.md") in first.stdout
     second = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert second.returncode == 0

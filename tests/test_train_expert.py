@@ -109,3 +109,34 @@ def test_a_three_region_task_stops_training_at_its_own_criterion(tmp_path):
     assert all(not row["margin"] >= cfg["stop_margin"] for row in report["evaluations"][:-1])
     assert any(last[f"{n}_mean"] < 0.40 for n in task.region_names)  # 0.40 would not stop it
     assert load_policy(tmp_path / "three.json", 3).regions == ["red", "blue", "green"]
+
+
+def test_training_past_the_criterion_exports_the_evaluation_that_met_it(tmp_path):
+    """``stop_on_criterion=false`` trains the whole budget (the curve goes on), and
+    ``export_reached`` exports the first evaluated policy that met the criterion: evaluated again
+    with that evaluation's seed, the file reproduces its logged row, not the last one."""
+    from acrl_sim.world import load_task_config, task_config_from_dict
+    from gail_trainer.evaluation import log_columns
+
+    root = Path(__file__).resolve().parents[1]
+    data = load_task_config(root / "src/acrl_sim/config/task_three_regions.yaml").to_dict()
+    for reg, c in zip(data["world"]["regions"], (0.12, 0.12, 0.06), strict=True):
+        reg["requirement"] = c
+    task = task_config_from_dict(data)
+    over = ["eval_every=10000", "eval_runs=20", "eval_steps=2000", "seed=0"]
+    cfg = load_profile(
+        config_dir() / "expert.yaml",
+        "default",
+        [*over, "total_steps=150000", "stop_on_criterion=false", "export_reached=true"],
+    )
+    _, report = train_expert(cfg, task, tmp_path / "e.json", show_progress=False)
+    reached, rows = report["reached_criterion_at"], report["evaluations"]
+    assert reached is not None and report["env_steps"] >= 150000 > reached["env_steps"]
+    assert len(rows) == 15 and "first that met" in report["exported"]
+    k = next(i for i, r in enumerate(rows) if r["env_steps"] == reached["env_steps"])
+    exported = load_policy(tmp_path / "e.json", task=task)
+    again, _ = evaluate(exported, task, 20, 2000, seed=10_000 + k)
+    cols = log_columns(again)
+    assert all(abs(cols[c] - rows[k][c]) < 1e-9 for c in cols), (cols, rows[k])
+    last, _ = evaluate(exported, task, 20, 2000, seed=10_000 + len(rows) - 1)
+    assert log_columns(last) != {c: rows[-1][c] for c in cols}

@@ -20,6 +20,8 @@ default:
   eval_deterministic: false  # the thesis samples actions
   stop_on_criterion: true
   stop_margin: 0.005         # stop once mean >= 0.405 and worst >= 0.395 (fresh-seed safety)
+  export_reached: true       # export the first evaluation that met it (where a stop would
+                             # stop); training on past it only extends the curve. false: the last
   torch_threads: 1           # measured here: 2 threads make SB3 SAC about 4x slower
   seed: 0
 thesis:
@@ -39,5 +41,6 @@ thesis:
   eval_deterministic: false
   stop_on_criterion: false
   stop_margin: 0.0
+  export_reached: false      # the thesis exports the policy at the end of its budget
   torch_threads: 1
   seed: 0

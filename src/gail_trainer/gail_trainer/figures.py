@@ -7,6 +7,7 @@
 * :func:`occupancy` -- fig. 8: the state-visitation heatmap of the demonstrations.
 * :func:`trajectories` -- fig. 10: one long trajectory per policy, side by side.
 * :func:`learning_curve` -- GAIL: time fraction and occupancy JS against env steps.
+* :func:`expert_curve` -- the expert's evaluations during training: fraction and final lambda.
 * :func:`per_run_fractions` -- every run's time fraction per region, one column per policy:
   in expectation versus per run.
 * :func:`memory_probe` -- a recurrent policy: lambda of Algorithm 2 along a run and its linear
@@ -220,14 +221,11 @@ def trajectories(
     return _save(fig, path)
 
 
-def learning_curve(
-    history: list[dict], task: TaskConfig, path: str | Path, split_half_js: float
-) -> Path:
-    """GAIL's periodic evaluations: time fraction (mean, worst) per region and JS to the demos."""
+def _fraction_curves(ax, history: list[dict], task: TaskConfig, xlabel: str) -> np.ndarray:
+    """Mean and worst-run time fraction per region against env steps, the requirements drawn."""
     steps = np.array([h["env_steps"] for h in history])
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
     for i, reg in enumerate(task.regions):
-        a1.plot(
+        ax.plot(
             steps,
             [h[f"{reg.name}_mean"] for h in history],
             "-o",
@@ -235,7 +233,7 @@ def learning_curve(
             color=_color(i),
             label=f"{reg.name} mean",
         )
-        a1.plot(
+        ax.plot(
             steps,
             [h[f"{reg.name}_worst"] for h in history],
             "--",
@@ -243,10 +241,19 @@ def learning_curve(
             label=f"{reg.name} worst run",
         )
     for i, reg in enumerate(task.regions):
-        a1.axhline(reg.requirement, color=_color(i), lw=0.8, ls=":", label=f"c {reg.name}")
-    a1.set_xlabel("learner env steps")
-    a1.set_ylabel("time fraction")
-    a1.legend(fontsize=7)
+        ax.axhline(reg.requirement, color=_color(i), lw=0.8, ls=":", label=f"c {reg.name}")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("time fraction")
+    ax.legend(fontsize=7)
+    return steps
+
+
+def learning_curve(
+    history: list[dict], task: TaskConfig, path: str | Path, split_half_js: float
+) -> Path:
+    """GAIL's periodic evaluations: time fraction (mean, worst) per region and JS to the demos."""
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    steps = _fraction_curves(a1, history, task, "learner env steps")
     a2.semilogy(
         steps,
         [max(h["js_to_demos"], 1e-6) for h in history],
@@ -261,6 +268,37 @@ def learning_curve(
     a2.set_ylabel("JS divergence (bits)")
     a2.legend(fontsize=7)
     fig.suptitle("GAIL learning curve (step 0: after the warm start)")
+    return _save(fig, path)
+
+
+def expert_curve(
+    history: list[dict], task: TaskConfig, path: str | Path, exported_at: int | None
+) -> Path:
+    """The expert's evaluations during training (each R runs x T steps under Algorithm 2): time
+    fraction per region and the mean final lambda, with the exported evaluation marked. Past
+    convergence the fraction sits at c_i - lambda_T / (eta T), just below c_i."""
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    steps = _fraction_curves(a1, history, task, "env steps")
+    lo = min(min(h[f"{r.name}_worst"] for h in history[len(history) // 2 :]) for r in task.regions)
+    a1.set_ylim(max(0.0, lo - 0.1), None)
+    for i, reg in enumerate(task.regions):
+        a2.semilogy(
+            steps,
+            [max(h[f"{reg.name}_lambda_final_mean"], 1e-3) for h in history],
+            "-o",
+            ms=3,
+            color=_color(i),
+            label=f"{reg.name} mean final lambda",
+        )
+    a2.set_xlabel("env steps")
+    a2.set_ylabel("lambda at the end of a run")
+    a2.legend(fontsize=7)
+    for ax in (a1, a2):
+        if exported_at is not None:
+            ax.axvline(exported_at, color="k", lw=0.8, ls="-.", label="exported")
+    if exported_at is not None:
+        a1.legend(fontsize=7)
+    fig.suptitle("A-CRL expert training: the evaluations (the exported one marked)")
     return _save(fig, path)
 
 

@@ -1,7 +1,7 @@
 """The main job: expert -> live graph -> demos -> GAIL and recurrent BC -> three-way swap ->
 evaluation -> report.md.
 
-    ./run.sh [--profile quick|tiny|thesis] [--out out] [--seed 0] [--force] [--foxglove]
+    ./run.sh [--profile quick|tiny|thesis-scale|thesis] [--out out] [--seed 0] [--force] [--foxglove]
 
 Stages (each skipped when its output exists and was made with the same config hash):
 
@@ -98,6 +98,27 @@ PROFILES: dict[str, dict[str, Any]] = {
         "recurrent": "default",
         "recurrent_set": ["epochs=2", "eval_every_epochs=1", "eval_runs=20", "eval_steps=1000"],
     },
+    # The thesis's budgets (1M expert and baseline steps, 10,000 x 1,000 demonstrations, 15M
+    # distillation steps) on the project's batched trainers. The expert trains its whole budget
+    # (no stop at the criterion), evaluated every 25,000 steps, so that its curve shows what the
+    # budget buys beyond the criterion.
+    "thesis-scale": {
+        "expert": "default",
+        "expert_set": ["total_steps=1000000", "stop_on_criterion=false"],
+        "baseline_steps": 1_000_000,
+        "graph_steps": 5000,
+        "demo_runs": 10_000,
+        "demo_steps": 1000,
+        "eval_runs": 100,
+        "eval_steps": 5000,
+        "gail": "default",
+        # one BC pass over the 10M demo transitions; 30 evaluations over the 15M steps
+        "gail_set": ["total_steps=15000000", "bc_epochs=1", "eval_every=500000"],
+        "recurrent": "default",
+        # 4 passes over 10,000 runs: 40M sequence steps through the GRU (the memoryless budget
+        # is 15M learner steps) and 1,250 updates (the quick profile's 16 x 2,000 runs: 1,000)
+        "recurrent_set": ["epochs=4", "eval_every_epochs=1"],
+    },
     "thesis": {
         "expert": "thesis",
         "expert_set": [],
@@ -192,6 +213,13 @@ def run_main(argv: list[str] | None = None) -> None:
         metavar="KEY=VALUE",
         help="override a recurrent-BC setting (train_distilled --kind recurrent --set)",
     )
+    ap.add_argument(
+        "--eta",
+        choices=("auto", "yes", "no", "only"),
+        default="auto",
+        help="estimate every stage's time from short probes first (auto: for the thesis "
+        "profile); only: print the estimate and exit",
+    )
     args = ap.parse_args(argv)
     prof = PROFILES[args.profile]
     out = Path(args.out) / args.profile
@@ -213,6 +241,19 @@ def run_main(argv: list[str] | None = None) -> None:
         )
     except ConfigError as exc:
         sys.exit(f"main_job: error: {exc}")
+    from gail_trainer import eta
+
+    cfgs = (prof, expert_cfg, gail_cfg, rec_cfg)
+    plan_hash = content_hash(*cfgs, task.to_dict())
+    if args.eta in ("yes", "only") or (args.eta == "auto" and args.profile == "thesis"):
+        t0 = time.monotonic()
+        cost = eta.measure(*cfgs, task, args.task_config)
+        estimates = eta.plan(*cfgs, cost)
+        probe_s = time.monotonic() - t0
+        print(eta.format_plan(args.profile, estimates, probe_s), flush=True)
+        write_json(out / "eta.json", eta.to_json(estimates, cost, probe_s, plan_hash))
+        if args.eta == "only":
+            return
     t_start = time.monotonic()
     walls: dict[str, float] = {}
 
@@ -238,6 +279,7 @@ def run_main(argv: list[str] | None = None) -> None:
                     if reached
                     else "criterion not met during training"
                 )
+                + f"; exported {report['exported']}"
             )
     walls["expert"] = st.wall()
     try:
@@ -433,7 +475,22 @@ def run_main(argv: list[str] | None = None) -> None:
         f"time fraction of each of {prof['eval_runs']} runs x {prof['eval_steps']} steps",
     )
 
-    summary = build_summary(out, args.profile, list(walls))
+    expert_training = json.loads(expert_path.read_text())["training"]
+    figures.expert_curve(
+        expert_training["evaluations"],
+        task,
+        eval_dir / "training_curve.png",
+        expert_training.get("exported_env_steps"),
+    )
+    plan_file = out / "eta.json"
+    plan = json.loads(plan_file.read_text()) if plan_file.exists() else {}
+    summary = build_summary(
+        out,
+        args.profile,
+        list(walls),
+        eta.stage_budgets(*cfgs),
+        plan if plan.get("config_hash") == plan_hash else None,
+    )
     write_markdown(out, summary)
     print_summary(summary, out)
     print(f"  (this invocation {time.monotonic() - t_start:.1f} s)")

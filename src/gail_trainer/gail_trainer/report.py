@@ -19,6 +19,7 @@ FIGURES = [
     ("fig. 5", "eval_expert/action_field.png", "A-CRL expert action field pi(s, lambda)"),
     ("fig. 6", "eval_expert/lambda_traces.png", "dual variables along one expert run"),
     ("fig. 7", "eval_expert/constraint_satisfaction.png", "expert constraint satisfaction"),
+    ("expert", "eval_expert/training_curve.png", "the expert's evaluations during training"),
     ("fig. 8", "eval_distilled/demo_occupancy.png", "occupancy of the expert demonstrations"),
     ("fig. 9", "eval_distilled/action_field.png", "distilled action field pi(s)"),
     ("fig. 10", "eval_distilled/trajectories.png", "one long trajectory of each policy"),
@@ -69,8 +70,16 @@ def _policy_row(ev: dict[str, Any], cmp: dict[str, Any] | None = None) -> dict[s
     return row
 
 
-def build_summary(out: Path, profile: str, stage_names: list[str]) -> dict[str, Any]:
-    """Collect the stages' JSON outputs into one summary (plain data)."""
+def build_summary(
+    out: Path,
+    profile: str,
+    stage_names: list[str],
+    budgets: dict[str, str],
+    plan: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Collect the stages' JSON outputs into one summary (plain data); ``budgets``: what each
+    stage does (:func:`gail_trainer.eta.stage_budgets`); ``plan``: the ETA made for these
+    configs (``eta.json``), put beside each stage's wall time."""
     cmp = _read(out / "eval_distilled" / "comparison.json")
     rec = _read(out / "eval_recurrent" / "comparison.json")
     expert_meta = _read(out / "expert.json")["training"]
@@ -79,6 +88,9 @@ def build_summary(out: Path, profile: str, stage_names: list[str]) -> dict[str, 
     stages = {}
     for name in stage_names:
         stages[name] = {"wall_s": _read(out / f".{name}.done.json")["wall_s"]}
+        stages[name]["budget"] = budgets[name]
+        if plan is not None:
+            stages[name]["eta_s"] = plan["stages"][name]["eta_s"]
     stages["expert"]["env_steps"] = expert_meta["env_steps"]
     stages["baseline"]["env_steps"] = base_meta["total_steps"]
     stages["gail"]["env_steps"] = distilled_meta["env_steps"]
@@ -122,6 +134,7 @@ def build_summary(out: Path, profile: str, stage_names: list[str]) -> dict[str, 
         ),
         "stages": stages,
         "total_wall_s": round(sum(s["wall_s"] for s in stages.values()), 1),
+        "total_eta_s": None if plan is None else plan["total_eta_s"],
     }
 
 
@@ -152,6 +165,10 @@ def _table(summary: dict[str, Any]) -> list[str]:
         )
         lines.append("| " + " | ".join(cells) + " |")
     return lines
+
+
+def _eta(seconds: float | None) -> str:
+    return "" if seconds is None else f"{seconds:.0f}"
 
 
 def write_markdown(out: Path, summary: dict[str, Any]) -> Path:
@@ -198,13 +215,21 @@ def write_markdown(out: Path, summary: dict[str, Any]) -> Path:
         "",
         "## Stages",
         "",
-        "| stage | wall time (s) | env steps |",
-        "|---|---|---|",
+        f"Profile `{s['profile']}`; each stage's budget as configured, its env steps as run"
+        + (
+            "; the ETA measured by probes before the job (`eta.json`)."
+            if s["total_eta_s"] is not None
+            else "."
+        ),
+        "",
+        "| stage | budget | wall time (s) | ETA (s) | env steps |",
+        "|---|---|---|---|---|",
         *(
-            f"| {name} | {st['wall_s']:.1f} | {st.get('env_steps', st.get('offline', ''))} |"
+            f"| {name} | {st['budget']} | {st['wall_s']:.1f} | {_eta(st.get('eta_s'))} | "
+            f"{st.get('env_steps', st.get('offline', ''))} |"
             for name, st in s["stages"].items()
         ),
-        f"| total | {s['total_wall_s']:.1f} | |",
+        f"| total | | {s['total_wall_s']:.1f} | {_eta(s['total_eta_s'])} | |",
         "",
         "## Live ROS 2 graph (sim_node, dual_updater_node, policy_node over DDS), recorded",
         "",
@@ -272,5 +297,7 @@ def print_summary(summary: dict[str, Any], out: Path) -> None:
     print(
         "  wall time: "
         + ", ".join(f"{k} {v['wall_s']:.1f} s" for k, v in s["stages"].items())
-        + f" (total {s['total_wall_s']:.1f} s)"
+        + f" (total {s['total_wall_s']:.1f} s"
+        + ("" if s["total_eta_s"] is None else f"; ETA was {s['total_eta_s']:.0f} s")
+        + ")"
     )

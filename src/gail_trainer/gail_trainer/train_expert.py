@@ -177,10 +177,11 @@ class EvalCallback(BaseCallback):
         self.cfg, self.task, self.progress, self.t_start = cfg, task, progress, t_start
         self.next_eval = cfg["eval_every"]
         self.reached_at: dict[str, Any] | None = None
+        self.reached_policy: Policy | None = None
         self.log = EvalLog(log_path, tensorboard)
         self.history = self.log.history
 
-    def evaluate_now(self) -> dict[str, Any]:
+    def evaluate_now(self) -> tuple[dict[str, Any], Policy]:
         pol = sac_to_policy(self.model, self.task)
         summary, _ = evaluate(
             pol,
@@ -199,7 +200,7 @@ class EvalCallback(BaseCallback):
             **log_columns(summary),
         }
         self.log.append(row)
-        return row
+        return row, pol
 
     def _on_step(self) -> bool:
         if self.progress is not None:
@@ -207,14 +208,14 @@ class EvalCallback(BaseCallback):
         if self.num_timesteps < self.next_eval:
             return True
         self.next_eval += self.cfg["eval_every"]
-        row = self.evaluate_now()
+        row, pol = self.evaluate_now()
         if self.progress is not None:
             worst = min(v for k, v in row.items() if k.endswith("_worst"))
             mean = min(v for k, v in row.items() if k.endswith("_mean"))
             self.progress.set_postfix(mean=f"{mean:.3f}", worst=f"{worst:.3f}")
         # the task's own criterion (mean >= c_i, worst >= c_i - 0.01), with a margin
         if row["margin"] >= self.cfg["stop_margin"] and self.reached_at is None:
-            self.reached_at = row
+            self.reached_at, self.reached_policy = row, pol
             if self.cfg["stop_on_criterion"]:
                 return False
         return True
@@ -294,7 +295,19 @@ def train_expert(
         "reached_criterion_at": cb.reached_at,
         "evaluations": cb.history,
     }
+    exported = cb.reached_policy if cfg["export_reached"] else None
+    report["exported"] = (
+        f"the evaluation at {cb.reached_at['env_steps']} env steps (the first that met the "
+        "criterion)"
+        if exported is not None
+        else f"the policy at the end of training ({int(model.num_timesteps)} env steps)"
+    )
+    report["exported_env_steps"] = (
+        cb.reached_at["env_steps"] if exported is not None else int(model.num_timesteps)
+    )
     policy = sac_to_policy(model, task, {"training": report})
+    if exported is not None:
+        policy = Policy(policy.metadata, exported.weights)
     if out is not None:
         save_policy(policy, out)
     return policy, report
