@@ -65,8 +65,8 @@ case "$cmd" in
     main)
         [ $# -gt 0 ] && shift
         setup; activate
-        exec python -m gail_trainer.main_job "$@" ;;
+        exec python -m gail_trainer.pipeline.main_job "$@" ;;
     *)
         setup; activate
-        exec python -m gail_trainer.main_job "$@" ;;
+        exec python -m gail_trainer.pipeline.main_job "$@" ;;
 esac

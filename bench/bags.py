@@ -24,8 +24,8 @@ import numpy as np
 from acrl_policy.policy_file import load_policy
 from acrl_sim import bag
 from acrl_sim.world import load_task_config
-from gail_trainer.evaluation import rollout
-from gail_trainer.generate_demos import generate_demos
+from gail_trainer.expert.generate_demos import generate_demos
+from gail_trainer.report.evaluation import rollout
 
 
 def main() -> None:

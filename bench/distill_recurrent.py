@@ -27,10 +27,10 @@ from pathlib import Path
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim.world import load_task_config
-from gail_trainer.demos import Demos, imitation_js, load_demos
-from gail_trainer.evaluation import evaluate, memory_probe, occupancy_js, rollout
-from gail_trainer.profiles import config_dir, load_profile
-from gail_trainer.recurrent import train_recurrent
+from gail_trainer.distill.demos import Demos, imitation_js, load_demos
+from gail_trainer.distill.recurrent import train_recurrent
+from gail_trainer.pipeline.profiles import config_dir, load_profile
+from gail_trainer.report.evaluation import evaluate, memory_probe, occupancy_js, rollout
 
 
 def regions_line(ev: dict) -> str:

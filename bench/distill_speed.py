@@ -21,10 +21,10 @@ import torch
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim.world import load_task_config
-from gail_trainer.demos import load_demos
-from gail_trainer.evaluation import distilled_criterion, evaluate, occupancy_js, rollout
-from gail_trainer.gail import train_gail
-from gail_trainer.profiles import config_dir, load_profile
+from gail_trainer.distill.demos import load_demos
+from gail_trainer.distill.gail import train_gail
+from gail_trainer.pipeline.profiles import config_dir, load_profile
+from gail_trainer.report.evaluation import distilled_criterion, evaluate, occupancy_js, rollout
 
 
 def run(profile: str, overrides: list[str], task, demos, expert_states, split_half) -> dict:

@@ -15,9 +15,9 @@ from pathlib import Path
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim.world import load_task_config
-from gail_trainer.generate_demos import generate_demos
-from gail_trainer.profiles import config_dir, load_profile
-from gail_trainer.train_expert import train_expert
+from gail_trainer.expert.generate_demos import generate_demos
+from gail_trainer.expert.train_expert import train_expert
+from gail_trainer.pipeline.profiles import config_dir, load_profile
 
 
 def main() -> None:

@@ -15,9 +15,9 @@ import argparse
 import time
 
 from acrl_sim.world import load_task_config
-from gail_trainer.evaluation import evaluate
-from gail_trainer.profiles import config_dir, load_profile
-from gail_trainer.train_expert import train_expert
+from gail_trainer.expert.train_expert import train_expert
+from gail_trainer.pipeline.profiles import config_dir, load_profile
+from gail_trainer.report.evaluation import evaluate
 
 
 def main() -> None:

@@ -3,8 +3,8 @@
     python bench/occupancy_bound.py --expert out/quick/expert.json [--grid 50] [--bins 16]
 
 GAIL's optimum is a memoryless policy whose state-action occupancy equals the expert's. This
-builds that policy directly (``gail_trainer.tabular``), counted over R x T expert steps under
-Algorithm 2 (as in evaluation). It then evaluates the table with the distilled criterion
+builds that policy directly (``gail_trainer.distill.tabular``), counted over R x T expert steps
+under Algorithm 2 (as in evaluation). It then evaluates the table with the distilled criterion
 (100 runs x 5,000 steps, seed 0) and its occupancy JS to the expert against the expert's
 split-half JS. The figures are what no function approximator and no adversarial training
 can beat by matching occupancy alone. They are measured, not hard-coded.
@@ -19,8 +19,8 @@ import numpy as np
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim.world import load_task_config
-from gail_trainer.evaluation import distilled_criterion, evaluate, occupancy_js, rollout
-from gail_trainer.tabular import tabular_imitator
+from gail_trainer.distill.tabular import tabular_imitator
+from gail_trainer.report.evaluation import distilled_criterion, evaluate, occupancy_js, rollout
 
 
 def main() -> None:

@@ -12,7 +12,7 @@ from acrl_sim import interfaces as itf
 from acrl_sim.launch import find_executable, graph_env, ros_args, wait_until
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import dual_trajectory
-from gail_trainer.run_graph import run_graph
+from gail_trainer.pipeline.run_graph import run_graph
 
 pytestmark = pytest.mark.graph
 
@@ -125,7 +125,7 @@ def _cli(module, *args):
 @pytest.fixture(scope="module")
 def small_demos(tmp_path_factory, random_expert_module):
     from acrl_policy.policy_file import load_policy
-    from gail_trainer.generate_demos import generate_demos
+    from gail_trainer.expert.generate_demos import generate_demos
 
     out = tmp_path_factory.mktemp("demos") / "demos"
     generate_demos(load_policy(random_expert_module, 2), TaskConfig(), out, 4, 50, seed=0)
@@ -155,7 +155,13 @@ def test_train_gail_refuses_demos_of_a_different_task(small_demos, tmp_path):
     assert cfg.read_text() != text
     out = tmp_path / "pi.json"
     proc = _cli(
-        "gail_trainer.train_distilled", "--demos", small_demos, "--out", out, "--task-config", cfg
+        "gail_trainer.distill.train_distilled",
+        "--demos",
+        small_demos,
+        "--out",
+        out,
+        "--task-config",
+        cfg,
     )
     _one_line_error(proc, "different task config")
     assert not out.exists()
@@ -169,10 +175,10 @@ def test_train_gail_refuses_an_empty_bag_and_a_missing_one(tmp_path):
         pass
     out = tmp_path / "pi.json"
     _one_line_error(
-        _cli("gail_trainer.train_distilled", "--demos", empty, "--out", out), "no poses"
+        _cli("gail_trainer.distill.train_distilled", "--demos", empty, "--out", out), "no poses"
     )
     _one_line_error(
-        _cli("gail_trainer.train_distilled", "--demos", tmp_path / "nope", "--out", out),
+        _cli("gail_trainer.distill.train_distilled", "--demos", tmp_path / "nope", "--out", out),
         "not a readable rosbag2 folder",
     )
     assert not out.exists()
@@ -181,7 +187,7 @@ def test_train_gail_refuses_an_empty_bag_and_a_missing_one(tmp_path):
 def test_train_gail_refuses_a_bag_recorded_from_a_distilled_policy(random_distilled, tmp_path):
     from acrl_policy.policy_file import load_policy
     from acrl_sim import bag
-    from gail_trainer.evaluation import rollout
+    from gail_trainer.report.evaluation import rollout
 
     task = TaskConfig()
     ro = rollout(load_policy(random_distilled, 2), task, 1, 50, seed=0, keep_actions=True)
@@ -197,7 +203,7 @@ def test_train_gail_refuses_a_bag_recorded_from_a_distilled_policy(random_distil
     with bag.BagWriter(path, custom_data={"acrl.policy_kind": "distilled"}) as w:
         w.write_steps(msgs, 0)
     out = tmp_path / "pi.json"
-    proc = _cli("gail_trainer.train_distilled", "--demos", path, "--out", out)
+    proc = _cli("gail_trainer.distill.train_distilled", "--demos", path, "--out", out)
     _one_line_error(proc, "needs expert demonstrations")
     assert not out.exists()
 
@@ -205,16 +211,28 @@ def test_train_gail_refuses_a_bag_recorded_from_a_distilled_policy(random_distil
 def test_policy_kind_mismatches_are_refused(random_expert, random_distilled, tmp_path):
     # a distilled file where an expert is required (demos), and the reverse (the swap)
     proc = _cli(
-        "gail_trainer.generate_demos", "--policy", random_distilled, "--out", tmp_path / "d"
+        "gail_trainer.expert.generate_demos", "--policy", random_distilled, "--out", tmp_path / "d"
     )
     _one_line_error(proc, "demos need an expert")
     assert not (tmp_path / "d").exists()
     proc = _cli(
-        "gail_trainer.run_graph", "--policy", random_expert, "--steps", 10, "--expect", "distilled"
+        "gail_trainer.pipeline.run_graph",
+        "--policy",
+        random_expert,
+        "--steps",
+        10,
+        "--expect",
+        "distilled",
     )
     _one_line_error(proc, "but distilled is required")
     proc = _cli(
-        "gail_trainer.run_graph", "--policy", random_distilled, "--steps", 10, "--expect", "expert"
+        "gail_trainer.pipeline.run_graph",
+        "--policy",
+        random_distilled,
+        "--steps",
+        10,
+        "--expect",
+        "expert",
     )
     _one_line_error(proc, "but expert is required")
 
@@ -275,13 +293,13 @@ def test_finding_3_values_a_trainer_relies_on_are_checked(
     small_demos, tmp_path, name, change, message
 ):
     """Before: a demo bag with 100 lambda values' signs flipped was read and trained on."""
-    from gail_trainer.demos import DemoError, load_demos
+    from gail_trainer.distill.demos import DemoError, load_demos
 
     load_demos([str(small_demos)], TaskConfig())  # the untouched bag is accepted
     bad = rewrite_bag(small_demos, tmp_path / name, change)
     with pytest.raises(DemoError, match=f"{name}: {message}"):
         load_demos([str(bad)], TaskConfig())
     out = tmp_path / "pi.json"
-    proc = _cli("gail_trainer.train_distilled", "--demos", bad, "--out", out)
+    proc = _cli("gail_trainer.distill.train_distilled", "--demos", bad, "--out", out)
     _one_line_error(proc, "/acrl/")
     assert not out.exists()

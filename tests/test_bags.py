@@ -11,8 +11,8 @@ from acrl_sim import bag
 from acrl_sim.launch import NodeProcess, find_executable, graph_env, ros_args, wait_until
 from acrl_sim.world import TaskConfig
 from dual_updater.dual import dual_trajectory
-from gail_trainer.generate_demos import generate_demos
-from gail_trainer.run_graph import run_graph
+from gail_trainer.expert.generate_demos import generate_demos
+from gail_trainer.pipeline.run_graph import run_graph
 
 TASK = TaskConfig()
 
@@ -227,7 +227,7 @@ def test_relabelled_replay_rewards_are_r_lambda_of_the_next_state(
 
     from acrl_sim.envs import RegionsVecEnv
     from acrl_sim.world import World
-    from gail_trainer.relabel import fill_replay_buffer, relabel
+    from gail_trainer.expert.relabel import fill_replay_buffer, relabel
 
     generate_demos(load_policy(random_expert, 2), TASK, tmp_path / "d", runs=4, steps=100)
     tr = bag.read_bag(tmp_path / "d", 2)
@@ -294,7 +294,7 @@ def test_finding_4_a_recording_names_its_policy_and_task(
     distilled policy as expert demonstrations."""
     import json
 
-    from gail_trainer.demos import DemoError, load_demos
+    from gail_trainer.distill.demos import DemoError, load_demos
 
     path, _, _ = recorded  # the random expert's run
     custom = bag.read_bag(path, 2).custom_data

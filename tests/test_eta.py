@@ -5,9 +5,9 @@ import math
 import pytest
 
 from acrl_sim.world import TaskConfig
-from gail_trainer import eta
-from gail_trainer.main_job import PROFILES
-from gail_trainer.profiles import config_dir, load_profile
+from gail_trainer.pipeline import eta
+from gail_trainer.pipeline.main_job import PROFILES
+from gail_trainer.pipeline.profiles import config_dir, load_profile
 
 
 def configs(name: str):

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from acrl_policy.policy_file import random_policy
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import dual_trajectory
-from gail_trainer.evaluation import evaluate, rollout
+from gail_trainer.report.evaluation import evaluate, rollout
 
 TASK = TaskConfig()
 

@@ -10,7 +10,7 @@ from acrl_sim.foxglove_client import FoxgloveClient, start_bridge
 from acrl_sim.launch import NodeProcess, graph_env, wait_until
 from acrl_sim.live_view import LiveView, layout_json
 from acrl_sim.world import TaskConfig, World
-from gail_trainer.run_graph import run_graph
+from gail_trainer.pipeline.run_graph import run_graph
 
 TASK = TaskConfig()
 JSON_TOPICS = {"/acrl/pose", "/acrl/action", "/acrl/lambda", "/acrl/time_fraction"}

@@ -6,10 +6,10 @@ import torch
 
 from acrl_sim.bag import Transitions
 from acrl_sim.world import TaskConfig
-from gail_trainer import gail
-from gail_trainer.demos import Demos
-from gail_trainer.evaluation import occupancy_js, rollout
-from gail_trainer.profiles import config_dir, load_profile
+from gail_trainer.distill import gail
+from gail_trainer.distill.demos import Demos
+from gail_trainer.pipeline.profiles import config_dir, load_profile
+from gail_trainer.report.evaluation import occupancy_js, rollout
 
 TASK = TaskConfig()
 

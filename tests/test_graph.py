@@ -5,7 +5,7 @@ import pytest
 
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import DualDynamics, dual_trajectory
-from gail_trainer.run_graph import run_graph
+from gail_trainer.pipeline.run_graph import run_graph
 
 pytestmark = pytest.mark.graph
 

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from gail_trainer.report import FIGURES
+from gail_trainer.report.summary import FIGURES
 
 pytestmark = pytest.mark.graph
 
@@ -19,7 +19,7 @@ def main_job_cmd(out, *extra: str) -> list[str]:
     return [
         sys.executable,
         "-m",
-        "gail_trainer.main_job",
+        "gail_trainer.pipeline.main_job",
         "--profile",
         "tiny",
         "--out",

@@ -14,11 +14,11 @@ from acrl_sim import bag
 from acrl_sim import interfaces as itf
 from acrl_sim.launch import NodeProcess, graph_env, wait_until
 from acrl_sim.world import TaskConfig
-from gail_trainer import gail, recurrent
-from gail_trainer.demos import Demos
-from gail_trainer.evaluation import evaluate, memory_probe, rollout
-from gail_trainer.profiles import config_dir, load_profile
-from gail_trainer.run_graph import run_graph
+from gail_trainer.distill import gail, recurrent
+from gail_trainer.distill.demos import Demos
+from gail_trainer.pipeline.profiles import config_dir, load_profile
+from gail_trainer.pipeline.run_graph import run_graph
+from gail_trainer.report.evaluation import evaluate, memory_probe, rollout
 
 TASK = TaskConfig()
 

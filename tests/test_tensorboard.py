@@ -10,9 +10,9 @@ from test_gail import ScriptedExpert, as_transitions
 from test_gail import cfg as gail_cfg
 
 from acrl_sim.world import TaskConfig
-from gail_trainer.profiles import config_dir, load_profile
-from gail_trainer.train_distilled import train_to_files
-from gail_trainer.train_expert import train_expert
+from gail_trainer.distill.train_distilled import train_to_files
+from gail_trainer.expert.train_expert import train_expert
+from gail_trainer.pipeline.profiles import config_dir, load_profile
 
 TASK = TaskConfig()
 

@@ -10,9 +10,9 @@ import pytest
 
 from acrl_policy.policy_file import load_policy, random_policy, save_policy
 from acrl_sim.world import TaskConfig
-from gail_trainer.evaluation import evaluate
-from gail_trainer.profiles import config_dir, load_profile
-from gail_trainer.train_expert import train_expert
+from gail_trainer.expert.train_expert import train_expert
+from gail_trainer.pipeline.profiles import config_dir, load_profile
+from gail_trainer.report.evaluation import evaluate
 
 TASK = TaskConfig()
 
@@ -65,20 +65,20 @@ def test_cli_errors_are_one_line_and_overwrite_nothing(tmp_path):
     good = save_policy(random_policy(["red", "blue"]), tmp_path / "good.json")
     before = good.read_bytes(), good.with_suffix(".npz").read_bytes()
     out_dir = tmp_path / "eval"
-    p = run_cli("gail_trainer.evaluate", "--policy", str(three), "--out-dir", str(out_dir))
+    p = run_cli("gail_trainer.report.evaluate", "--policy", str(three), "--out-dir", str(out_dir))
     assert p.returncode != 0 and "three.json: policy is for 3 region(s)" in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1 and not out_dir.exists()
     npz = tmp_path / "trunc.npz"
     trunc = save_policy(random_policy(["red", "blue"]), tmp_path / "trunc.json")
     npz.write_bytes(npz.read_bytes()[:50])
-    p = run_cli("gail_trainer.evaluate", "--policy", str(trunc), "--out-dir", str(out_dir))
+    p = run_cli("gail_trainer.report.evaluate", "--policy", str(trunc), "--out-dir", str(out_dir))
     assert p.returncode != 0 and "sha256" in p.stderr and not out_dir.exists()
-    p = run_cli("gail_trainer.train_expert", "--out", str(good), "--set", "learning_rat=1")
+    p = run_cli("gail_trainer.expert.train_expert", "--out", str(good), "--set", "learning_rat=1")
     assert p.returncode != 0 and "unknown key" in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
     cfg = tmp_path / "task.yaml"
     cfg.write_text("world:\n  regions: 3\n")
-    p = run_cli("gail_trainer.train_expert", "--out", str(good), "--task-config", str(cfg))
+    p = run_cli("gail_trainer.expert.train_expert", "--out", str(good), "--task-config", str(cfg))
     assert p.returncode != 0 and "task.yaml: world.regions" in p.stderr
     assert (good.read_bytes(), good.with_suffix(".npz").read_bytes()) == before
 
@@ -116,7 +116,7 @@ def test_training_past_the_criterion_exports_the_evaluation_that_met_it(tmp_path
     ``export_reached`` exports the first evaluated policy that met the criterion: evaluated again
     with that evaluation's seed, the file reproduces its logged row, not the last one."""
     from acrl_sim.world import load_task_config, task_config_from_dict
-    from gail_trainer.evaluation import log_columns
+    from gail_trainer.report.evaluation import log_columns
 
     root = Path(__file__).resolve().parents[1]
     data = load_task_config(root / "src/acrl_sim/config/task_three_regions.yaml").to_dict()

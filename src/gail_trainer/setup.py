@@ -23,13 +23,13 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "run_graph = gail_trainer.run_graph:main",
-            "train_expert = gail_trainer.train_expert:main",
-            "evaluate = gail_trainer.evaluate:main",
-            "main_job = gail_trainer.main_job:main",
-            "generate_demos = gail_trainer.generate_demos:main",
-            "train_gail = gail_trainer.train_distilled:main_gail",
-            "train_distilled = gail_trainer.train_distilled:main",
+            "run_graph = gail_trainer.pipeline.run_graph:main",
+            "train_expert = gail_trainer.expert.train_expert:main",
+            "evaluate = gail_trainer.report.evaluate:main",
+            "main_job = gail_trainer.pipeline.main_job:main",
+            "generate_demos = gail_trainer.expert.generate_demos:main",
+            "train_gail = gail_trainer.distill.train_distilled:main_gail",
+            "train_distilled = gail_trainer.distill.train_distilled:main",
         ],
     },
 )

@@ -22,8 +22,8 @@ import numpy as np
 
 from acrl_policy.policy_file import Policy, PolicyFileError, load_policy
 from acrl_sim.world import ConfigError, TaskConfig, load_task_config
-from gail_trainer import figures
-from gail_trainer.evaluation import Rollout, criterion_text, evaluate, memory_probe, rollout
+from gail_trainer.report import figures
+from gail_trainer.report.evaluation import Rollout, criterion_text, evaluate, memory_probe, rollout
 
 FIG5_LAMBDAS = [(7.0, 0.0), (0.0, 7.0), (7.0, 7.0)]
 

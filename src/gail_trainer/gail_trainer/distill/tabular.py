@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from acrl_sim.world import TaskConfig
-from gail_trainer.demos import bin_directions, direction_bins
+from gail_trainer.distill.demos import bin_directions, direction_bins
 
 
 class TabularPolicy:

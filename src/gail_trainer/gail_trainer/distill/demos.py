@@ -28,7 +28,13 @@ from acrl_sim.bag import Transitions, read_bag
 from acrl_sim.envs import make_observation
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import dual_trajectory
-from gail_trainer.evaluation import criterion_margin, evaluate, log_columns, occupancy_js, rollout
+from gail_trainer.report.evaluation import (
+    criterion_margin,
+    evaluate,
+    log_columns,
+    occupancy_js,
+    rollout,
+)
 
 #: the imitation criterion: JS(learner, demos) <= JS_FACTOR x the demos' split-half JS
 JS_FACTOR = 2.0

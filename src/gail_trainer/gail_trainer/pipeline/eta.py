@@ -52,7 +52,7 @@ def _timed(fn, *args, **kwargs) -> tuple[Any, float]:
 
 def _sac_seconds_per_step(cfg: dict[str, Any], env) -> tuple[float, Any]:
     """SAC with ``cfg`` on ``env``: seconds per transition once updates run."""
-    from gail_trainer.train_expert import make_sac
+    from gail_trainer.expert.train_expert import make_sac
 
     model = make_sac(cfg, env)
     model.learn(cfg["learning_starts"] + cfg["num_envs"])  # the buffer is filled, untimed
@@ -76,15 +76,15 @@ def measure(
     from acrl_policy.policy_file import save_policy
     from acrl_sim.bag import read_bag
     from acrl_sim.envs import RegionsVecEnv
-    from gail_trainer.compare import compare
-    from gail_trainer.demos import Demos, evaluation_row
-    from gail_trainer.evaluation import evaluate
-    from gail_trainer.gail import DirectionVecEnv, bc_warm_start, make_ppo, ppo_to_policy
-    from gail_trainer.generate_demos import generate_demos
-    from gail_trainer.primal_dual import PrimalDualVecEnv
-    from gail_trainer.recurrent import train_recurrent
-    from gail_trainer.run_graph import run_graph
-    from gail_trainer.train_expert import sac_to_policy
+    from gail_trainer.distill.demos import Demos, evaluation_row
+    from gail_trainer.distill.gail import DirectionVecEnv, bc_warm_start, make_ppo, ppo_to_policy
+    from gail_trainer.distill.recurrent import train_recurrent
+    from gail_trainer.expert.generate_demos import generate_demos
+    from gail_trainer.expert.primal_dual import PrimalDualVecEnv
+    from gail_trainer.expert.train_expert import sac_to_policy
+    from gail_trainer.pipeline.run_graph import run_graph
+    from gail_trainer.report.compare import compare
+    from gail_trainer.report.evaluation import evaluate
 
     torch.set_num_threads(expert_cfg["torch_threads"])
     torch.manual_seed(expert_cfg["seed"])
@@ -118,7 +118,7 @@ def measure(
         cost["demo_read"] = wall / n
 
         # GAIL: PPO rollouts with the discriminator, BC, one evaluation row
-        from gail_trainer.gail import train_gail
+        from gail_trainer.distill.gail import train_gail
 
         rollout = gail_cfg["num_envs"] * gail_cfg["n_steps"]
         probe = {
@@ -293,7 +293,11 @@ def to_json(
         "probe_wall_s": round(probe_s, 2),
         "unit_costs_s": cost,
         "stages": {
-            x.stage: {"budget": x.budget, "eta_s": round(x.seconds, 1), "upper_bound": x.upper_bound}
+            x.stage: {
+                "budget": x.budget,
+                "eta_s": round(x.seconds, 1),
+                "upper_bound": x.upper_bound,
+            }
             for x in estimates
         },
         "total_eta_s": round(sum(x.seconds for x in estimates), 1),

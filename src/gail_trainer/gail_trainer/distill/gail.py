@@ -66,8 +66,8 @@ from acrl_sim.bag import Transitions
 from acrl_sim.envs import BatchedVecEnv, make_observation, observation_space
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import DualDynamics
-from gail_trainer.demos import Demos, bin_directions, direction_bins, evaluation_row
-from gail_trainer.train_expert import EvalLog, tensorboard_logger, torch_mlp_policy
+from gail_trainer.distill.demos import Demos, bin_directions, direction_bins, evaluation_row
+from gail_trainer.expert.train_expert import EvalLog, tensorboard_logger, torch_mlp_policy
 
 # -- the learner's environment ----------------------------------------------------------------
 

@@ -54,9 +54,9 @@ import torch
 from acrl_policy.policy_file import Policy, make_metadata
 from acrl_sim.bag import Transitions
 from acrl_sim.world import TaskConfig
-from gail_trainer.demos import Demos, direction_bins, evaluation_row
-from gail_trainer.evaluation import distilled_criterion
-from gail_trainer.train_expert import EvalLog, tensorboard_logger
+from gail_trainer.distill.demos import Demos, direction_bins, evaluation_row
+from gail_trainer.expert.train_expert import EvalLog, tensorboard_logger
+from gail_trainer.report.evaluation import distilled_criterion
 
 # -- demos as whole runs ----------------------------------------------------------------------
 

@@ -11,8 +11,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from gail_trainer.evaluate import write_json
-from gail_trainer.evaluation import criterion_text
+from gail_trainer.report.evaluate import write_json
+from gail_trainer.report.evaluation import criterion_text
 
 #: (figure, file relative to the output folder, caption) in the thesis's chapter-3 order.
 FIGURES = [
@@ -78,7 +78,7 @@ def build_summary(
     plan: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Collect the stages' JSON outputs into one summary (plain data); ``budgets``: what each
-    stage does (:func:`gail_trainer.eta.stage_budgets`); ``plan``: the ETA made for these
+    stage does (:func:`gail_trainer.pipeline.eta.stage_budgets`); ``plan``: the ETA made for these
     configs (``eta.json``), put beside each stage's wall time."""
     cmp = _read(out / "eval_distilled" / "comparison.json")
     rec = _read(out / "eval_recurrent" / "comparison.json")

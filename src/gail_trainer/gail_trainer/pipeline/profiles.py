@@ -17,7 +17,7 @@ from acrl_sim.world import ConfigError, read_yaml
 
 
 def config_dir() -> Path:
-    here = Path(__file__).resolve().parent.parent / "config"
+    here = Path(__file__).resolve().parents[2] / "config"
     if here.is_dir():
         return here
     from ament_index_python.packages import get_package_share_directory

@@ -1,7 +1,8 @@
 """The main job: expert -> live graph -> demos -> GAIL and recurrent BC -> three-way swap ->
 evaluation -> report.md.
 
-    ./run.sh [--profile quick|tiny|thesis-scale|thesis] [--out out] [--seed 0] [--force] [--foxglove]
+    ./run.sh [--profile quick|tiny|thesis-scale|thesis] [--out out] [--seed 0] [--force]
+             [--foxglove] [--eta auto|yes|no|only]
 
 Stages (each skipped when its output exists and was made with the same config hash):
 
@@ -50,10 +51,10 @@ import numpy as np
 
 from acrl_policy.policy_file import PolicyFileError, load_policy
 from acrl_sim.world import ConfigError, load_task_config
-from gail_trainer import figures
-from gail_trainer.evaluate import write_json, write_report
-from gail_trainer.evaluation import distilled_criterion, evaluate
-from gail_trainer.profiles import config_dir, content_hash, load_profile
+from gail_trainer.pipeline.profiles import config_dir, content_hash, load_profile
+from gail_trainer.report import figures
+from gail_trainer.report.evaluate import write_json, write_report
+from gail_trainer.report.evaluation import distilled_criterion, evaluate
 
 #: The evaluation.json layout: a stage made with another version is redone (v2: per-run
 #: fractions and criteria from the task).
@@ -190,7 +191,7 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def run_main(argv: list[str] | None = None) -> None:
-    from gail_trainer.run_graph import add_foxglove_argument
+    from gail_trainer.pipeline.run_graph import add_foxglove_argument
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--profile", default="quick", choices=sorted(PROFILES))
@@ -241,7 +242,7 @@ def run_main(argv: list[str] | None = None) -> None:
         )
     except ConfigError as exc:
         sys.exit(f"main_job: error: {exc}")
-    from gail_trainer import eta
+    from gail_trainer.pipeline import eta
 
     cfgs = (prof, expert_cfg, gail_cfg, rec_cfg)
     plan_hash = content_hash(*cfgs, task.to_dict())
@@ -258,7 +259,7 @@ def run_main(argv: list[str] | None = None) -> None:
     walls: dict[str, float] = {}
 
     # 1. expert -----------------------------------------------------------------------------
-    from gail_trainer.train_expert import train_expert
+    from gail_trainer.expert.train_expert import train_expert
 
     expert_path = out / "expert.json"
     st = Stage(out, "expert", [expert_cfg, task.to_dict()], args.force, (expert_path,))
@@ -304,7 +305,7 @@ def run_main(argv: list[str] | None = None) -> None:
     expert_eval = json.loads((eval_dir / "evaluation.json").read_text())
 
     # 3. primal-dual baseline ---------------------------------------------------------------
-    from gail_trainer.primal_dual import train_primal_dual
+    from gail_trainer.expert.primal_dual import train_primal_dual
 
     base_path = out / "baseline.json"
     base_dir = out / "eval_baseline"
@@ -359,7 +360,7 @@ def run_main(argv: list[str] | None = None) -> None:
 
     # 5. expert demonstrations ---------------------------------------------------------------
     from acrl_sim.bag import read_bag
-    from gail_trainer.generate_demos import generate_demos
+    from gail_trainer.expert.generate_demos import generate_demos
 
     demos = out / "bags" / "demos"
     demos_json = out / "demos.json"
@@ -429,7 +430,7 @@ def run_main(argv: list[str] | None = None) -> None:
     )
 
     # 12. the memoryless bound: the tabular occupancy imitator of the same demos ---------------
-    from gail_trainer.tabular import tabular_imitator
+    from gail_trainer.distill.tabular import tabular_imitator
 
     tab_dir = out / "eval_tabular"
     st_t = Stage(
@@ -456,7 +457,7 @@ def run_main(argv: list[str] | None = None) -> None:
     walls["bound"] = st_t.wall()
 
     # 13. report --------------------------------------------------------------------------------
-    from gail_trainer.report import build_summary, print_summary, write_markdown
+    from gail_trainer.report.summary import build_summary, print_summary, write_markdown
 
     evals = {}  # every policy's evaluation summary, for the per-run figure
     for label, rel in [
@@ -503,9 +504,9 @@ def distilled_stages(
     (``names[0]``, the policy file ``names[1].json``), evaluate it against the expert
     (``evaluate_<names[1]>``) and run it in the live graph (``graph_<names[1]>``)."""
     from acrl_sim.bag import read_bag
-    from gail_trainer.compare import compare
-    from gail_trainer.demos import Demos, load_demos
-    from gail_trainer.train_distilled import KINDS, train_to_files
+    from gail_trainer.distill.demos import Demos, load_demos
+    from gail_trainer.distill.train_distilled import KINDS, train_to_files
+    from gail_trainer.report.compare import compare
 
     train_name, file_name = names
     path, report = out / f"{file_name}.json", out / f"{file_name}.report.json"
@@ -579,7 +580,7 @@ def graph_stage(
     out: Path, name: str, policy_path: Path, kind: str, upstream: str, prof, args, task
 ) -> float:
     """Run the live graph with ``policy_path`` recorded to ``bags/<name>``; summary JSON."""
-    from gail_trainer.run_graph import run_graph
+    from gail_trainer.pipeline.run_graph import run_graph
 
     graph_json = out / f"{name}.json"
     graph_bag = out / "bags" / name

@@ -4,13 +4,13 @@
         --out out/distilled.json [--profile NAME] [--set key=value ...] [--tensorboard DIR]
     train_gail --demos BAG ... --out F.json      # the same, --kind memoryless
 
-``memoryless``: GAIL into pi(s) (thesis Algorithm 3, :mod:`gail_trainer.gail`, profiles in
-``config/gail.yaml``). ``recurrent``: sequence behavioural cloning of a GRU policy over the pose
-history (:mod:`gail_trainer.recurrent`, profiles in ``config/recurrent.yaml``). Both read the
-bags with the fast reader and the same checks (:func:`gail_trainer.demos.load_demos`), and write
-the policy file, its training log (CSV, one row per evaluation or epoch) and a JSON report
-beside it. Nothing is written unless training completes; a bad input exits non-zero with one
-line.
+``memoryless``: GAIL into pi(s) (thesis Algorithm 3, :mod:`gail_trainer.distill.gail`, profiles
+in ``config/gail.yaml``). ``recurrent``: sequence behavioural cloning of a GRU policy over the
+pose history (:mod:`gail_trainer.distill.recurrent`, profiles in ``config/recurrent.yaml``).
+Both read the bags with the fast reader and the same checks
+(:func:`gail_trainer.distill.demos.load_demos`), and write the policy file, its training log
+(CSV, one row per evaluation or epoch) and a JSON report beside it. Nothing is written unless
+training completes; a bad input exits non-zero with one line.
 """
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ from typing import Any
 from acrl_policy.policy_file import save_policy
 from acrl_sim.bag import BagError, Transitions
 from acrl_sim.world import ConfigError, TaskConfig, load_task_config
-from gail_trainer.demos import DemoError, load_demos
-from gail_trainer.evaluate import write_json
-from gail_trainer.profiles import config_dir, load_profile
+from gail_trainer.distill.demos import DemoError, load_demos
+from gail_trainer.pipeline.profiles import config_dir, load_profile
+from gail_trainer.report.evaluate import write_json
 
 #: kind -> (profiles file, policy-file kind)
 KINDS = {"memoryless": ("gail.yaml", "distilled"), "recurrent": ("recurrent.yaml", "recurrent")}
@@ -42,10 +42,10 @@ def train(
 ):
     """Train a policy of ``kind`` on the demos ``tr``: (policy, report)."""
     if kind == "memoryless":
-        from gail_trainer.gail import train_gail
+        from gail_trainer.distill.gail import train_gail
 
         return train_gail(cfg, task, tr, log_path, progress, tensorboard)
-    from gail_trainer.recurrent import train_recurrent
+    from gail_trainer.distill.recurrent import train_recurrent
 
     return train_recurrent(cfg, task, tr, log_path, progress, tensorboard)
 

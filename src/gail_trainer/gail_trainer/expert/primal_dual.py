@@ -21,8 +21,8 @@ from acrl_policy.policy_file import Policy, save_policy
 from acrl_sim.envs import RegionsVecEnv
 from acrl_sim.world import TaskConfig
 from dual_updater.dual import DualDynamics
-from gail_trainer.profiles import content_hash
-from gail_trainer.train_expert import make_sac, sac_to_policy, tensorboard_logger
+from gail_trainer.expert.train_expert import make_sac, sac_to_policy, tensorboard_logger
+from gail_trainer.pipeline.profiles import content_hash
 
 
 class PrimalDualVecEnv(VecEnvWrapper):

@@ -6,7 +6,7 @@ histograms:
 
 * the **imitation JS**, the criterion: the learner against the demos under the demos' own
   protocol, with the demos' split-half of the same sample size as yardstick
-  (:func:`gail_trainer.demos.imitation_js`; JS <= 2 x split-half);
+  (:func:`gail_trainer.distill.demos.imitation_js`; JS <= 2 x split-half);
 * the **JS to the expert** under the evaluation protocol (R runs x T steps from uniform starts,
   Algorithm 2), against the expert's split-half of the same size (seeds 0 and 1), reported
   beside it: the demos' runs are shorter than the evaluation's, so an exact imitator of the
@@ -22,10 +22,10 @@ import numpy as np
 
 from acrl_policy.policy_file import Policy
 from acrl_sim.world import TaskConfig
-from gail_trainer import figures
-from gail_trainer.demos import JS_FACTOR, Demos, imitation_js
-from gail_trainer.evaluate import write_json, write_report
-from gail_trainer.evaluation import evaluate, occupancy_histogram, occupancy_js, rollout
+from gail_trainer.distill.demos import JS_FACTOR, Demos, imitation_js
+from gail_trainer.report import figures
+from gail_trainer.report.evaluate import write_json, write_report
+from gail_trainer.report.evaluation import evaluate, occupancy_histogram, occupancy_js, rollout
 
 
 def compare(

@@ -1,7 +1,8 @@
 """generate_demos: expert demonstrations under Algorithm 2, written as a bag in the recorder's
 schema (a trainer cannot tell it from a recorded run).
 
-Runs are rolled out in batches with :func:`gail_trainer.evaluation.rollout` (the same dynamics
+Runs are rolled out in batches with :func:`gail_trainer.report.evaluation.rollout` (the same
+dynamics
 as the live graph), encoded with :class:`acrl_sim.bag.StepEncoder` (numpy, no per-message
 objects) and written run after run. The bag is written under a temporary name and renamed
 when complete, so an interrupted run never leaves a bag that looks finished.
@@ -23,7 +24,7 @@ from acrl_policy.policy_file import Policy, PolicyFileError, load_policy
 from acrl_sim import bag
 from acrl_sim.interfaces import provenance
 from acrl_sim.world import ConfigError, TaskConfig, World, load_task_config
-from gail_trainer.evaluation import rollout
+from gail_trainer.report.evaluation import rollout
 
 
 def generate_demos(

@@ -36,9 +36,9 @@ from acrl_policy.policy_file import Policy, make_metadata, save_policy
 from acrl_sim.bag import BagError, read_bag
 from acrl_sim.envs import RegionsVecEnv
 from acrl_sim.world import ConfigError, TaskConfig, load_task_config
-from gail_trainer.evaluation import criterion_margin, evaluate, expert_criterion, log_columns
-from gail_trainer.profiles import config_dir, content_hash, load_profile
-from gail_trainer.relabel import fill_replay_buffer, relabel
+from gail_trainer.expert.relabel import fill_replay_buffer, relabel
+from gail_trainer.pipeline.profiles import config_dir, content_hash, load_profile
+from gail_trainer.report.evaluation import criterion_margin, evaluate, expert_criterion, log_columns
 
 
 def torch_mlp_policy(
@@ -236,7 +236,7 @@ def train_expert(
     """Train with profile ``cfg``; returns the exported policy and a training report.
 
     ``bags``: recorded transitions (any policy, any lambda) relabelled with fresh lambda fill
-    the replay buffer before online training starts (see :mod:`gail_trainer.relabel`).
+    the replay buffer before online training starts (see :mod:`gail_trainer.expert.relabel`).
     ``tensorboard``: a folder for SB3's TensorBoard logger (SB3's scalars and the evaluations).
     """
     torch.set_num_threads(cfg["torch_threads"])
