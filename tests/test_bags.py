@@ -149,6 +149,22 @@ def test_lockstep_replay_into_a_policy_node_reproduces_its_actions(
     )
     assert replayed["action_steps"].tolist() == list(range(steps))
     np.testing.assert_allclose(replayed["actions"], orig.actions, atol=1e-12)
+    # the same steps as ros2 bag record would have written them (wall-clock log times, another
+    # order within a step, extra topics): the player steps by each topic's order, not log time
+    from rosbags.rosbag2 import Reader
+
+    raw = {t: [] for t in bag.SCHEMA}
+    with Reader(tmp_path / "orig") as r:
+        for conn, _, data in r.messages():
+            raw[conn.topic].append(np.frombuffer(data, dtype=np.uint8))
+    raw["lambda_T"] = raw[bag.LAMBDA_TOPIC][steps:]
+    order = [bag.ACTION_TOPIC, bag.LAMBDA_TOPIC, bag.REWARDS_TOPIC, bag.POSE_TOPIC]
+    write_like_ros2_bag_record(tmp_path / "foreign", "mcap", raw, steps, order)
+    again = replay_into_policy_node(
+        tmp_path / "foreign", random_expert, 205, "['/acrl/pose','/acrl/lambda']", steps
+    )
+    assert again["action_steps"].tolist() == list(range(steps))
+    np.testing.assert_allclose(again["actions"], orig.actions, atol=1e-12)
 
 
 @pytest.mark.graph
@@ -262,28 +278,111 @@ def test_recorder_keeps_the_clock(recorded):
         assert 0 < clock.msgcount <= steps
 
 
-@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
-def test_finding_1_a_message_logged_a_step_late_fails_the_read_naming_it(tmp_path, storage):
-    """Before: on sqlite3 the reader skipped the late action and left actions[-1] as
-    uninitialised memory. Every row is filled, or the read names the topic and the step."""
+def encoded_steps(n: int, runs: int = 1, seed: int = 0):
+    """``n`` steps (``runs`` runs of n // runs steps) as StepEncoder messages, with their values."""
     task = TaskConfig()
-    n = 20
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
     states = rng.uniform(0, 10, (n, 2))
     angle = rng.uniform(0, 2 * np.pi, n)
     actions = np.stack([np.cos(angle), np.sin(angle)], axis=1)
-    msgs = bag.StepEncoder(task.region_names).encode(
-        np.arange(n), states, actions, np.zeros((n, 2)), np.zeros((n, 2))
-    )
-    path = tmp_path / "late"
-    with bag.BagWriter(path, storage) as w:
+    rewards = rng.integers(0, 2, (n, 2)).astype(float)
+    lambdas = rng.uniform(0, 5, (n + 1, 2))  # lambda_T too
+    steps_in_run = np.tile(np.arange(n // runs), runs)
+    enc = bag.StepEncoder(task.region_names)
+    msgs = enc.encode(steps_in_run, states, actions, rewards, lambdas[:n])
+    msgs["lambda_T"] = enc.encode(np.zeros(1), states[:1], actions[:1], rewards[:1], lambdas[n:])[
+        bag.LAMBDA_TOPIC
+    ]
+    return msgs, {"states": states, "actions": actions, "rewards": rewards, "lambdas": lambdas}
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_finding_1_every_row_is_its_topics_kth_message_and_an_action_answers_its_pose(
+    tmp_path, storage
+):
+    """Before: on sqlite3 the reader skipped a late-logged action and left actions[-1] as
+    uninitialised memory. Now the k-th message of a topic is step k, so every row is filled:
+    a message logged late (but in order) reads at its place. An action out of its place (it
+    carries the stamp of another step's pose) fails the read naming the topic and step."""
+    n = 20
+    msgs, v = encoded_steps(n)
+
+    def write(path, action_step):
+        with bag.BagWriter(path, storage) as w:
+            for i in range(n):
+                for topic in (bag.REWARDS_TOPIC, bag.POSE_TOPIC, bag.CLOCK_TOPIC, bag.LAMBDA_TOPIC):
+                    w.write(topic, i, msgs[topic][i].data)
+                w.write(bag.ACTION_TOPIC, action_step(i), msgs[bag.ACTION_TOPIC][i].data)
+
+    write(tmp_path / "late", lambda i: i + 1 if i == n - 1 else i)
+    tr = bag.read_bag(tmp_path / "late", 2)
+    np.testing.assert_array_equal(tr.actions, v["actions"])
+    write(tmp_path / "swapped", lambda i: {7: 8, 8: 7}.get(i, i))
+    with pytest.raises(bag.BagError, match=r"swapped: /acrl/action message 7 is stamped at step 8"):
+        bag.read_bag(tmp_path / "swapped", 2)
+
+
+def write_like_ros2_bag_record(path, storage, msgs, n, order, same_instant=False):
+    """A bag as ``ros2 bag record`` writes one: wall-clock receive times as log times, the
+    messages of a step in ``order``, extra topics (/rosout, /tf) and other offered QoS."""
+    from rosbags.rosbag2 import Writer
+
+    t = bag.TYPESTORE.types
+    types = {**{k: v[0] for k, v in bag.SCHEMA.items()}}
+    types["/rosout"], types["/tf"] = "rcl_interfaces/msg/Log", "tf2_msgs/msg/TFMessage"
+    qos = bag._reliable_volatile(10)
+    with Writer(path, version=9, storage_plugin=bag.STORAGES[storage]) as w:
+        conns = {
+            topic: w.add_connection(
+                topic, msgtype, typestore=bag.TYPESTORE, offered_qos_profiles=[qos]
+            )
+            for topic, msgtype in types.items()
+        }
+        log = bag.TYPESTORE.serialize_cdr(
+            t["rcl_interfaces/msg/Log"](
+                stamp=t["builtin_interfaces/msg/Time"](sec=0, nanosec=0),
+                level=20,
+                name="sim_node",
+                msg="step",
+                file="sim_node.py",
+                function="advance",
+                line=1,
+            ),
+            "rcl_interfaces/msg/Log",
+        )
+        tf = bag.TYPESTORE.serialize_cdr(t["tf2_msgs/msg/TFMessage"](transforms=[]), types["/tf"])
+        now = 1_765_000_000_123_456_789  # wall clock, ns
+        rng = np.random.default_rng(1)
         for i in range(n):
-            for topic in (bag.REWARDS_TOPIC, bag.POSE_TOPIC, bag.CLOCK_TOPIC, bag.LAMBDA_TOPIC):
-                w.write(topic, i, msgs[topic][i].data)
-            w.write(bag.ACTION_TOPIC, i + 1 if i == n - 1 else i, msgs[bag.ACTION_TOPIC][i].data)
-    late = r"late: /acrl/action (has no message logged at step 19|message 19 is logged at step 20)"
-    with pytest.raises(bag.BagError, match=late):
-        bag.read_bag(path, 2)
+            for j, topic in enumerate(order):
+                now += 0 if same_instant else int(rng.integers(1, 3_000_000))
+                w.write(conns[topic], now, msgs[topic][i].data)
+                if j == 1:
+                    w.write(conns["/rosout"], now, log)
+                    w.write(conns["/tf"], now, tf)
+        for last in msgs.get("lambda_T", []):
+            w.write(conns[bag.LAMBDA_TOPIC], now + 1, last.data)
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+@pytest.mark.parametrize("same_instant", [False, True])
+def test_finding_2_a_bag_recorded_by_ros2_bag_record_reads_back_exactly(
+    tmp_path, storage, same_instant
+):
+    """Wall-clock log times, a step's messages in another order (or all at one instant), extra
+    topics and other QoS: the steps come from what the messages carry (the stamps, each topic's
+    order), and the transitions are exactly the ones recorded, runs included."""
+    n = 60
+    msgs, v = encoded_steps(n, runs=3, seed=2)
+    order = [bag.ACTION_TOPIC, bag.CLOCK_TOPIC, bag.POSE_TOPIC, bag.LAMBDA_TOPIC, bag.REWARDS_TOPIC]
+    path = tmp_path / "recorded"
+    write_like_ros2_bag_record(path, storage, msgs, n, order, same_instant)
+    tr = bag.read_bag(path, 2)
+    np.testing.assert_array_equal(tr.states, v["states"])
+    np.testing.assert_array_equal(tr.actions, v["actions"])
+    np.testing.assert_array_equal(tr.rewards, v["rewards"])
+    np.testing.assert_array_equal(tr.lambdas, v["lambdas"][:n])
+    assert np.array_equal(tr.step, np.tile(np.arange(20), 3)) and tr.done.sum() == 3
 
 
 @pytest.mark.graph
@@ -322,3 +421,47 @@ def test_finding_4_reindex_keeps_the_provenance(random_expert, tmp_path):
     assert after.custom_data == before.custom_data
     assert after.custom_data["acrl.policy_kind"] == "expert"
     np.testing.assert_array_equal(after.states, before.states)
+
+
+def test_finding_3_chunk_crcs_are_written_and_a_flipped_byte_fails_the_read(
+    random_expert, tmp_path
+):
+    """Every MCAP chunk carries the CRC-32 of its records. One flipped byte inside a chunk fails
+    the read with one line naming the chunk (the fast reader, and reindex alike); a chunk whose
+    CRC is 0 (not computed, as older writers leave it) still reads."""
+    import struct
+    import zlib
+
+    from rosbags.rosbag2 import Reader
+
+    from acrl_sim.bag_recover import reindex
+
+    pol = load_policy(random_expert, 2)
+    generate_demos(pol, TASK, tmp_path / "d", runs=30, steps=200, seed=1)
+    good = bag.read_bag(tmp_path / "d", 2)
+    mcap = next((tmp_path / "d").glob("*.mcap"))
+    with Reader(tmp_path / "d") as r:
+        chunks = [(c.chunk_start_offset, c.chunk_length) for c in r.storage.storages[0].chunks]
+    data = bytearray(mcap.read_bytes())
+    assert len(chunks) >= 3
+    for start, length in chunks:
+        crc = struct.unpack_from("<I", data, start + 33)[0]
+        comp = struct.unpack_from("<I", data, start + 37)[0]
+        records = data[start + 41 + comp + 8 : start + length]
+        assert crc != 0 and crc == zlib.crc32(records)
+    original = bytes(data)
+    for start, _ in chunks:  # CRC 0: not computed, nothing to check
+        data[start + 33 : start + 37] = bytes(4)
+    mcap.write_bytes(bytes(data))
+    np.testing.assert_array_equal(bag.read_bag(tmp_path / "d", 2).lambdas, good.lambdas)
+    start, length = chunks[2]
+    data = bytearray(original)
+    data[start + length // 2] ^= 0x80
+    mcap.write_bytes(bytes(data))
+    with pytest.raises(bag.BagError, match=f"chunk at byte {start} fails its CRC") as err:
+        bag.read_bag(tmp_path / "d", 2)
+    assert "\n" not in str(err.value)
+    (tmp_path / "d" / "metadata.yaml").unlink()  # as a killed recorder leaves it
+    with pytest.raises(bag.BagError, match=f"chunk at byte {start} fails its CRC"):
+        reindex(tmp_path / "d")
+    assert mcap.read_bytes() == bytes(data) and not (tmp_path / "d.orig").exists()  # untouched

@@ -13,18 +13,23 @@ topic                        type                          one message per step 
 ``/acrl/action``             geometry_msgs/msg/Vector3Stamped a_t (unit), stamp = the pose's
 ===========================  ============================  =================================
 
-Steps are counted over the whole bag: the k-th message of a topic belongs to global step k (the
-lock-step contract). Its log time is ``k * step_period + rank`` nanoseconds, rank 0..4 in the
-order above, so log time is sim time and a reader sorts a step's messages in publish order.
-**Runs** (episodes) are delimited by the pose stamp: a run starts where a pose is stamped at
-step 0. A transition (s, lambda, a, r, s') is read back as step k's pose, lambda, action and
-rewards, and the next step's pose in the same run (the last step of a run has ``done=True``).
+Steps are counted over the whole bag: the k-th message of a topic, in log-time order, belongs
+to global step k (the lock-step contract); the k-th action carries the stamp of the k-th pose.
+The reader takes the steps from that alone, so a bag of ``ros2 bag record`` (wall-clock receive
+times, a step's messages in any order, extra topics, other QoS) reads like one of ours. Ours
+log at ``k * step_period + rank`` nanoseconds, rank 0..4 in the order above, so log time is sim
+time. **Runs** (episodes) are delimited by the pose stamp: a run starts where a pose is stamped
+at step 0. Every MCAP chunk written here carries the CRC-32 of its records (rosbags leaves 0),
+and a chunk that fails it fails the read. A transition (s, lambda, a, r, s') is read back as
+step k's pose, lambda, action and rewards, and the next step's pose in the same run (the last
+step of a run has ``done=True``).
 """
 
 from __future__ import annotations
 
 import json
 import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -126,6 +131,8 @@ class BagWriter:
         for key, value in (custom_data or {}).items():  # metadata.yaml custom_data (provenance)
             self.writer.set_custom_data(key, value)
         self.writer.open()
+        if isinstance(getattr(self.writer, "storage", None), McapWriter):
+            _write_chunk_crcs(self.writer.storage)
         self.connections = {
             topic: self.writer.add_connection(
                 topic,
@@ -221,6 +228,30 @@ class BagWriter:
         self.close()
 
 
+#: where a Chunk record's uncompressed_crc sits: opcode (1), record length (8), message start
+#: and end time (8 + 8), uncompressed size (8)
+_CHUNK_CRC_AT = 1 + 8 + 24
+
+
+def _write_chunk_crcs(storage: McapWriter) -> None:
+    """rosbags' MCAP writer stores every chunk's CRC as 0 (not computed), so a corrupt chunk
+    reads back silently. Fill it in as each chunk closes: the CRC-32 of the chunk's records,
+    before compression (MCAP's ``uncompressed_crc``), patched into the record just written.
+    Uses rosbags internals (pinned in requirements.txt), as :meth:`BagWriter.write_steps` does."""
+    close = storage.close_chunk
+
+    def close_chunk() -> None:
+        crc = zlib.crc32(storage.chunk.bio.getbuffer())
+        start = storage.bio.tell()
+        close()
+        end = storage.bio.tell()
+        storage.bio.seek(start + _CHUNK_CRC_AT)
+        storage.bio.write(struct.pack("<I", crc))
+        storage.bio.seek(end)
+
+    storage.close_chunk = close_chunk
+
+
 @dataclass
 class Transitions:
     """A bag as arrays, one row per step: ``states (N, 2)``, ``lambdas (N, m)``,
@@ -286,6 +317,13 @@ def read_bag(
     finally:
         reader.close()
     states, actions, pose_steps = fields["states"], fields["actions"], fields["pose_steps"]
+    wrong = np.flatnonzero(fields["action_steps"] != pose_steps)
+    if len(wrong):  # the k-th action answers the k-th pose: it carries that pose's stamp
+        k = int(wrong[0])
+        raise BagError(
+            f"{p}: {ACTION_TOPIC} message {k} is stamped at step {fields['action_steps'][k]}, "
+            f"but pose {k} at step {pose_steps[k]}"
+        )
     run_start = pose_steps == 0
     if not run_start[0]:
         raise BagError(f"{p}: the first pose is not a run start (stamp step {pose_steps[0]})")
@@ -428,24 +466,26 @@ def _read_slow(reader, topics, n, m, step_period_ns, p) -> dict:
     states = np.empty((n, 2))
     actions = np.empty((n, 2))
     pose_steps = np.empty(n, dtype=np.int64)
+    action_steps = np.empty(n, dtype=np.int64)
     arrays: dict[str, np.ndarray] = {}
     labels: list[str] = []
     seen = dict.fromkeys(_STEP_TOPICS, 0)
-    for conn, t_log, raw in reader.messages(connections=[topics[t] for t in _STEP_TOPICS]):
+    for conn, _, raw in reader.messages(connections=[topics[t] for t in _STEP_TOPICS]):
         topic = conn.topic
-        k = (t_log - SCHEMA[topic][1]) // step_period_ns
-        if k == n and topic == LAMBDA_TOPIC:  # lambda_T after the last step
-            continue
-        if k != seen[topic] or k >= n:
-            raise BagError(f"{p}: {topic} message {seen[topic]} is logged at step {k}")
+        k = seen[topic]  # the k-th message of a topic (in log-time order) is global step k
         seen[topic] += 1
+        if k >= n:  # lambda_T after the last step (the counts were checked)
+            continue
         msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
-        if topic == POSE_TOPIC:
-            states[k] = (msg.pose.position.x, msg.pose.position.y)
+        if topic in (POSE_TOPIC, ACTION_TOPIC):
             st = msg.header.stamp
-            pose_steps[k] = round((st.sec * 1_000_000_000 + st.nanosec) / step_period_ns)
-        elif topic == ACTION_TOPIC:
-            actions[k] = (msg.vector.x, msg.vector.y)
+            step = round((st.sec * 1_000_000_000 + st.nanosec) / step_period_ns)
+            if topic == POSE_TOPIC:
+                states[k] = (msg.pose.position.x, msg.pose.position.y)
+                pose_steps[k] = step
+            else:
+                actions[k] = (msg.vector.x, msg.vector.y)
+                action_steps[k] = step
         else:
             data = np.asarray(msg.data, dtype=np.float64)
             if m is None:
@@ -460,12 +500,13 @@ def _read_slow(reader, topics, n, m, step_period_ns, p) -> dict:
                     labels = _region_names(msg.layout.dim[0].label)
             arrays[topic][k] = data
     for topic, k in seen.items():  # every row filled, or the read fails
-        if k != n:
-            raise BagError(f"{p}: {topic} has no message logged at step {k} (of 0..{n - 1})")
+        if k < n:
+            raise BagError(f"{p}: {topic} has no message for step {k} (of 0..{n - 1})")
     return {
         "states": states,
         "actions": actions,
         "pose_steps": pose_steps,
+        "action_steps": action_steps,
         "rewards": arrays[REWARDS_TOPIC],
         "lambdas": arrays[LAMBDA_TOPIC],
         "labels": labels,
@@ -496,6 +537,12 @@ def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
             rec = f.read(chunk.chunk_length)
             comp_len = struct.unpack_from("<I", rec, 9 + 28)[0]
             buf = np.frombuffer(rec, dtype=np.uint8, offset=9 + 28 + 4 + comp_len + 8)
+            crc = struct.unpack_from("<I", rec, _CHUNK_CRC_AT)[0]
+            if crc and zlib.crc32(buf) != crc:  # 0: not computed (bags of older writers)
+                raise BagError(
+                    f"{p}: the MCAP chunk at byte {chunk.chunk_start_offset} fails its CRC "
+                    f"(stored {crc:08x}, computed {zlib.crc32(buf):08x}): the file is corrupt"
+                )
             f.seek(min(chunk.message_index_offsets.values()))
             index = f.read(chunk.message_index_length)
             entries = {}
@@ -548,18 +595,14 @@ def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
         if len(logs) > 1 and not np.all(logs[1:] > logs[:-1]):
             order = np.argsort(logs, kind="stable")
             logs, vals = logs[order], vals[order]
-        k = (logs - SCHEMA[topic][1]) // step_period_ns
-        if len(k) == n + 1 and topic == LAMBDA_TOPIC:  # lambda_T after the last step
-            k, vals = k[:n], vals[:n]
-        if len(k) != n or not np.array_equal(k, np.arange(n)):
-            wrong = np.flatnonzero(k[:n] != np.arange(min(n, len(k))))
-            first = int(wrong[0]) if len(wrong) else min(n, len(k))
-            raise BagError(f"{p}: {topic} has no message logged at step {first} (of 0..{n - 1})")
-        if topic == POSE_TOPIC:
-            out["states"] = vals[:, :2]
-            out["pose_steps"] = np.rint(vals[:, 2] / step_period_ns).astype(np.int64)
-        elif topic == ACTION_TOPIC:
-            out["actions"] = vals[:, :2]
+        # the k-th message of a topic (in log-time order) is global step k; lambda_T may follow
+        vals = vals[:n]
+        if len(vals) < n:
+            raise BagError(f"{p}: {topic} has no message for step {len(vals)} (of 0..{n - 1})")
+        if topic in (POSE_TOPIC, ACTION_TOPIC):
+            out["states" if topic == POSE_TOPIC else "actions"] = vals[:, :2]
+            steps = np.rint(vals[:, 2] / step_period_ns).astype(np.int64)
+            out["pose_steps" if topic == POSE_TOPIC else "action_steps"] = steps
         else:
             out["rewards" if topic == REWARDS_TOPIC else "lambdas"] = vals
     return out
@@ -591,9 +634,8 @@ def _fields(
     off = enc.templates[topic][1]
     if topic in (POSE_TOPIC, ACTION_TOPIC):
         cols = [_gather(buf, data_at + off["x"], "<f8"), _gather(buf, data_at + off["y"], "<f8")]
-        if topic == POSE_TOPIC:
-            sec = _gather(buf, data_at + off["sec"], "<i4").astype(np.int64)
-            nsec = _gather(buf, data_at + off["nanosec"], "<u4").astype(np.int64)
-            cols.append((sec * 1_000_000_000 + nsec).astype(np.float64))
+        sec = _gather(buf, data_at + off["sec"], "<i4").astype(np.int64)
+        nsec = _gather(buf, data_at + off["nanosec"], "<u4").astype(np.int64)
+        cols.append((sec * 1_000_000_000 + nsec).astype(np.float64))  # the stamp
         return np.stack(cols, axis=1)
     return np.stack([_gather(buf, data_at + off[f"v{i}"], "<f8") for i in range(m)], axis=1)

@@ -15,6 +15,7 @@ import argparse
 import json
 import struct
 import sys
+import zlib
 from collections import defaultdict
 from pathlib import Path
 
@@ -61,12 +62,15 @@ def scan_mcap(path: Path) -> tuple[dict[int, str], list[tuple[int, int, bytes]],
             break
         if op == 0x06:  # chunk
             c = _Cursor(data, body)
-            c.take("<QQQI")
+            crc = c.take("<QQQI")[3]
             compression = c.string()
             if compression:
                 raise bag.BagError(f"{path}: compressed chunks ({compression}) not supported")
             size = c.take("<Q")
-            _scan_records(data[c.pos : c.pos + size], channels, messages)
+            records = data[c.pos : c.pos + size]
+            if crc and zlib.crc32(records) != crc:  # 0: not computed
+                raise bag.BagError(f"{path}: the MCAP chunk at byte {pos} fails its CRC: corrupt")
+            _scan_records(records, channels, messages)
         elif op in (0x02, 0x0F):  # footer / data end: the file was complete
             break
         pos = body + length

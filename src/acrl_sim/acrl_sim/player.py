@@ -23,7 +23,6 @@ import time
 from rclpy.duration import Duration
 from rosbags.rosbag2 import Reader
 
-from acrl_sim import bag
 from acrl_sim import interfaces as itf
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
 
@@ -60,7 +59,7 @@ class Player(AcrlNode):
             self.pubs[c.topic] = self.create_publisher(
                 itf.TOPIC_TYPES[c.topic], rename.get(c.topic, c.topic), qos
             )
-        self.period_ns = round(self.param("step_period", 0.1, "The bag's step period, s.") * 1e9)
+        self._ranks = dict.fromkeys(self.pubs, 0)  # the k-th message of a topic is step k
         self._waiting_for: bytes | None = None
         self._asked_stamp: bytes | None = None
         self._asked_step = -1
@@ -103,7 +102,7 @@ class Player(AcrlNode):
                 self._finish(1)
             return
         while True:
-            item = self._pending or next(self._messages, None)
+            item = self._pending or self._next()
             self._pending = None
             if item is None:
                 if self._asked_stamp is not None:  # the last step's answer
@@ -112,8 +111,7 @@ class Player(AcrlNode):
                     self._end_after_answer = True
                     return
                 return self._finish()
-            conn, t_log, raw = item
-            step = (t_log - bag.SCHEMA.get(conn.topic, ("", 0))[1]) // self.period_ns
+            conn, t_log, raw, step = item
             if self._asked_stamp is not None and step > self._asked_step:
                 # the whole step is out: wait for the action answering its pose
                 self._pending, self._waiting_for = item, self._asked_stamp
@@ -134,6 +132,17 @@ class Player(AcrlNode):
             self._n += 1
             if self.lockstep and conn.topic == itf.POSE_TOPIC:
                 self._asked_stamp, self._asked_step = bytes(raw[4:12]), step
+
+    def _next(self):
+        """The next message with its step: its rank in its topic (log times may be anything,
+        as in a bag of ``ros2 bag record``)."""
+        item = next(self._messages, None)
+        if item is None:
+            return None
+        conn, t_log, raw = item
+        step = self._ranks[conn.topic]
+        self._ranks[conn.topic] += 1
+        return conn, t_log, raw, step
 
     def _finish(self, code: int = 0) -> None:
         for p in self.pubs.values():  # the last messages reach every subscriber
