@@ -2,10 +2,11 @@
 
 1. ``generate_demos`` of the expert for R runs x T steps (thesis: 10,000 x 1,000) into an MCAP
    bag: wall time (rollout, vectorised encoding and bulk chunk writing).
-2. ``read_bag`` of that bag: transitions/s.
+2. ``read_bag`` of that bag (every chunk's CRC checked): transitions/s.
 3. Baseline in the same run: rosbags ``Writer.write`` one message at a time for the same
    pre-serialised messages (a slice of the steps), transitions/s, and the extrapolated time
-   for all R x T.
+   for all R x T; a raw write of as many bytes, and a CRC-32 pass over the bag (what the
+   chunk checksums add).
 
     python bench/bags.py --policy out/quick/expert.json [--runs 10000 --steps 1000]
 Goals: generation <= 120 s for 10,000 x 1,000; reading >= 1M transitions/s.
@@ -75,6 +76,23 @@ def main() -> None:
         w.close()
         base = time.monotonic() - t0
         base_rate = len(rows) / base
+        # the disk in the same run: a raw write of as many bytes (1 MiB blocks, as the chunks)
+        block = np.random.default_rng(0).integers(0, 256, 2**20, dtype=np.uint8).tobytes()
+        t0 = time.monotonic()
+        with open(root / "raw.bin", "wb") as f:
+            for _ in range(size // len(block)):
+                f.write(block)
+        raw = time.monotonic() - t0
+        (root / "raw.bin").unlink()
+        # what the chunk CRCs cost: CRC-32 of every byte of the bag once, from memory
+        t0 = time.monotonic()
+        crc_bytes = 0
+        for f in (root / "demos").glob("*.mcap"):
+            with open(f, "rb") as fh:
+                while chunk := fh.read(2**24):
+                    bag.crc32(chunk)
+                    crc_bytes += len(chunk)
+        crc = time.monotonic() - t0
         print(
             f"demo generation: {n} transitions ({args.runs} x {args.steps}) in {gen:.1f} s "
             f"({n / gen:,.0f}/s, {size / 2**30:.2f} GiB)   goal <= 120 s for 10M"
@@ -84,6 +102,14 @@ def main() -> None:
             f"rosbags Writer.write, pre-serialised: {base_rate:,.0f} transitions/s "
             f"-> {n / base_rate:.1f} s for {n}; generation is {(n / gen) / base_rate:.1f}x "
             f"its rate"
+        )
+        print(
+            f"raw write of the same {size / 2**30:.2f} GiB: {raw:.1f} s; CRC-32 of the bag "
+            f"({crc_bytes / 2**30:.2f} GiB): {crc:.1f} s"
+        )
+        print(
+            f"bags: generation {gen / raw:.2f}x a raw write of its bytes, reading "
+            f"{n / read / 1e6:.2f}M transitions/s, checksums {crc / gen:.1%} of generation"
         )
     finally:
         if not args.dir:

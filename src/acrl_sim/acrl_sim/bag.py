@@ -29,11 +29,11 @@ from __future__ import annotations
 
 import json
 import struct
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from isal.isal_zlib import crc32  # the CRC-32 of zlib, 5x faster here (ISA-L)
 from rosbags.interfaces import (
     Qos,
     QosDurability,
@@ -241,7 +241,7 @@ def _write_chunk_crcs(storage: McapWriter) -> None:
     close = storage.close_chunk
 
     def close_chunk() -> None:
-        crc = zlib.crc32(storage.chunk.bio.getbuffer())
+        crc = crc32(storage.chunk.bio.getbuffer())
         start = storage.bio.tell()
         close()
         end = storage.bio.tell()
@@ -538,10 +538,10 @@ def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
             comp_len = struct.unpack_from("<I", rec, 9 + 28)[0]
             buf = np.frombuffer(rec, dtype=np.uint8, offset=9 + 28 + 4 + comp_len + 8)
             crc = struct.unpack_from("<I", rec, _CHUNK_CRC_AT)[0]
-            if crc and zlib.crc32(buf) != crc:  # 0: not computed (bags of older writers)
+            if crc and crc32(buf) != crc:  # 0: not computed (bags of older writers)
                 raise BagError(
                     f"{p}: the MCAP chunk at byte {chunk.chunk_start_offset} fails its CRC "
-                    f"(stored {crc:08x}, computed {zlib.crc32(buf):08x}): the file is corrupt"
+                    f"(stored {crc:08x}, computed {crc32(buf):08x}): the file is corrupt"
                 )
             f.seek(min(chunk.message_index_offsets.values()))
             index = f.read(chunk.message_index_length)
