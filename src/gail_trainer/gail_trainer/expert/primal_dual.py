@@ -47,6 +47,13 @@ class PrimalDualVecEnv(VecEnvWrapper):
         return obs, rewards.astype(np.float32), dones, infos
 
 
+def baseline_env(cfg: dict[str, Any], task: TaskConfig) -> PrimalDualVecEnv:
+    """The seeded vector env of the baseline: s alone, lambda updated online."""
+    venv = RegionsVecEnv(cfg["num_envs"], task, augmented=False, seed=cfg["seed"])
+    venv.seed(cfg["seed"])
+    return PrimalDualVecEnv(venv, task)
+
+
 def train_primal_dual(
     cfg: dict[str, Any],
     task: TaskConfig,
@@ -59,9 +66,7 @@ def train_primal_dual(
     ``tensorboard``: a folder for SB3's TensorBoard logger (SB3's own scalars)."""
     torch.set_num_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
-    venv = RegionsVecEnv(cfg["num_envs"], task, augmented=False, seed=cfg["seed"])
-    venv.seed(cfg["seed"])
-    env = PrimalDualVecEnv(venv, task)
+    env = baseline_env(cfg, task)
     model = make_sac(cfg, env)
     tb = tensorboard_logger(tensorboard)
     if tb is not None:

@@ -92,6 +92,19 @@ def sac_to_policy(
     )
 
 
+def expert_env(cfg: dict[str, Any], task: TaskConfig) -> RegionsVecEnv:
+    """The seeded vector env of the lambda-augmented task that profile ``cfg`` trains on."""
+    env = RegionsVecEnv(
+        cfg["num_envs"],
+        task,
+        augmented=True,
+        seed=cfg["seed"],
+        normalize_reward=cfg["normalize_reward"],
+    )
+    env.seed(cfg["seed"])
+    return env
+
+
 def make_sac(cfg: dict[str, Any], env) -> SAC:
     """SB3 SAC with a profile's settings (one update schedule for the expert and the baseline)."""
     return SAC(
@@ -241,15 +254,7 @@ def train_expert(
     """
     torch.set_num_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
-    env = RegionsVecEnv(
-        cfg["num_envs"],
-        task,
-        augmented=True,
-        seed=cfg["seed"],
-        normalize_reward=cfg["normalize_reward"],
-    )
-    env.seed(cfg["seed"])
-    model = make_sac(cfg, env)
+    model = make_sac(cfg, expert_env(cfg, task))
     tb = tensorboard_logger(tensorboard)
     if tb is not None:
         model.set_logger(tb)

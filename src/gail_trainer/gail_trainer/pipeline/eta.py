@@ -75,13 +75,12 @@ def measure(
 
     from acrl_policy.policy_file import save_policy
     from acrl_sim.bag import read_bag
-    from acrl_sim.envs import RegionsVecEnv
     from gail_trainer.distill.demos import Demos, evaluation_row
     from gail_trainer.distill.gail import DirectionVecEnv, bc_warm_start, make_ppo, ppo_to_policy
     from gail_trainer.distill.recurrent import train_recurrent
     from gail_trainer.expert.generate_demos import generate_demos
-    from gail_trainer.expert.primal_dual import PrimalDualVecEnv
-    from gail_trainer.expert.train_expert import sac_to_policy
+    from gail_trainer.expert.primal_dual import baseline_env
+    from gail_trainer.expert.train_expert import expert_env, sac_to_policy
     from gail_trainer.pipeline.run_graph import run_graph
     from gail_trainer.report.compare import compare
     from gail_trainer.report.evaluation import evaluate
@@ -91,19 +90,9 @@ def measure(
     cost: dict[str, float] = {}
     work = Path(tempfile.mkdtemp(prefix="acrl-eta-"))
     try:
-        env = RegionsVecEnv(
-            expert_cfg["num_envs"],
-            task,
-            augmented=True,
-            seed=expert_cfg["seed"],
-            normalize_reward=expert_cfg["normalize_reward"],
-        )
+        env = expert_env(expert_cfg, task)
         cost["sac_step"], model = _sac_seconds_per_step(expert_cfg, env)
-        base_env = PrimalDualVecEnv(
-            RegionsVecEnv(expert_cfg["num_envs"], task, augmented=False, seed=expert_cfg["seed"]),
-            task,
-        )
-        cost["baseline_step"], _ = _sac_seconds_per_step(expert_cfg, base_env)
+        cost["baseline_step"], _ = _sac_seconds_per_step(expert_cfg, baseline_env(expert_cfg, task))
         expert = sac_to_policy(model, task)
         eval_probe = 500
         _, wall = _timed(evaluate, expert, task, prof["eval_runs"], eval_probe, seed=0)
