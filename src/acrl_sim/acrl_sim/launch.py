@@ -80,9 +80,16 @@ class NodeProcess:
         params_files: list[str] | None = None,
         env: dict[str, str] | None = None,
         log_path: str | os.PathLike | None = None,
+        prefix: list[str] | None = None,
     ) -> None:
+        """``prefix``: a command that execs the node, e.g. ``["ip", "netns", "exec", NS]`` to
+        run it on another (virtual) host; signals still reach the node."""
         self.name = f"{package}/{executable}"
-        self.cmd = [str(find_executable(package, executable)), *ros_args(params, params_files)]
+        self.cmd = [
+            *(prefix or []),
+            str(find_executable(package, executable)),
+            *ros_args(params, params_files),
+        ]
         self.log_path = Path(log_path) if log_path else None
         self._log: IO[bytes] | int = subprocess.DEVNULL
         if self.log_path:

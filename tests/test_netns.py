@@ -1,0 +1,131 @@
+"""The live graph across two hosts, made on this machine: two network namespaces joined by a
+veth pair. sim_node runs on one "host", dual_updater_node, policy_node and the recorder on the
+other, and DDS discovers them over that subnet. The recorded run equals the one-host run step
+for step. Where namespaces cannot be made (not root, no ``ip``), the test is skipped and says
+why. Traffic stays inside the namespaces the test makes, and they are removed afterwards."""
+
+import os
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from acrl_sim import bag
+from acrl_sim.launch import NodeProcess, graph_env, wait_until
+from gail_trainer.pipeline.run_graph import run_graph
+
+pytestmark = pytest.mark.graph
+
+
+def _ip(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=10)
+
+
+@pytest.fixture
+def two_hosts():
+    """Namespaces ``(a, b)`` joined by a veth pair, 10.231.7.1/24 in a and .2 in b."""
+    tag = os.getpid() % 100_000
+    a, b = f"acrl-{tag}-a", f"acrl-{tag}-b"
+    va, vb = f"acrl{tag}a", f"acrl{tag}b"
+    steps = [
+        ("netns", "add", a),
+        ("netns", "add", b),
+        ("link", "add", va, "type", "veth", "peer", "name", vb),
+        ("link", "set", va, "netns", a),
+        ("link", "set", vb, "netns", b),
+        ("-n", a, "addr", "add", "10.231.7.1/24", "dev", va),
+        ("-n", b, "addr", "add", "10.231.7.2/24", "dev", vb),
+        ("-n", a, "link", "set", va, "up"),
+        ("-n", b, "link", "set", vb, "up"),
+        ("-n", a, "link", "set", "lo", "up"),
+        ("-n", b, "link", "set", "lo", "up"),
+    ]
+    why = None
+    if shutil.which("ip") is None:
+        why = "no ip command (iproute2)"
+    elif os.geteuid() != 0:
+        why = "not root: network namespaces need CAP_SYS_ADMIN"
+    try:
+        for step in steps if why is None else []:
+            r = _ip(*step)
+            if r.returncode:
+                why = f"ip {' '.join(step)}: {r.stderr.strip()}"
+                break
+        if why is not None:
+            print(f"skipped: {why}")
+            pytest.skip(f"network namespaces unavailable here: {why}")
+        yield a, b
+    finally:
+        for ns in (a, b):  # deleting a namespace deletes its end of the veth, and so the pair
+            _ip("netns", "del", ns)
+
+
+def test_the_graph_across_two_hosts_equals_the_one_host_run(
+    installed, random_expert, two_hosts, tmp_path
+):
+    a, b = two_hosts
+    steps, seed = 400, 4
+    run_graph(random_expert, steps, seed=seed, deterministic=True, record_bag=tmp_path / "one")
+    # what a two-host deployment sets: one domain id, discovery over the subnet
+    env = graph_env(None, {"ROS_DOMAIN_ID": "77", "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})
+    on_b = ["ip", "netns", "exec", b]
+    logs = tmp_path / "logs"
+    nodes = [
+        NodeProcess(
+            "acrl_sim",
+            "record",
+            {"output": str(tmp_path / "two"), "exit_after_steps": steps, "expect_lambda": True},
+            env=env,
+            log_path=logs / "record.log",
+            prefix=on_b,
+        ),
+        NodeProcess(
+            "dual_updater",
+            "dual_updater_node",
+            {"wait_lambda_subscribers": 2},  # the policy and the recorder
+            env=env,
+            log_path=logs / "dual.log",
+            prefix=on_b,
+        ),
+        NodeProcess(
+            "acrl_policy",
+            "policy_node",
+            {
+                "policy_file": str(random_expert),
+                "seed": seed,
+                "deterministic": True,
+                "wait_action_subscribers": 2,  # the sim (other host) and the recorder
+            },
+            env=env,
+            log_path=logs / "policy.log",
+            prefix=on_b,
+        ),
+    ]
+    sim = NodeProcess(
+        "acrl_sim",
+        "sim_node",
+        {
+            "max_steps": steps,
+            "seed": seed,
+            "wait_pose_subscribers": 2,
+            "wait_reward_subscribers": 2,
+            "wait_action_publishers": 1,
+        },
+        env=env,
+        log_path=logs / "sim.log",
+        prefix=["ip", "netns", "exec", a],
+    )
+    try:
+        assert wait_until(lambda: sim.poll() is not None, 180, poll=0.1), sim.log_tail()
+        assert sim.poll() == 0, sim.log_tail()
+        assert wait_until(lambda: nodes[0].poll() is not None, 60, poll=0.1), nodes[0].log_tail()
+    finally:
+        for node in [sim, *nodes]:
+            node.stop()
+    one, two = bag.read_bag(tmp_path / "one", 2), bag.read_bag(tmp_path / "two", 2)
+    assert len(two) == len(one) == steps
+    np.testing.assert_array_equal(two.states, one.states)
+    np.testing.assert_array_equal(two.actions, one.actions)
+    np.testing.assert_array_equal(two.lambdas, one.lambdas)
+    np.testing.assert_array_equal(two.rewards, one.rewards)
