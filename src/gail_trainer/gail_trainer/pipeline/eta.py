@@ -34,6 +34,8 @@ from typing import Any
 
 #: transitions (or learner steps) a probe times at least
 PROBE_STEPS = 2000
+#: steps of the short evaluations in the comparison probes
+COMPARE_PROBE_STEPS = 200
 
 
 @dataclass(frozen=True)
@@ -164,9 +166,17 @@ def measure(
         # a comparison with the expert (figures, trajectories), short evaluations subtracted
         for name, policy in (("compare_gail", learner), ("compare_recurrent", recurrent)):
             _, wall = _timed(
-                compare, expert, policy, task, work / name, demos, None, prof["eval_runs"], 200
+                compare,
+                expert,
+                policy,
+                task,
+                work / name,
+                demos,
+                None,
+                prof["eval_runs"],
+                COMPARE_PROBE_STEPS,
             )
-            cost[name] = max(wall - 3 * 200 * cost["eval_step"], 0.0)
+            cost[name] = max(wall - 3 * COMPARE_PROBE_STEPS * cost["eval_step"], 0.0)
 
         # the live graph: start-up and lock-step rate, a few hundred steps
         policy_file = work / "probe.json"
@@ -227,7 +237,9 @@ def plan(
     transitions = prof["demo_runs"] * prof["demo_steps"]
     read = transitions * cost["demo_read"]
     evaluation = prof["eval_steps"] * cost["eval_step"]
-    graph_check = prof["graph_steps"] * cost["eval_step"] * 200 / prof["eval_runs"]
+    from gail_trainer.pipeline.main_job import BAG_CHECK_RUNS
+
+    graph_check = prof["graph_steps"] * cost["eval_step"] * BAG_CHECK_RUNS / prof["eval_runs"]
     graph = cost["graph_startup"] + prof["graph_steps"] * cost["graph_step"] + graph_check
     seconds = {
         "expert": e["total_steps"] * cost["sac_step"]

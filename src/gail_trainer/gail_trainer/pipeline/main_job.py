@@ -113,7 +113,7 @@ PROFILES: dict[str, dict[str, Any]] = {
         "eval_runs": 100,
         "eval_steps": 5000,
         "gail": "default",
-        # one BC pass over the 10M demo transitions; 30 evaluations over the 15M steps
+        # one BC pass over the 10M demo transitions; an evaluation every 500k steps
         "gail_set": ["total_steps=15000000", "bc_epochs=1", "eval_every=500000"],
         "recurrent": "default",
         # 4 passes over 10,000 runs: 40M sequence steps through the GRU (the memoryless budget
@@ -550,7 +550,13 @@ def distilled_stages(
     )
 
 
-def bag_vs_evaluate(policy, task, bag_path: Path, seed: int, runs: int = 200) -> dict[str, Any]:
+#: runs of ``evaluate`` a live graph's recording is checked against
+BAG_CHECK_RUNS = 200
+
+
+def bag_vs_evaluate(
+    policy, task, bag_path: Path, seed: int, runs: int = BAG_CHECK_RUNS
+) -> dict[str, Any]:
     """The recorded run's time fractions against the per-run spread of ``evaluate`` for runs of
     the same length: a z-score per region; within sampling error when |z| <= 3."""
     from acrl_sim.bag import read_bag

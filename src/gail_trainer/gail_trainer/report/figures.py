@@ -293,10 +293,9 @@ def expert_curve(
     a2.set_xlabel("env steps")
     a2.set_ylabel("lambda at the end of a run")
     a2.legend(fontsize=7)
-    for ax in (a1, a2):
-        if exported_at is not None:
-            ax.axvline(exported_at, color="k", lw=0.8, ls="-.", label="exported")
     if exported_at is not None:
+        for ax in (a1, a2):
+            ax.axvline(exported_at, color="k", lw=0.8, ls="-.", label="exported")
         a1.legend(fontsize=7)
     fig.suptitle("A-CRL expert training: the evaluations (the exported one marked)")
     return _save(fig, path)
