@@ -7,9 +7,13 @@
    pre-serialised messages (a slice of the steps), transitions/s, and the extrapolated time
    for all R x T; a raw write of as many bytes, and a CRC-32 pass over the bag (what the
    chunk checksums add).
+4. Sharded: ``generate_demos --workers N`` (Ray tasks, one storage file each) of the same runs,
+   against the bare batched rollout of the same transitions (rollout only: no encoding, no
+   writing) in this process; where the workers' time went (rollout, CDR encoding, writing).
 
-    python bench/bags.py --policy out/quick/expert.json [--runs 10000 --steps 1000]
-Goals: generation <= 120 s for 10,000 x 1,000; reading >= 1M transitions/s.
+    python bench/bags.py --policy out/quick/expert.json [--runs 10000 --steps 1000] [--workers 2]
+Goals: generation <= 120 s for 10,000 x 1,000; reading >= 1M transitions/s; sharded generation
+<= 1.5x the bare rollout.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import numpy as np
 from acrl_policy.policy_file import load_policy
 from acrl_sim import bag
 from acrl_sim.world import load_task_config
-from gail_trainer.expert.generate_demos import generate_demos
+from gail_trainer.expert.generate_demos import generate_demos, plan_batches
 from gail_trainer.report.evaluation import rollout
 
 
@@ -36,6 +40,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--baseline-steps", type=int, default=100_000)
     ap.add_argument("--dir", default=None, help="where to write (default: a temp dir)")
+    ap.add_argument("--workers", type=int, default=2, help="Ray workers of the sharded case")
     args = ap.parse_args()
     task = load_task_config(None)
     policy = load_policy(args.policy, task.num_regions)
@@ -110,6 +115,38 @@ def main() -> None:
         print(
             f"bags: generation {gen / raw:.2f}x a raw write of its bytes, reading "
             f"{n / read / 1e6:.2f}M transitions/s, checksums {crc / gen:.1%} of generation"
+        )
+        del tr
+        shutil.rmtree(root / "demos")
+        # sharded: the same runs by Ray workers, against the bare batched rollout of them
+        t0 = time.monotonic()
+        for b in plan_batches(task, args.runs, 0, 500):
+            rollout(policy, task, b.n, args.steps, seed=b.seed, starts=b.starts, keep_actions=True)
+        bare = time.monotonic() - t0
+        t0 = time.monotonic()
+        rep = generate_demos(
+            policy, task, root / "sharded", args.runs, args.steps, seed=0, workers=args.workers
+        )
+        sharded = time.monotonic() - t0
+        assert len(bag.read_bag(root / "sharded", task.num_regions)) == n
+        spent = rep["spent_s"]
+        cpu = sum(spent.values())
+        print(
+            f"bare batched rollout of the same {n} transitions, one process: {bare:.1f} s; "
+            f"the {rep['workers']} workers' time: "
+            + ", ".join(f"{k[:-2]} {v:.1f} s ({v / cpu:.0%})" for k, v in spent.items())
+            + f"; Ray start-up, planning and merging {sharded - cpu / rep['workers']:.1f} s"
+        )
+        print(
+            f"the disk's floor: the raw write of the same {size / 2**30:.2f} GiB above took "
+            f"{raw / bare:.2f}x the bare rollout; sharded generation took {sharded / raw:.2f}x "
+            f"that raw write (one process: {gen / raw:.2f}x), {gen / sharded:.2f}x faster than "
+            "one process"
+        )
+        print(
+            f"sharded generation: {n / 1e6:g}M transitions in {sharded:.1f} s with "
+            f"{rep['workers']} workers, {sharded / bare:.2f}x the bare batched rollout of the "
+            "same transitions measured in the same run   goal <= 1.5"
         )
     finally:
         if not args.dir:

@@ -228,6 +228,59 @@ class BagWriter:
         self.close()
 
 
+def merge_bags(shards: list[Path], out: Path) -> None:
+    """One bag folder ``out`` of the shard bags (each written by :class:`BagWriter` for its own
+    range of global steps): their storage files moved in as ``<out>_<i>.<ext>``, in order, and
+    one ``metadata.yaml`` listing them, with the topics' counts summed and the shards' common
+    custom data. The shard folders are removed."""
+    import yaml
+
+    metas = []
+    for folder in shards:
+        meta = yaml.safe_load((Path(folder) / "metadata.yaml").read_text())
+        metas.append(meta["rosbag2_bagfile_information"])
+    first = metas[0]
+    for folder, meta in zip(shards, metas, strict=True):
+        for key in ("storage_identifier", "version", "custom_data", "compression_mode"):
+            if meta.get(key) != first.get(key):
+                raise BagError(f"{folder}: {key} differs from the first shard's")
+        names = [t["topic_metadata"]["name"] for t in meta["topics_with_message_count"]]
+        if names != [t["topic_metadata"]["name"] for t in first["topics_with_message_count"]]:
+            raise BagError(f"{folder}: topics differ from the first shard's")
+    out.mkdir(parents=True)
+    files, paths = [], []
+    counts = [0] * len(first["topics_with_message_count"])
+    for folder, meta in zip(shards, metas, strict=True):
+        for entry in meta["files"]:
+            src = Path(folder) / entry["path"]
+            name = f"{out.name}_{len(paths)}{src.suffix}"
+            src.rename(out / name)
+            files.append({**entry, "path": name})
+            paths.append(name)
+        for j, t in enumerate(meta["topics_with_message_count"]):
+            counts[j] += t["message_count"]
+        (Path(folder) / "metadata.yaml").unlink()
+        Path(folder).rmdir()
+    start = min(f["starting_time"]["nanoseconds_since_epoch"] for f in files)
+    end = max(
+        f["starting_time"]["nanoseconds_since_epoch"] + f["duration"]["nanoseconds"] for f in files
+    )
+    merged = {
+        **first,
+        "relative_file_paths": paths,
+        "files": files,
+        "message_count": sum(counts),
+        "starting_time": {"nanoseconds_since_epoch": start},
+        "duration": {"nanoseconds": end - start},
+        "topics_with_message_count": [
+            {**t, "message_count": c}
+            for t, c in zip(first["topics_with_message_count"], counts, strict=True)
+        ],
+    }
+    text = yaml.safe_dump({"rosbag2_bagfile_information": merged}, sort_keys=False)
+    (out / "metadata.yaml").write_text(text)
+
+
 #: where a Chunk record's uncompressed_crc sits: opcode (1), record length (8), message start
 #: and end time (8 + 8), uncompressed size (8)
 _CHUNK_CRC_AT = 1 + 8 + 24
@@ -520,72 +573,69 @@ def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
     (found by serialising a template with the bag's frame id and region labels) and a chunk's
     values are gathered with one numpy indexing per field. ``None``: use the slow path."""
     storages = getattr(reader.storage, "storages", [])
-    if len(storages) != 1 or not hasattr(storages[0], "chunks"):
+    if not storages or not all(hasattr(st, "chunks") for st in storages):
         return None
-    mcap = storages[0]
-    if any(c.compression for c in mcap.chunks):
+    if any(c.compression for st in storages for c in st.chunks):
         return None
-    cid = {topics[t].id: t for t in _STEP_TOPICS}
     pending = []  # chunks read before the first message of every topic was seen
     first: dict[str, bytes] = {}
     parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {t: [] for t in _STEP_TOPICS}
     enc = None
     names: list[str] = []
-    with open(mcap.path, "rb") as f:
-        for chunk in mcap.chunks:
-            f.seek(chunk.chunk_start_offset)
-            rec = f.read(chunk.chunk_length)
-            comp_len = struct.unpack_from("<I", rec, 9 + 28)[0]
-            buf = np.frombuffer(rec, dtype=np.uint8, offset=9 + 28 + 4 + comp_len + 8)
-            crc = struct.unpack_from("<I", rec, _CHUNK_CRC_AT)[0]
-            if crc and crc32(buf) != crc:  # 0: not computed (bags of older writers)
+    for f, chunk, cid in _chunks(storages):
+        f.seek(chunk.chunk_start_offset)
+        rec = f.read(chunk.chunk_length)
+        comp_len = struct.unpack_from("<I", rec, 9 + 28)[0]
+        buf = np.frombuffer(rec, dtype=np.uint8, offset=9 + 28 + 4 + comp_len + 8)
+        crc = struct.unpack_from("<I", rec, _CHUNK_CRC_AT)[0]
+        if crc and crc32(buf) != crc:  # 0: not computed (bags of older writers)
+            raise BagError(
+                f"{p}: the MCAP chunk at byte {chunk.chunk_start_offset} fails its CRC "
+                f"(stored {crc:08x}, computed {crc32(buf):08x}): the file is corrupt"
+            )
+        f.seek(min(chunk.message_index_offsets.values()))
+        index = f.read(chunk.message_index_length)
+        entries = {}
+        pos = 0
+        while pos + 15 <= len(index):
+            op, length = struct.unpack_from("<BQ", index, pos)
+            channel, nbytes = struct.unpack_from("<HI", index, pos + 9)
+            if op == 0x07 and channel in cid and nbytes:
+                pairs = np.frombuffer(
+                    index, dtype="<u8", count=nbytes // 8, offset=pos + 15
+                ).reshape(-1, 2)
+                topic = cid[channel]
+                entries[topic] = (pairs[:, 0], pairs[:, 1].astype(np.int64))
+                if topic not in first:
+                    at = int(pairs[0, 1])
+                    size = struct.unpack_from("<Q", buf, at + 1)[0] - 22
+                    first[topic] = bytes(buf[at + 31 : at + 31 + size])
+            pos += 9 + length
+        pending.append((buf, entries))
+        if enc is None:
+            if set(first) != set(_STEP_TOPICS):
+                continue
+            pose0 = TYPESTORE.deserialize_cdr(first[POSE_TOPIC], SCHEMA[POSE_TOPIC][0])
+            lam0 = TYPESTORE.deserialize_cdr(first[LAMBDA_TOPIC], SCHEMA[LAMBDA_TOPIC][0])
+            if m is not None and len(lam0.data) != m:
                 raise BagError(
-                    f"{p}: the MCAP chunk at byte {chunk.chunk_start_offset} fails its CRC "
-                    f"(stored {crc:08x}, computed {crc32(buf):08x}): the file is corrupt"
+                    f"{p}: {LAMBDA_TOPIC} step 0 has {len(lam0.data)} values, "
+                    f"the config has {m} regions"
                 )
-            f.seek(min(chunk.message_index_offsets.values()))
-            index = f.read(chunk.message_index_length)
-            entries = {}
-            pos = 0
-            while pos + 15 <= len(index):
-                op, length = struct.unpack_from("<BQ", index, pos)
-                channel, nbytes = struct.unpack_from("<HI", index, pos + 9)
-                if op == 0x07 and channel in cid and nbytes:
-                    pairs = np.frombuffer(
-                        index, dtype="<u8", count=nbytes // 8, offset=pos + 15
-                    ).reshape(-1, 2)
-                    topic = cid[channel]
-                    entries[topic] = (pairs[:, 0], pairs[:, 1].astype(np.int64))
-                    if topic not in first:
-                        at = int(pairs[0, 1])
-                        size = struct.unpack_from("<Q", buf, at + 1)[0] - 22
-                        first[topic] = bytes(buf[at + 31 : at + 31 + size])
-                pos += 9 + length
-            pending.append((buf, entries))
-            if enc is None:
-                if set(first) != set(_STEP_TOPICS):
-                    continue
-                pose0 = TYPESTORE.deserialize_cdr(first[POSE_TOPIC], SCHEMA[POSE_TOPIC][0])
-                lam0 = TYPESTORE.deserialize_cdr(first[LAMBDA_TOPIC], SCHEMA[LAMBDA_TOPIC][0])
-                if m is not None and len(lam0.data) != m:
-                    raise BagError(
-                        f"{p}: {LAMBDA_TOPIC} step 0 has {len(lam0.data)} values, "
-                        f"the config has {m} regions"
-                    )
-                m = len(lam0.data)
-                names = _region_names(lam0.layout.dim[0].label) if lam0.layout.dim else []
-                if len(names) != m:
+            m = len(lam0.data)
+            names = _region_names(lam0.layout.dim[0].label) if lam0.layout.dim else []
+            if len(names) != m:
+                return None
+            enc = StepEncoder(names, pose0.header.frame_id)
+            sizes = {t: len(enc.templates[t][0]) for t in _STEP_TOPICS}
+            if any(len(first[t]) != sizes[t] for t in _STEP_TOPICS):
+                return None
+        for cbuf, centries in pending:  # decode now; the raw chunk is dropped after
+            for topic, (logs, offsets) in centries.items():
+                if np.any(_gather(cbuf, offsets + 1, "<u8") - 22 != sizes[topic]):
                     return None
-                enc = StepEncoder(names, pose0.header.frame_id)
-                sizes = {t: len(enc.templates[t][0]) for t in _STEP_TOPICS}
-                if any(len(first[t]) != sizes[t] for t in _STEP_TOPICS):
-                    return None
-            for cbuf, centries in pending:  # decode now; the raw chunk is dropped after
-                for topic, (logs, offsets) in centries.items():
-                    if np.any(_gather(cbuf, offsets + 1, "<u8") - 22 != sizes[topic]):
-                        return None
-                    parts[topic].append((logs, _fields(cbuf, offsets + 31, topic, enc, m)))
-            pending = []
+                parts[topic].append((logs, _fields(cbuf, offsets + 31, topic, enc, m)))
+        pending = []
     if enc is None:
         return None
     out: dict = {"labels": names}
@@ -606,6 +656,16 @@ def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
         else:
             out["rewards" if topic == REWARDS_TOPIC else "lambdas"] = vals
     return out
+
+
+def _chunks(storages):
+    """Every chunk of every MCAP file of the bag, in file order, with the open file and the
+    file's own channel ids of the step topics."""
+    for mcap in storages:
+        cid = {ch.id: ch.topic for ch in mcap.channels.values() if ch.topic in _STEP_TOPICS}
+        with open(mcap.path, "rb") as f:
+            for chunk in mcap.chunks:
+                yield f, chunk, cid
 
 
 def _gather(buf: np.ndarray, at: np.ndarray, dtype: str) -> np.ndarray:

@@ -2,12 +2,15 @@
 schema (a trainer cannot tell it from a recorded run).
 
 Runs are rolled out in batches with :func:`gail_trainer.report.evaluation.rollout` (the same
-dynamics
-as the live graph), encoded with :class:`acrl_sim.bag.StepEncoder` (numpy, no per-message
-objects) and written run after run. The bag is written under a temporary name and renamed
-when complete, so an interrupted run never leaves a bag that looks finished.
+dynamics as the live graph), encoded with :class:`acrl_sim.bag.StepEncoder` (numpy, no
+per-message objects) and written run after run. Every batch's start states and seed are drawn
+first (:func:`plan_batches`), so ``--workers N`` (Ray tasks, each writing a contiguous share of
+the batches to a storage file of its own, one bag listing them all) writes the transitions of
+one process with the same seed. The bag is written under a temporary name and renamed when
+complete, so an interrupted run never leaves a bag that looks finished.
 
-    generate_demos --policy out/quick/expert.json --runs 10000 --steps 1000 --out out/demos
+    generate_demos --policy out/quick/expert.json --runs 10000 --steps 1000 --out out/demos \
+        [--workers 2] [--address HEAD:6379]
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import argparse
 import shutil
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +29,86 @@ from acrl_sim import bag
 from acrl_sim.interfaces import provenance
 from acrl_sim.world import ConfigError, TaskConfig, World, load_task_config
 from gail_trainer.report.evaluation import rollout
+
+
+@dataclass
+class Batch:
+    """``n`` runs from global run ``first_run`` on: their start states and rollout seed."""
+
+    first_run: int
+    n: int
+    starts: np.ndarray
+    seed: int
+
+
+def plan_batches(
+    task: TaskConfig, runs: int, seed: int, batch_runs: int, starts: np.ndarray | None = None
+) -> list[Batch]:
+    """Every batch's start states and seed, drawn in order from one generator seeded ``seed``.
+    A batch's runs depend on nothing else, so any split of the batches over workers writes the
+    same transitions as one process."""
+    world = World(task)
+    rng = np.random.default_rng(seed)
+    plan = []
+    for first in range(0, runs, batch_runs):
+        n = min(batch_runs, runs - first)
+        s0 = world.random_states(rng, n) if starts is None else starts[first : first + n]
+        plan.append(Batch(first, n, np.asarray(s0, dtype=np.float64), int(rng.integers(2**31))))
+    return plan
+
+
+def write_shard(
+    policy: Policy,
+    task: TaskConfig,
+    batches: list[Batch],
+    path: Path,
+    steps: int,
+    deterministic: bool,
+    storage: str,
+    custom: dict[str, str],
+) -> dict[str, float]:
+    """Roll out ``batches`` and write them to the bag folder ``path`` at their global steps;
+    the seconds spent in the rollout, the CDR encoding and the writing."""
+    enc = bag.StepEncoder(task.region_names)
+    spent = {"rollout_s": 0.0, "encode_s": 0.0, "write_s": 0.0}
+    with bag.BagWriter(path, storage, custom_data=custom) as writer:
+        for b in batches:
+            t0 = time.monotonic()
+            ro = rollout(
+                policy,
+                task,
+                b.n,
+                steps,
+                seed=b.seed,
+                deterministic=deterministic,
+                starts=b.starts,
+                keep_actions=True,
+            )
+            t1 = time.monotonic()
+            # run-major order: run k, step t is global step (first_run + k) * steps + t
+            flat = [
+                x.transpose(1, 0, 2).reshape(-1, x.shape[-1])
+                for x in (ro.states, ro.actions, ro.rewards.astype(np.float64), ro.lambdas)
+            ]
+            msgs = enc.encode(np.tile(np.arange(steps), b.n), *flat)
+            t2 = time.monotonic()
+            writer.write_steps(msgs, b.first_run * steps)
+            t3 = time.monotonic()
+            spent["rollout_s"] += t1 - t0
+            spent["encode_s"] += t2 - t1
+            spent["write_s"] += t3 - t2
+        t3 = time.monotonic()
+    spent["write_s"] += time.monotonic() - t3  # the index and metadata written on close
+    return spent
+
+
+def _shard_task(metadata, weights, task_dict, batches, path, steps, deterministic, storage, custom):
+    """A Ray worker's shard: the policy is rebuilt (and checked) from its arrays."""
+    from acrl_sim.world import task_config_from_dict
+
+    policy = Policy(metadata, weights)
+    task = task_config_from_dict(task_dict)
+    return write_shard(policy, task, batches, Path(path), steps, deterministic, storage, custom)
 
 
 def generate_demos(
@@ -38,55 +122,37 @@ def generate_demos(
     storage: str = "mcap",
     batch_runs: int = 500,
     starts: np.ndarray | None = None,
+    workers: int = 1,
+    address: str | None = None,
 ) -> dict:
-    """Write ``runs`` x ``steps`` expert transitions to the bag folder ``out``."""
+    """Write ``runs`` x ``steps`` expert transitions to the bag folder ``out``.
+
+    ``workers`` > 1: the batches are split into that many contiguous shards, each written by a
+    Ray task to its own storage file; the bag's ``metadata.yaml`` lists them all (one bag of
+    several files, as ``ros2 bag record --max-bag-size`` writes). The transitions are those of
+    one process with the same seed. ``address``: a Ray cluster to join (the bag folder must
+    then be on storage that every host sees)."""
     out = Path(out)
     if out.exists():
         raise FileExistsError(f"{out}: exists already; generate_demos never overwrites")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     staging = out.with_name(f".{out.name}.partial")  # bag folder and file keep their names
     shutil.rmtree(staging, ignore_errors=True)
     staging.mkdir(parents=True)
     tmp = staging / out.name
-    enc = bag.StepEncoder(task.region_names)
-    world = World(task)
-    rng = np.random.default_rng(seed)
     t0 = time.monotonic()
     custom = {
         "acrl.source": "generate_demos",
         **provenance(policy.kind, policy.sha256, task.to_dict()),
     }
-    with bag.BagWriter(tmp, storage, custom_data=custom) as writer:
-        done = 0
-        while done < runs:
-            n = min(batch_runs, runs - done)
-            s0 = world.random_states(rng, n) if starts is None else starts[done : done + n]
-            ro = rollout(
-                policy,
-                task,
-                n,
-                steps,
-                seed=int(rng.integers(2**31)),
-                deterministic=deterministic,
-                starts=s0,
-                keep_actions=True,
-            )
-            # run-major order: run k, step t is global step (done + k) * steps + t
-            flat = {
-                "states": ro.states.transpose(1, 0, 2).reshape(-1, 2),
-                "actions": ro.actions.transpose(1, 0, 2).reshape(-1, 2),
-                "rewards": ro.rewards.transpose(1, 0, 2).reshape(-1, task.num_regions),
-                "lambdas": ro.lambdas.transpose(1, 0, 2).reshape(-1, task.num_regions),
-            }
-            t_in_run = np.tile(np.arange(steps), n)
-            msgs = enc.encode(
-                t_in_run,
-                flat["states"],
-                flat["actions"],
-                flat["rewards"].astype(np.float64),
-                flat["lambdas"],
-            )
-            writer.write_steps(msgs, done * steps)
-            done += n
+    plan = plan_batches(task, runs, seed, batch_runs, starts)
+    args = (steps, deterministic, storage, custom)
+    shards = min(workers, len(plan))
+    if shards == 1:
+        spent = [write_shard(policy, task, plan, tmp, *args)]
+    else:
+        spent = _write_sharded(policy, task, plan, shards, staging, tmp, args, address)
     tmp.rename(out)
     staging.rmdir()
     return {
@@ -94,8 +160,40 @@ def generate_demos(
         "runs": runs,
         "steps": steps,
         "transitions": runs * steps,
+        "workers": shards,
         "wall_s": round(time.monotonic() - t0, 2),
+        # summed over the workers: CPU-seconds of each part
+        "spent_s": {k: round(sum(s[k] for s in spent), 2) for k in spent[0]},
     }
+
+
+def _write_sharded(policy, task, plan, shards, staging, tmp, args, address) -> list[dict]:
+    import ray
+
+    from gail_trainer.cluster import start_ray
+
+    started = start_ray(address, num_cpus=shards)
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=0)(_shard_task)
+        parts = np.array_split(np.arange(len(plan)), shards)
+        folders = [staging / f"shard_{i}" for i in range(shards)]
+        futures = [
+            remote.remote(
+                policy.metadata,
+                policy.weights,
+                task.to_dict(),
+                [plan[j] for j in idx],
+                str(folder),
+                *args,
+            )
+            for idx, folder in zip(parts, folders, strict=True)
+        ]
+        spent = ray.get(futures)
+    finally:
+        if started:
+            ray.shutdown()
+    bag.merge_bags(folders, tmp)
+    return spent
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -108,6 +206,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--deterministic", action="store_true")
     ap.add_argument("--storage", default="mcap", choices=sorted(bag.STORAGES))
     ap.add_argument("--task-config", default=None)
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="Ray tasks writing shards of the bag (one storage file each); 1: no Ray",
+    )
+    ap.add_argument("--address", default=None, help="a Ray cluster to join (default: local)")
     args = ap.parse_args(argv)
     try:
         task = load_task_config(args.task_config)
@@ -116,16 +221,26 @@ def main(argv: list[str] | None = None) -> None:
             raise PolicyFileError(f"{args.policy}: a distilled policy; demos need an expert")
         if Path(args.out).exists():
             raise FileExistsError(f"{args.out}: exists already; generate_demos never overwrites")
-        if args.runs < 1 or args.steps < 1:
-            raise ValueError("--runs and --steps must be >= 1")
+        if args.runs < 1 or args.steps < 1 or args.workers < 1:
+            raise ValueError("--runs, --steps and --workers must be >= 1")
     except (ConfigError, PolicyFileError, FileExistsError, ValueError) as exc:
         sys.exit(f"generate_demos: error: {exc}")
     rep = generate_demos(
-        policy, task, args.out, args.runs, args.steps, args.seed, args.deterministic, args.storage
+        policy,
+        task,
+        args.out,
+        args.runs,
+        args.steps,
+        args.seed,
+        args.deterministic,
+        args.storage,
+        workers=args.workers,
+        address=args.address,
     )
+    split = ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in rep["spent_s"].items())
     print(
         f"{rep['transitions']} transitions ({args.runs} runs x {args.steps} steps) in "
-        f"{rep['wall_s']:.1f} s -> {args.out}"
+        f"{rep['wall_s']:.1f} s with {rep['workers']} worker(s) -> {args.out} ({split})"
     )
 
 

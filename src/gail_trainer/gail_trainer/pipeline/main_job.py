@@ -137,6 +137,32 @@ PROFILES: dict[str, dict[str, Any]] = {
 }
 
 
+def trainer_configs(
+    prof: dict[str, Any],
+    seed: int,
+    expert_set: list[str] = (),
+    gail_set: list[str] = (),
+    recurrent_set: list[str] = (),
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """The expert, GAIL and recurrent settings of a job profile, with ``seed`` and the
+    overrides (``key=value``) on top; :class:`ConfigError` names a bad one."""
+    return (
+        load_profile(
+            config_dir() / "expert.yaml",
+            prof["expert"],
+            [*prof["expert_set"], f"seed={seed}", *expert_set],
+        ),
+        load_profile(
+            config_dir() / "gail.yaml", prof["gail"], [*prof["gail_set"], f"seed={seed}", *gail_set]
+        ),
+        load_profile(
+            config_dir() / "recurrent.yaml",
+            prof["recurrent"],
+            [*prof["recurrent_set"], f"seed={seed}", *recurrent_set],
+        ),
+    )
+
+
 def fresh_dir(path: Path) -> Path:
     """``path`` emptied: a stage that is redone logs TensorBoard curves of its own run only."""
     shutil.rmtree(path, ignore_errors=True)
@@ -227,18 +253,8 @@ def run_main(argv: list[str] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     try:
         task = load_task_config(args.task_config)
-        expert_cfg = load_profile(
-            config_dir() / "expert.yaml", prof["expert"], [*prof["expert_set"], f"seed={args.seed}"]
-        )
-        gail_cfg = load_profile(
-            config_dir() / "gail.yaml",
-            prof["gail"],
-            [*prof["gail_set"], f"seed={args.seed}", *args.gail_set],
-        )
-        rec_cfg = load_profile(
-            config_dir() / "recurrent.yaml",
-            prof["recurrent"],
-            [*prof["recurrent_set"], f"seed={args.seed}", *args.recurrent_set],
+        expert_cfg, gail_cfg, rec_cfg = trainer_configs(
+            prof, args.seed, gail_set=args.gail_set, recurrent_set=args.recurrent_set
         )
     except ConfigError as exc:
         sys.exit(f"main_job: error: {exc}")
@@ -258,94 +274,21 @@ def run_main(argv: list[str] | None = None) -> None:
     t_start = time.monotonic()
     walls: dict[str, float] = {}
 
-    # 1. expert -----------------------------------------------------------------------------
-    from gail_trainer.expert.train_expert import train_expert
-
-    expert_path = out / "expert.json"
-    st = Stage(out, "expert", [expert_cfg, task.to_dict()], args.force, (expert_path,))
-    if not st.done():
-        with st:
-            _, report = train_expert(
-                expert_cfg,
-                task,
-                expert_path,
-                out / "expert.train.csv",
-                tensorboard=fresh_dir(out / "tb" / "expert"),
-            )
-            reached = report["reached_criterion_at"]
-            print(
-                f"[expert] {report['env_steps']} env steps in {report['wall_s']:.1f} s; "
-                + (
-                    f"criterion met at {reached['env_steps']} steps"
-                    if reached
-                    else "criterion not met during training"
-                )
-                + f"; exported {report['exported']}"
-            )
+    # 1-3. the expert, its evaluation, the primal-dual baseline ------------------------------
+    st = expert_stage(out, expert_cfg, task, args.force)
     walls["expert"] = st.wall()
+    expert_path = out / "expert.json"
     try:
         expert = load_policy(expert_path, task=task)
     except PolicyFileError as exc:
         sys.exit(f"main_job: error: {exc}")
-
-    # 2. evaluation ---------------------------------------------------------------------------
-    eval_dir = out / "eval_expert"
-    st_ev = Stage(
-        out,
-        "evaluate_expert",
-        [st.hash, prof["eval_runs"], prof["eval_steps"], EVAL_VERSION],
-        args.force,
-        (eval_dir / "evaluation.json",),
-    )
-    if not st_ev.done():
-        with st_ev:
-            summary, ro = evaluate(expert, task, prof["eval_runs"], prof["eval_steps"], seed=0)
-            write_report(expert, task, summary, ro, eval_dir, "A-CRL expert")
+    st_ev = evaluate_expert_stage(out, st, expert, prof, task, args.force)
     walls["evaluate_expert"] = st_ev.wall()
+    eval_dir = out / "eval_expert"
     expert_eval = json.loads((eval_dir / "evaluation.json").read_text())
-
-    # 3. primal-dual baseline ---------------------------------------------------------------
-    from gail_trainer.expert.primal_dual import train_primal_dual
-
-    base_path = out / "baseline.json"
-    base_dir = out / "eval_baseline"
-    st_b = Stage(
-        out,
-        "baseline",
-        [
-            expert_cfg,
-            prof["baseline_steps"],
-            prof["eval_runs"],
-            prof["eval_steps"],
-            task.to_dict(),
-            EVAL_VERSION,
-        ],
-        args.force,
-        (base_dir / "evaluation.json",),
-    )
-    if not st_b.done():
-        with st_b:
-            base, _ = train_primal_dual(
-                expert_cfg,
-                task,
-                prof["baseline_steps"],
-                base_path,
-                out / "baseline.train.csv",
-                tensorboard=fresh_dir(out / "tb" / "baseline"),
-            )
-            summary, ro = evaluate(
-                base,
-                task,
-                prof["eval_runs"],
-                prof["eval_steps"],
-                seed=0,
-                criterion=expert_eval["criterion"],
-            )
-            write_report(base, task, summary, ro, base_dir, "primal-dual baseline")
-            trace = np.loadtxt(out / "baseline.train.csv", delimiter=",", skiprows=1, ndmin=2)
-            figures.lambda_traces(trace, task, base_dir / "training_lambda.png")
+    st_b = baseline_stage(out, expert_cfg, prof, task, args.force, expert_eval["criterion"])
     walls["baseline"] = st_b.wall()
-    base_eval = json.loads((base_dir / "evaluation.json").read_text())
+    base_eval = json.loads((out / "eval_baseline" / "evaluation.json").read_text())
     figures.comparison_bars(
         {"A-CRL expert pi(s, lambda)": expert_eval, "primal-dual pi(s)": base_eval},
         task,
@@ -359,30 +302,9 @@ def run_main(argv: list[str] | None = None) -> None:
     )
 
     # 5. expert demonstrations ---------------------------------------------------------------
-    from acrl_sim.bag import read_bag
-    from gail_trainer.expert.generate_demos import generate_demos
-
-    demos = out / "bags" / "demos"
-    demos_json = out / "demos.json"
-    st_d = Stage(
-        out,
-        "demos",
-        [st.hash, prof["demo_runs"], prof["demo_steps"], args.seed],
-        args.force,
-        (demos / "metadata.yaml", demos_json),
-    )
-    if not st_d.done():
-        with st_d:
-            shutil.rmtree(demos, ignore_errors=True)
-            rep = generate_demos(
-                expert, task, demos, prof["demo_runs"], prof["demo_steps"], seed=args.seed
-            )
-            tr = read_bag(demos, task.num_regions)
-            rep["time_in_regions"] = dict(
-                zip(task.region_names, tr.rewards.mean(0).tolist(), strict=True)
-            )
-            write_json(demos_json, rep)
+    st_d = demos_stage(out, st, expert, prof, args.seed, task, args.force)
     walls["demos"] = st_d.wall()
+    demos = out / "bags" / "demos"
 
     # 6-8. GAIL into pi(s), its evaluation against the expert, the swap in the live graph --------
 
@@ -430,6 +352,7 @@ def run_main(argv: list[str] | None = None) -> None:
     )
 
     # 12. the memoryless bound: the tabular occupancy imitator of the same demos ---------------
+    from acrl_sim.bag import read_bag
     from gail_trainer.distill.tabular import tabular_imitator
 
     tab_dir = out / "eval_tabular"
@@ -497,12 +420,129 @@ def run_main(argv: list[str] | None = None) -> None:
     print(f"  (this invocation {time.monotonic() - t_start:.1f} s)")
 
 
+def expert_stage(out: Path, expert_cfg: dict, task, force: bool) -> Stage:
+    """1. train_expert with the profile's expert settings -> ``expert.json``."""
+    from gail_trainer.expert.train_expert import train_expert
+
+    expert_path = out / "expert.json"
+    st = Stage(out, "expert", [expert_cfg, task.to_dict()], force, (expert_path,))
+    if not st.done():
+        with st:
+            _, report = train_expert(
+                expert_cfg,
+                task,
+                expert_path,
+                out / "expert.train.csv",
+                tensorboard=fresh_dir(out / "tb" / "expert"),
+            )
+            reached = report["reached_criterion_at"]
+            print(
+                f"[expert] {report['env_steps']} env steps in {report['wall_s']:.1f} s; "
+                + (
+                    f"criterion met at {reached['env_steps']} steps"
+                    if reached
+                    else "criterion not met during training"
+                )
+                + f"; exported {report['exported']}"
+            )
+    return st
+
+
+def evaluate_expert_stage(out: Path, st: Stage, expert, prof: dict, task, force: bool) -> Stage:
+    """2. The expert under Algorithm 2 -> ``eval_expert/`` (JSON, figures 5-7)."""
+    eval_dir = out / "eval_expert"
+    st_ev = Stage(
+        out,
+        "evaluate_expert",
+        [st.hash, prof["eval_runs"], prof["eval_steps"], EVAL_VERSION],
+        force,
+        (eval_dir / "evaluation.json",),
+    )
+    if not st_ev.done():
+        with st_ev:
+            summary, ro = evaluate(expert, task, prof["eval_runs"], prof["eval_steps"], seed=0)
+            write_report(expert, task, summary, ro, eval_dir, "A-CRL expert")
+    return st_ev
+
+
+def baseline_stage(out: Path, expert_cfg: dict, prof: dict, task, force: bool, criterion) -> Stage:
+    """3. The primal-dual baseline and its evaluation (under ``criterion``, the expert's) ->
+    ``baseline.json``, ``eval_baseline/``."""
+    from gail_trainer.expert.primal_dual import train_primal_dual
+
+    base_path = out / "baseline.json"
+    base_dir = out / "eval_baseline"
+    st_b = Stage(
+        out,
+        "baseline",
+        [
+            expert_cfg,
+            prof["baseline_steps"],
+            prof["eval_runs"],
+            prof["eval_steps"],
+            task.to_dict(),
+            EVAL_VERSION,
+        ],
+        force,
+        (base_dir / "evaluation.json",),
+    )
+    if not st_b.done():
+        with st_b:
+            base, _ = train_primal_dual(
+                expert_cfg,
+                task,
+                prof["baseline_steps"],
+                base_path,
+                out / "baseline.train.csv",
+                tensorboard=fresh_dir(out / "tb" / "baseline"),
+            )
+            summary, ro = evaluate(
+                base, task, prof["eval_runs"], prof["eval_steps"], seed=0, criterion=criterion
+            )
+            write_report(base, task, summary, ro, base_dir, "primal-dual baseline")
+            trace = np.loadtxt(out / "baseline.train.csv", delimiter=",", skiprows=1, ndmin=2)
+            figures.lambda_traces(trace, task, base_dir / "training_lambda.png")
+    return st_b
+
+
+def demos_stage(
+    out: Path, st: Stage, expert, prof: dict, seed: int, task, force: bool, workers: int = 1
+) -> Stage:
+    """5. Expert demonstrations under Algorithm 2 -> the bag ``bags/demos``."""
+    from acrl_sim.bag import read_bag
+    from gail_trainer.expert.generate_demos import generate_demos
+
+    demos = out / "bags" / "demos"
+    demos_json = out / "demos.json"
+    st_d = Stage(
+        out,
+        "demos",
+        [st.hash, prof["demo_runs"], prof["demo_steps"], seed],
+        force,
+        (demos / "metadata.yaml", demos_json),
+    )
+    if not st_d.done():
+        with st_d:
+            shutil.rmtree(demos, ignore_errors=True)
+            demos.parent.mkdir(parents=True, exist_ok=True)
+            rep = generate_demos(
+                expert, task, demos, prof["demo_runs"], prof["demo_steps"], seed, workers=workers
+            )
+            tr = read_bag(demos, task.num_regions)
+            rep["time_in_regions"] = dict(
+                zip(task.region_names, tr.rewards.mean(0).tolist(), strict=True)
+            )
+            write_json(demos_json, rep)
+    return st_d
+
+
 def distilled_stages(
-    out, kind, names, cfg, label, message, demos, st_d, expert, prof, args, task, walls
+    out, kind, names, cfg, label, message, demos, st_d, expert, prof, args, task, walls, graph=True
 ) -> None:
     """Three stages of a lambda-free policy of ``kind``: train it from the demo bag
     (``names[0]``, the policy file ``names[1].json``), evaluate it against the expert
-    (``evaluate_<names[1]>``) and run it in the live graph (``graph_<names[1]>``)."""
+    (``evaluate_<names[1]>``) and run it in the live graph (``graph_<names[1]>``; not when
+    ``graph`` is false, as in a sweep's trials)."""
     from acrl_sim.bag import read_bag
     from gail_trainer.distill.demos import Demos, load_demos
     from gail_trainer.distill.train_distilled import KINDS, train_to_files
@@ -545,6 +585,8 @@ def distilled_stages(
                 label=label,
             )
     walls[st_c.name] = st_c.wall()
+    if not graph:
+        return
     walls[f"graph_{file_name}"] = graph_stage(
         out, f"graph_{file_name}", path, KINDS[kind][1], st.hash, prof, args, task
     )

@@ -1,0 +1,37 @@
+"""Ray for the training work: one way to start or join it, used by the sweep and by sharded demo
+generation.
+
+Locally Ray starts on loopback only (its node address 127.0.0.1, no dashboard, no usage
+reporting), with ``num_cpus`` CPUs. With ``address`` it joins a running cluster (``ray start
+--head`` on one host, ``ray start --address=HEAD:6379`` on the others) and uses that cluster's
+CPUs. Ray gives each task or trial of one CPU ``OMP_NUM_THREADS=1``; torch is set to one thread
+by the trainers themselves.
+"""
+
+from __future__ import annotations
+
+import os
+
+#: Ray's usage statistics would be sent to an outside address: never
+os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+
+
+def start_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
+    """Start a local Ray (``address`` None) or connect to a cluster; True when this call
+    started it (the caller then shuts it down)."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+    if address:
+        ray.init(address=address, logging_level="ERROR", log_to_driver=False)
+        return True
+    ray.init(
+        num_cpus=num_cpus or os.cpu_count() or 1,
+        include_dashboard=False,
+        _node_ip_address="127.0.0.1",
+        logging_level="ERROR",
+        log_to_driver=False,
+    )
+    return True

@@ -1,0 +1,482 @@
+"""sweep: a grid of tasks, settings and seeds, each point one Ray Tune trial.
+
+    ros2run gail_trainer sweep --grid GRID.yaml [--out out/sweeps] [--workers N]
+                                [--address HEAD:6379]
+    python -m gail_trainer.pipeline.sweep --grid ...      # the same without ROS
+
+A grid file (``config/sweeps/frontier.yaml`` is the shipped one)::
+
+    name: frontier                 # the experiment folder: OUT/frontier
+    profile: quick                 # a main-job profile (budgets of every stage)
+    stages: [expert, baseline]     # any of expert, baseline, demos, gail, recurrent
+    seeds: [0, 1, 2]
+    task_config: null              # a task file (relative to the grid file); null: task.yaml
+    set: {expert.total_steps: 200000}          # the same for every trial
+    grid: {task.requirement: [0.3, 0.4]}       # every combination, for every seed
+
+Keys of ``set`` and ``grid``: ``task.requirement`` (every region's c), ``task.<region>.
+requirement``, ``task.eta``, ``task.epoch``, ``task.config`` (a task file), ``job.<key>`` (a
+main-job profile key: ``baseline_steps``, ``demo_runs``, ``eval_runs`` ...), ``expert.<key>``,
+``gail.<key>``, ``recurrent.<key>`` (training profile keys). Every trial is resolved and
+checked before Ray starts; a bad key or value is one line and exit 2.
+
+Each trial runs its stages in its own Tune trial folder with the main job's own stage functions
+(:mod:`gail_trainer.pipeline.main_job`; ``expert`` includes its 100 x 5,000 evaluation, ``gail``
+and ``recurrent`` their comparison with the expert; no live graph). Stages keep their markers,
+so a retried or resumed trial redoes only unfinished stages. Tune does the rest:
+
+* one CPU per trial (torch on one thread); locally Ray gets ``--workers`` CPUs (default: all),
+  with ``--address`` the cluster's;
+* a failed trial is retried once (``FailureConfig(max_failures=1)``), a killed worker included;
+* results in Tune's layout under ``OUT/<name>``; Ctrl-C stops, and the same command resumes
+  (``Tuner.restore``) without redoing finished trials;
+* a progress line per trial event: done / running / failed, and an ETA.
+
+At the end, ``results.csv`` and ``results.md`` (one row per trial, method and region, read
+from the trials' own evaluation files) and the figures of
+:mod:`gail_trainer.report.sweep_report` are written in ``OUT/<name>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from acrl_sim.world import (
+    ConfigError,
+    TaskConfig,
+    load_task_config,
+    read_yaml,
+    task_config_from_dict,
+)
+from gail_trainer.pipeline.profiles import content_hash
+
+#: stage -> the stages it needs, in pipeline order
+STAGES = {
+    "expert": [],
+    "baseline": [],
+    "demos": ["expert"],
+    "gail": ["expert", "demos"],
+    "recurrent": ["expert", "demos"],
+}
+#: method label in the results -> (its stage, its evaluation file in the trial folder)
+METHODS = {
+    "expert": ("expert", "eval_expert/evaluation.json"),
+    "baseline": ("baseline", "eval_baseline/evaluation.json"),
+    "gail": ("gail", "eval_distilled/comparison.json"),
+    "recurrent": ("recurrent", "eval_recurrent/comparison.json"),
+}
+TRIAL_RESULT = "trial_result.json"  #: written last by a trial that finished
+GRID_FILE = "acrl_grid.json"  #: the resolved grid an experiment folder was started with
+_GRID_KEYS = {"name", "profile", "stages", "seeds", "task_config", "set", "grid"}
+
+
+@dataclasses.dataclass
+class Grid:
+    name: str
+    profile: str
+    stages: list[str]
+    seeds: list[int]
+    task_config: str | None
+    fixed: dict[str, Any]
+    axes: dict[str, list[Any]]
+    source: str
+
+    def points(self) -> list[dict[str, Any]]:
+        """Every trial's values: the axes' product (first axis slowest), then the seed."""
+        names = list(self.axes)
+        out = []
+        for values in itertools.product(*(self.axes[n] for n in names)):
+            for seed in self.seeds:
+                out.append({**dict(zip(names, values, strict=True)), "seed": seed})
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (``Grid(**d)`` rebuilds it), for Tune's trial config and the hash."""
+        return dataclasses.asdict(self)
+
+
+def load_grid(path: str | Path) -> Grid:
+    """Read and check a grid file (every trial resolved once); :class:`ConfigError` names the
+    file and the key."""
+    from gail_trainer.pipeline.main_job import PROFILES
+
+    p = Path(path)
+    data = read_yaml(p, "grid")
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: expected a mapping")
+    unknown = set(data) - _GRID_KEYS
+    if unknown:
+        raise ConfigError(f"{p}: unknown key(s) {sorted(unknown)} (known: {sorted(_GRID_KEYS)})")
+    name = str(data.get("name") or p.stem)
+    if not name.replace("-", "").replace("_", "").isalnum():
+        raise ConfigError(f"{p}: name {name!r}: letters, digits, - and _ only")
+    profile = data.get("profile", "quick")
+    if profile not in PROFILES:
+        raise ConfigError(f"{p}: profile {profile!r} is not one of {sorted(PROFILES)}")
+    stages = data.get("stages", ["expert"])
+    if not isinstance(stages, list) or not stages or any(s not in STAGES for s in stages):
+        raise ConfigError(f"{p}: stages must be a list of {list(STAGES)}, got {stages!r}")
+    needed = {d for s in stages for d in STAGES[s]} | set(stages)
+    stages = [s for s in STAGES if s in needed]  # prerequisites added, pipeline order
+    seeds = data.get("seeds", [0])
+    if not isinstance(seeds, list) or not seeds or not all(type(s) is int for s in seeds):
+        raise ConfigError(f"{p}: seeds must be a list of integers, got {seeds!r}")
+    fixed = data.get("set") or {}
+    axes = data.get("grid") or {}
+    if not isinstance(fixed, dict) or not isinstance(axes, dict):
+        raise ConfigError(f"{p}: set and grid must be mappings")
+    for key, values in axes.items():
+        if not isinstance(values, list) or not values:
+            raise ConfigError(f"{p}: grid.{key} must be a non-empty list")
+    both = set(fixed) & set(axes)
+    if both:
+        raise ConfigError(f"{p}: {sorted(both)} both in set and in grid")
+    task_config = data.get("task_config")
+    if task_config is not None:
+        task_config = str((p.parent / task_config).resolve())
+    grid = Grid(name, profile, stages, seeds, task_config, fixed, axes, str(p.resolve()))
+    for point in grid.points():
+        resolve(grid, point)
+    return grid
+
+
+@dataclasses.dataclass
+class Trial:
+    """One point resolved: the task and every stage's settings."""
+
+    task: TaskConfig
+    prof: dict[str, Any]
+    expert_cfg: dict[str, Any]
+    gail_cfg: dict[str, Any]
+    rec_cfg: dict[str, Any]
+    seed: int
+
+
+def resolve(grid: Grid, point: dict[str, Any]) -> Trial:
+    from gail_trainer.pipeline.main_job import PROFILES, trainer_configs
+
+    values = {**grid.fixed, **{k: v for k, v in point.items() if k != "seed"}}
+    where = f"{Path(grid.source).name}: point {point}"
+    task_file = values.pop("task.config", None)
+    if task_file is not None:
+        task_file = str((Path(grid.source).parent / task_file).resolve())
+    task_dict = load_task_config(task_file or grid.task_config).to_dict()
+    prof = dict(PROFILES[grid.profile])
+    sets: dict[str, list[str]] = {"expert": [], "gail": [], "recurrent": []}
+    for key, value in values.items():
+        head, _, rest = key.partition(".")
+        if head == "task":
+            _set_task(task_dict, rest, value, where)
+        elif head == "job":
+            if rest not in prof or rest.endswith("_set") or rest in sets:
+                keys = sorted(k for k in prof if not k.endswith("_set") and k not in sets)
+                raise ConfigError(f"{where}: job.{rest}: unknown (known: {', '.join(keys)})")
+            if type(value) is not type(prof[rest]):
+                raise ConfigError(f"{where}: job.{rest}: expected {type(prof[rest]).__name__}")
+            prof[rest] = value
+        elif head in sets and rest:
+            sets[head].append(f"{rest}={json.dumps(value)}")
+        else:
+            raise ConfigError(
+                f"{where}: {key}: unknown (task.*, job.*, expert.*, gail.*, recurrent.*)"
+            )
+    task = task_config_from_dict(task_dict, where)
+    try:
+        expert_cfg, gail_cfg, rec_cfg = trainer_configs(
+            prof, point["seed"], sets["expert"], sets["gail"], sets["recurrent"]
+        )
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    return Trial(task, prof, expert_cfg, gail_cfg, rec_cfg, point["seed"])
+
+
+def _set_task(task: dict[str, Any], key: str, value: Any, where: str) -> None:
+    regions = task["world"]["regions"]
+    names = [r["name"] for r in regions]
+    if key == "requirement":
+        for r in regions:
+            r["requirement"] = value
+    elif key in ("eta", "epoch"):
+        task["dual"][key] = value
+    elif key.endswith(".requirement") and key.split(".")[0] in names:
+        regions[names.index(key.split(".")[0])]["requirement"] = value
+    else:
+        raise ConfigError(
+            f"{where}: task.{key}: unknown (task.requirement, task.<region>.requirement with "
+            f"regions {names}, task.eta, task.epoch, task.config)"
+        )
+
+
+def point_label(point: dict[str, Any]) -> str:
+    """A trial folder's readable part: ``requirement=0.3,seed=0``."""
+    parts = [
+        f"{k.rsplit('.', 1)[-1] if k != 'task.config' else 'task'}={v}" for k, v in point.items()
+    ]
+    text = ",".join(parts)
+    return "".join(c if c.isalnum() or c in "=,._-" else "_" for c in text)[:80]
+
+
+# the trial (runs in a Ray worker) --------------------------------------------------------------
+
+
+def run_trial(config: dict[str, Any]) -> None:
+    """One Tune trial: the grid's stages for ``config['point']`` in the trial's folder, then
+    its results reported to Tune and written to ``trial_result.json``."""
+    from ray import tune
+
+    out = Path(tune.get_context().get_trial_dir())
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "attempts.log", "a") as f:  # one line per start: a retry is visible
+        f.write(f"{time.time():.3f} pid {os.getpid()}\n")
+    (out / "worker.pid").write_text(f"{os.getpid()}\n")
+    grid = Grid(**config["grid"])
+    point = config["point"]
+    trial = resolve(grid, point)
+    run_stages(grid.stages, trial, out)
+    result = {"point": point, **trial_metrics(out, grid.stages)}
+    tmp = out / f".{TRIAL_RESULT}.partial"
+    tmp.write_text(json.dumps(result, indent=1) + "\n")
+    tmp.replace(out / TRIAL_RESULT)
+    tune.report(flat_metrics(result))
+
+
+def run_stages(stages: list[str], trial: Trial, out: Path) -> None:
+    """The stages through the main job's stage functions (resumable by their markers)."""
+    from argparse import Namespace
+
+    from acrl_policy.policy_file import load_policy
+    from gail_trainer.pipeline import main_job as mj
+    from gail_trainer.report.evaluation import expert_criterion
+
+    task, prof = trial.task, trial.prof
+    walls: dict[str, float] = {}
+    if "baseline" in stages:
+        mj.baseline_stage(out, trial.expert_cfg, prof, task, False, expert_criterion(task))
+    if "expert" not in stages:
+        return
+    st = mj.expert_stage(out, trial.expert_cfg, task, False)
+    expert = load_policy(out / "expert.json", task=task)
+    mj.evaluate_expert_stage(out, st, expert, prof, task, False)
+    if "demos" not in stages:
+        return
+    st_d = mj.demos_stage(out, st, expert, prof, trial.seed, task, False)
+    args = Namespace(force=False, seed=trial.seed)
+    for kind, stage, names, cfg in (
+        ("memoryless", "gail", ("gail", "distilled"), trial.gail_cfg),
+        ("recurrent", "recurrent", ("recurrent", "recurrent"), trial.rec_cfg),
+    ):
+        if stage in stages:
+            mj.distilled_stages(
+                out,
+                kind,
+                names,
+                cfg,
+                f"{stage} distilled",
+                lambda rep: f"trained in {rep['wall_s']:.1f} s",
+                out / "bags" / "demos",
+                st_d,
+                expert,
+                prof,
+                args,
+                task,
+                walls,
+                graph=False,
+            )
+
+
+def trial_metrics(out: Path, stages: list[str]) -> dict[str, Any]:
+    """Per method the evaluation's per-region figures, read from its file in ``out``."""
+    methods = {}
+    for label, (stage, rel) in METHODS.items():
+        if stage not in stages:
+            continue
+        data = json.loads((out / rel).read_text())
+        ev = data.get("distilled", data)
+        methods[label] = {
+            "meets_criterion": bool(data["meets_criterion"]),
+            "criterion": ev["criterion"]["name"],
+            "regions": {
+                name: {k: r[k] for k in ("requirement", "mean", "worst", "lambda_final_mean")}
+                for name, r in ev["regions"].items()
+            },
+        }
+    return {"methods": methods}
+
+
+def flat_metrics(result: dict[str, Any]) -> dict[str, Any]:
+    """Tune's metrics: ``<method>/<region>/<figure>`` and ``<method>/meets``."""
+    flat: dict[str, Any] = {}
+    for label, m in result["methods"].items():
+        flat[f"{label}/meets"] = int(m["meets_criterion"])
+        for region, r in m["regions"].items():
+            for k in ("mean", "worst", "lambda_final_mean"):
+                flat[f"{label}/{region}/{k}"] = r[k]
+    return flat
+
+
+# the driver --------------------------------------------------------------------------------------
+
+
+def _progress_callback(total: int, concurrency: int):
+    from ray import tune
+
+    class Progress(tune.Callback):
+        """One line per trial start, finish or failure: done / running / failed, and an ETA
+        from the finished trials' mean duration."""
+
+        def __init__(self) -> None:
+            self.t0 = time.monotonic()
+            self.started: dict[str, float] = {}
+            self.durations: list[float] = []
+            self.failures = 0
+            self.done = 0
+
+        def _line(self, event: str, trial) -> None:
+            running = len(self.started)
+            elapsed = time.monotonic() - self.t0
+            left = total - self.done
+            if self.durations and left:
+                mean = sum(self.durations) / len(self.durations)
+                eta = f"ETA {max(0.0, mean * left / max(1, concurrency)):.0f} s"
+            else:
+                eta = "ETA after the first trial" if left else "all done"
+            print(
+                f"[sweep] {event} {trial.trial_id}: {self.done}/{total} done, {running} running, "
+                f"{self.failures} failed attempt(s); {elapsed:.0f} s elapsed, {eta}",
+                flush=True,
+            )
+
+        def on_trial_start(self, iteration, trials, trial, **info) -> None:
+            self.started[trial.trial_id] = time.monotonic()
+            self._line("started", trial)
+
+        def on_trial_complete(self, iteration, trials, trial, **info) -> None:
+            t = self.started.pop(trial.trial_id, None)
+            if t is not None:
+                self.durations.append(time.monotonic() - t)
+            self.done += 1
+            self._line("finished", trial)
+
+        def on_trial_error(self, iteration, trials, trial, **info) -> None:
+            self.started.pop(trial.trial_id, None)
+            self.failures += 1
+            self._line("failed", trial)
+
+        def on_trial_recover(self, iteration, trials, trial, **info) -> None:
+            self.started.pop(trial.trial_id, None)
+            self.failures += 1
+            self._line("failed (retrying)", trial)
+
+    return Progress()
+
+
+def finished_trials(exp_dir: Path) -> list[Path]:
+    """The trial folders of ``exp_dir`` holding a finished trial's result."""
+    return sorted(p.parent for p in exp_dir.glob(f"*/{TRIAL_RESULT}"))
+
+
+def run_sweep(
+    grid: Grid, out: Path, workers: int | None = None, address: str | None = None
+) -> Path:
+    """Run (or resume) the sweep; returns the experiment folder. Raises
+    :class:`KeyboardInterrupt` when interrupted (finished trials are kept)."""
+    import ray
+    from ray import tune
+
+    from gail_trainer.cluster import start_ray
+
+    exp_dir = out.resolve() / grid.name
+    grid_hash = content_hash(grid.to_dict())
+    state = exp_dir / GRID_FILE
+    if state.exists() and json.loads(state.read_text()).get("hash") != grid_hash:
+        raise ConfigError(
+            f"{exp_dir}: holds a sweep of another grid (or settings); use another --out or "
+            "remove that folder"
+        )
+    points = grid.points()
+    started = start_ray(address, workers)
+    try:
+        concurrency = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        run_config = tune.RunConfig(
+            name=grid.name,
+            storage_path=str(exp_dir.parent),
+            failure_config=tune.FailureConfig(max_failures=1),
+            callbacks=[_progress_callback(len(points), concurrency)],
+            verbose=0,
+        )
+        trainable = tune.with_resources(run_trial, {"cpu": 1})
+        if tune.Tuner.can_restore(str(exp_dir)):
+            done = len(finished_trials(exp_dir))
+            print(f"[sweep] resuming {exp_dir}: {done} of {len(points)} trials finished before")
+            tuner = tune.Tuner.restore(str(exp_dir), trainable, resume_errored=True)
+        else:
+            exp_dir.mkdir(parents=True, exist_ok=True)
+            state.write_text(json.dumps({"hash": grid_hash, "grid": grid.to_dict()}, indent=1))
+            print(
+                f"[sweep] {len(points)} trials ({grid.name}: stages {', '.join(grid.stages)}) "
+                f"on {concurrency} CPU(s) -> {exp_dir}",
+                flush=True,
+            )
+            tuner = tune.Tuner(
+                trainable,
+                param_space={"grid": grid.to_dict(), "point": tune.grid_search(points)},
+                tune_config=tune.TuneConfig(
+                    trial_dirname_creator=lambda t: f"{t.trial_id}_{point_label(t.config['point'])}"
+                ),
+                run_config=run_config,
+            )
+        t0 = time.monotonic()
+        tuner.fit()
+        wall = time.monotonic() - t0
+    finally:
+        if started:
+            ray.shutdown()
+    done = finished_trials(exp_dir)
+    if len(done) < len(points):
+        failed = len(points) - len(done)
+        raise KeyboardInterrupt(
+            f"{failed} of {len(points)} trials did not finish (interrupted, or failed twice: "
+            f"see {exp_dir}/*/error.txt); rerun the same command to resume"
+        )
+    print(f"[sweep] {len(points)} trials finished; this invocation's fit took {wall:.1f} s")
+    return exp_dir
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--grid", required=True, help="the grid file (YAML)")
+    ap.add_argument("--out", default="out/sweeps", help="experiments folder (Tune storage)")
+    ap.add_argument("--workers", type=int, default=None, help="local CPUs for Ray (default: all)")
+    ap.add_argument("--address", default=None, help="a running Ray cluster, e.g. HEAD:6379")
+    args = ap.parse_args(argv)
+    try:
+        grid = load_grid(args.grid)
+        if args.workers is not None and args.workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    except ConfigError as exc:
+        print(f"sweep: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    try:
+        exp_dir = run_sweep(grid, Path(args.out), args.workers, args.address)
+    except ConfigError as exc:
+        print(f"sweep: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    except KeyboardInterrupt as exc:
+        print(f"sweep: stopped: {exc or 'interrupted'}", file=sys.stderr)
+        sys.exit(130)
+    from gail_trainer.report.sweep_report import write_sweep_report
+
+    for line in write_sweep_report(exp_dir, grid):
+        print(line)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,215 @@
+"""Sweeps on Ray Tune (local Ray) and sharded demo generation on Ray workers."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from acrl_sim.bag import read_bag
+from gail_trainer.pipeline.sweep import TRIAL_RESULT
+
+#: short trainings of the tiny profile: a trial takes seconds
+TINY = {
+    "expert.total_steps": 12000,
+    "expert.eval_every": 6000,
+    "expert.eval_runs": 10,
+    "expert.eval_steps": 500,
+    "job.baseline_steps": 6000,
+    "job.eval_runs": 10,
+    "job.eval_steps": 500,
+}
+
+
+def write_grid(folder: Path, name: str, values: list, **extra) -> Path:
+    grid = {
+        "name": name,
+        "profile": "tiny",
+        "stages": ["expert", "baseline"],
+        "seeds": [0],
+        "set": {**TINY, **extra},
+        "grid": {"task.requirement": values},
+    }
+    path = folder / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(grid))
+    return path
+
+
+def sweep_cmd(grid: Path, out: Path, workers: int = 2) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "gail_trainer.pipeline.sweep",
+        "--grid",
+        str(grid),
+        "--out",
+        str(out),
+        "--workers",
+        str(workers),
+    ]
+
+
+def trial_dirs(exp: Path) -> list[Path]:
+    return sorted(p for p in exp.iterdir() if p.is_dir() and (p / "params.json").exists())
+
+
+def wait_for(cond, timeout: float, what: str, proc=None):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        got = cond()
+        if got:
+            return got
+        if proc is not None and proc.poll() is not None:
+            pytest.fail(f"the sweep exited ({proc.returncode}) before {what}")
+        time.sleep(0.2)
+    pytest.fail(f"timed out waiting for {what}")
+
+
+def test_two_trial_sweep_table_is_the_trials_own_evaluations(tmp_path):
+    grid = write_grid(tmp_path, "two", [0.3, 0.45])
+    p = subprocess.run(
+        sweep_cmd(grid, tmp_path / "out"), capture_output=True, text=True, timeout=600
+    )
+    assert p.returncode == 0, p.stderr[-3000:]
+    exp = tmp_path / "out" / "two"
+    assert "2/2 done" in p.stdout
+    assert "ETA" in p.stdout
+    rows = list(csv.DictReader(open(exp / "results.csv")))
+    assert len(rows) == 2 * 2 * 2  # trials x methods x regions
+    dirs = trial_dirs(exp)
+    assert len(dirs) == 2
+    for d in dirs:
+        point = json.loads((d / TRIAL_RESULT).read_text())["point"]
+        # the trial trained on its own task: the point's requirement is in the expert file
+        meta = json.loads((d / "expert.json").read_text())
+        regions = meta["task"]["world"]["regions"]
+        assert [r["requirement"] for r in regions] == [point["task.requirement"]] * 2
+        for method, rel in (
+            ("expert", "eval_expert/evaluation.json"),
+            ("baseline", "eval_baseline/evaluation.json"),
+        ):
+            ev = json.loads((d / rel).read_text())
+            for region, r in ev["regions"].items():
+                (row,) = [
+                    x
+                    for x in rows
+                    if x["trial"] == d.name and x["method"] == method and x["region"] == region
+                ]
+                assert float(row["task.requirement"]) == point["task.requirement"]
+                assert float(row["requirement"]) == r["requirement"] == point["task.requirement"]
+                assert float(row["mean"]) == r["mean"]
+                assert float(row["worst"]) == r["worst"]
+                assert float(row["lambda_final_mean"]) == r["lambda_final_mean"]
+                assert row["meets_criterion"] == str(ev["meets_criterion"])
+    md = (exp / "results.md").read_text()
+    assert "| 0.3 | expert |" in md and "| 0.45 | baseline |" in md
+    for fig in ("frontier_fraction.png", "frontier_lambda.png", "frontier_largest_met.png"):
+        assert (exp / fig).stat().st_size > 10_000, fig
+
+
+def test_trial_whose_worker_is_killed_is_retried(tmp_path):
+    grid = write_grid(tmp_path, "kill", [0.4], **{"expert.total_steps": 30000})
+    proc = subprocess.Popen(
+        sweep_cmd(grid, tmp_path / "out", workers=1),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    exp = tmp_path / "out" / "kill"
+    try:
+        pid_file = wait_for(
+            lambda: next(iter(exp.glob("*/worker.pid")), None) if exp.exists() else None,
+            300,
+            "the trial's worker",
+            proc,
+        )
+        time.sleep(2.0)  # mid-trial: in its imports or training
+        os.kill(int(pid_file.read_text()), signal.SIGKILL)
+        out, _ = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out[-3000:]
+    assert "failed (retrying)" in out
+    (d,) = trial_dirs(exp)
+    attempts = (d / "attempts.log").read_text().splitlines()
+    assert len(attempts) == 2, attempts
+    assert (d / TRIAL_RESULT).exists()
+    assert len(list(csv.DictReader(open(exp / "results.csv")))) == 4
+
+
+def test_interrupted_sweep_resumes_without_rerunning_finished_trials(tmp_path):
+    grid = write_grid(tmp_path, "resume", [0.3, 0.35, 0.4])
+    cmd = sweep_cmd(grid, tmp_path / "out", workers=1)
+    exp = tmp_path / "out" / "resume"
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        first = wait_for(
+            lambda: next(iter(exp.glob(f"*/{TRIAL_RESULT}")), None) if exp.exists() else None,
+            300,
+            "a finished trial",
+            proc,
+        )
+        proc.send_signal(signal.SIGINT)  # Ctrl-C
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, out[-3000:]
+    finished = {p.parent.name: p.stat().st_mtime_ns for p in exp.glob(f"*/{TRIAL_RESULT}")}
+    assert first.parent.name in finished and len(finished) < 3
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert f"{len(finished)} of 3 trials finished before" in again.stdout
+    for name, mtime in finished.items():  # not rerun: one attempt, the same result file
+        assert (exp / name / TRIAL_RESULT).stat().st_mtime_ns == mtime
+        assert len((exp / name / "attempts.log").read_text().splitlines()) == 1
+    assert len(list(exp.glob(f"*/{TRIAL_RESULT}"))) == 3
+    assert len(list(csv.DictReader(open(exp / "results.csv")))) == 3 * 2 * 2
+
+
+def test_bad_grid_is_one_line_and_writes_nothing(tmp_path):
+    grid = write_grid(tmp_path, "bad", [0.3], **{"expert.no_such_key": 1})
+    p = subprocess.run(sweep_cmd(grid, tmp_path / "out"), capture_output=True, text=True)
+    assert p.returncode == 2
+    assert p.stderr.count("\n") == 1 and "no_such_key" in p.stderr, p.stderr
+    assert not (tmp_path / "out").exists()
+    grid = write_grid(tmp_path, "bad2", [0.3], **{"task.green.requirement": 0.2})
+    p = subprocess.run(sweep_cmd(grid, tmp_path / "out"), capture_output=True, text=True)
+    assert p.returncode == 2 and "task.green.requirement" in p.stderr, p.stderr
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_sharded_bag_reads_back_equal_to_the_one_process_bag(random_expert, tmp_path, storage):
+    from acrl_policy.policy_file import load_policy
+    from acrl_sim.world import load_task_config
+    from gail_trainer.expert.generate_demos import generate_demos
+
+    task = load_task_config(None)
+    policy = load_policy(random_expert, task=task)
+    kw = {"runs": 7, "steps": 30, "seed": 5, "storage": storage, "batch_runs": 2}
+    one = generate_demos(policy, task, tmp_path / "one", **kw)
+    two = generate_demos(policy, task, tmp_path / "two", workers=3, **kw)
+    assert one["workers"] == 1 and two["workers"] == 3
+    meta = yaml.safe_load((tmp_path / "two" / "metadata.yaml").read_text())
+    info = meta["rosbag2_bagfile_information"]
+    assert len(info["relative_file_paths"]) == 3
+    assert info["message_count"] == 7 * 30 * 5
+    assert sum(f["message_count"] for f in info["files"]) == info["message_count"]
+    a, b = read_bag(tmp_path / "one"), read_bag(tmp_path / "two")
+    for name in ("states", "lambdas", "actions", "rewards", "run", "step", "done"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert np.array_equal(a.next_states, b.next_states, equal_nan=True)
+    assert a.custom_data == b.custom_data and a.custom_data["acrl.policy_kind"] == "expert"
+    assert len(a) == 7 * 30 and a.run.max() == 6
+    # a different seed gives other transitions (the seed reaches every shard)
+    c = generate_demos(policy, task, tmp_path / "c", workers=3, **{**kw, "seed": 6})
+    assert c["transitions"] == one["transitions"]
+    assert not np.array_equal(read_bag(tmp_path / "c").states, a.states)
