@@ -1,12 +1,7 @@
 """The live graph across two hosts, made on this machine: two network namespaces joined by a
-veth pair. sim_node runs on one "host", dual_updater_node, policy_node and the recorder on the
-other, and DDS discovers them over that subnet. The recorded run equals the one-host run step
-for step. Where namespaces cannot be made (not root, no ``ip``), the test is skipped and says
-why. Traffic stays inside the namespaces the test makes, and they are removed afterwards."""
-
-import os
-import shutil
-import subprocess
+veth pair (the ``two_hosts`` fixture of conftest.py). sim_node runs on one "host",
+dual_updater_node, policy_node and the recorder on the other, and DDS discovers them over that
+subnet. The recorded run equals the one-host run step for step."""
 
 import numpy as np
 import pytest
@@ -16,49 +11,6 @@ from acrl_sim.launch import NodeProcess, graph_env, wait_until
 from gail_trainer.pipeline.run_graph import run_graph
 
 pytestmark = pytest.mark.graph
-
-
-def _ip(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=10)
-
-
-@pytest.fixture
-def two_hosts():
-    """Namespaces ``(a, b)`` joined by a veth pair, 10.231.7.1/24 in a and .2 in b."""
-    tag = os.getpid() % 100_000
-    a, b = f"acrl-{tag}-a", f"acrl-{tag}-b"
-    va, vb = f"acrl{tag}a", f"acrl{tag}b"
-    steps = [
-        ("netns", "add", a),
-        ("netns", "add", b),
-        ("link", "add", va, "type", "veth", "peer", "name", vb),
-        ("link", "set", va, "netns", a),
-        ("link", "set", vb, "netns", b),
-        ("-n", a, "addr", "add", "10.231.7.1/24", "dev", va),
-        ("-n", b, "addr", "add", "10.231.7.2/24", "dev", vb),
-        ("-n", a, "link", "set", va, "up"),
-        ("-n", b, "link", "set", vb, "up"),
-        ("-n", a, "link", "set", "lo", "up"),
-        ("-n", b, "link", "set", "lo", "up"),
-    ]
-    why = None
-    if shutil.which("ip") is None:
-        why = "no ip command (iproute2)"
-    elif os.geteuid() != 0:
-        why = "not root: network namespaces need CAP_SYS_ADMIN"
-    try:
-        for step in steps if why is None else []:
-            r = _ip(*step)
-            if r.returncode:
-                why = f"ip {' '.join(step)}: {r.stderr.strip()}"
-                break
-        if why is not None:
-            print(f"skipped: {why}")
-            pytest.skip(f"network namespaces unavailable here: {why}")
-        yield a, b
-    finally:
-        for ns in (a, b):  # deleting a namespace deletes its end of the veth, and so the pair
-            _ip("netns", "del", ns)
 
 
 def test_the_graph_across_two_hosts_equals_the_one_host_run(

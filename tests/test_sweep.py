@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -56,6 +57,11 @@ def sweep_cmd(grid: Path, out: Path, workers: int = 2) -> list[str]:
     ]
 
 
+def results(exp: Path) -> list[dict]:
+    with open(exp / "results.csv") as f:
+        return list(csv.DictReader(f))
+
+
 def trial_dirs(exp: Path) -> list[Path]:
     return sorted(p for p in exp.iterdir() if p.is_dir() and (p / "params.json").exists())
 
@@ -81,7 +87,7 @@ def test_two_trial_sweep_table_is_the_trials_own_evaluations(tmp_path):
     exp = tmp_path / "out" / "two"
     assert "2/2 done" in p.stdout
     assert "ETA" in p.stdout
-    rows = list(csv.DictReader(open(exp / "results.csv")))
+    rows = results(exp)
     assert len(rows) == 2 * 2 * 2  # trials x methods x regions
     dirs = trial_dirs(exp)
     assert len(dirs) == 2
@@ -142,7 +148,7 @@ def test_trial_whose_worker_is_killed_is_retried(tmp_path):
     attempts = (d / "attempts.log").read_text().splitlines()
     assert len(attempts) == 2, attempts
     assert (d / TRIAL_RESULT).exists()
-    assert len(list(csv.DictReader(open(exp / "results.csv")))) == 4
+    assert len(results(exp)) == 4
 
 
 def test_interrupted_sweep_resumes_without_rerunning_finished_trials(tmp_path):
@@ -172,7 +178,7 @@ def test_interrupted_sweep_resumes_without_rerunning_finished_trials(tmp_path):
         assert (exp / name / TRIAL_RESULT).stat().st_mtime_ns == mtime
         assert len((exp / name / "attempts.log").read_text().splitlines()) == 1
     assert len(list(exp.glob(f"*/{TRIAL_RESULT}"))) == 3
-    assert len(list(csv.DictReader(open(exp / "results.csv")))) == 3 * 2 * 2
+    assert len(results(exp)) == 3 * 2 * 2
 
 
 def test_bad_grid_is_one_line_and_writes_nothing(tmp_path):
@@ -213,3 +219,69 @@ def test_sharded_bag_reads_back_equal_to_the_one_process_bag(random_expert, tmp_
     c = generate_demos(policy, task, tmp_path / "c", workers=3, **{**kw, "seed": 6})
     assert c["transitions"] == one["transitions"]
     assert not np.array_equal(read_bag(tmp_path / "c").states, a.states)
+
+
+def test_sweep_on_a_two_host_ray_cluster(two_hosts, tmp_path):
+    """A Ray cluster over two network namespaces (one CPU each): the head and the driver on
+    host a, a worker node on host b, token authentication as Ray 2.60 starts it. The sweep's
+    two trials run one on each host and both finish."""
+    a, b = two_hosts
+    ray_bin = Path(sys.executable).with_name("ray")
+    env = {
+        **os.environ,
+        "RAY_AUTH_MODE": "token",
+        "RAY_AUTH_TOKEN": os.urandom(16).hex(),
+        "RAY_USAGE_STATS_ENABLED": "0",
+    }
+    common = ["--num-cpus=1", "--disable-usage-stats", "--block"]
+    temp = Path(f"/tmp/acrl-ray-{os.getpid()}")  # Ray's socket paths must stay short
+
+    def on(ns: str, *args: str) -> subprocess.Popen:
+        return subprocess.Popen(
+            ["ip", "netns", "exec", ns, str(ray_bin), "start", *args, *common],
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+        )  # fmt: skip
+
+    def listening(ns: str, port: int) -> bool:
+        cmd = ["ip", "netns", "exec", ns, "ss", "-tln"]
+        return f":{port} " in subprocess.run(cmd, capture_output=True, text=True).stdout
+
+    nodes = [
+        on(a, "--head", "--port=6391", "--node-ip-address=10.231.7.1",
+           "--include-dashboard=false", f"--temp-dir={temp}-a")
+    ]  # fmt: skip
+    try:
+        wait_for(lambda: listening(a, 6391), 120, "the head's GCS", nodes[0])
+        nodes.append(
+            on(b, "--address=10.231.7.1:6391", "--node-ip-address=10.231.7.2",
+               "--node-manager-port=6392", f"--temp-dir={temp}-b")
+        )  # fmt: skip
+        wait_for(lambda: listening(b, 6392), 120, "host b's raylet", nodes[1])
+        time.sleep(3)  # its registration with the head
+        grid = write_grid(tmp_path, "hosts", [0.3, 0.4], **{"expert.total_steps": 30000})
+        cmd = [*sweep_cmd(grid, tmp_path / "out"), "--address", "10.231.7.1:6391"]
+        cmd.remove("--workers")
+        cmd.remove("2")
+        p = subprocess.run(
+            ["ip", "netns", "exec", a, *cmd], env=env, capture_output=True, text=True, timeout=600
+        )
+        assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
+        assert "on 2 CPU(s)" in p.stdout
+    finally:
+        for n in nodes:  # ray start --block stops its node's processes on SIGTERM
+            os.killpg(n.pid, signal.SIGTERM)
+        for n in nodes:
+            try:
+                n.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                os.killpg(n.pid, signal.SIGKILL)
+        for suffix in ("a", "b"):
+            shutil.rmtree(f"{temp}-{suffix}", ignore_errors=True)
+    exp = tmp_path / "out" / "hosts"
+    hosts = {
+        line.split(" node ")[1]
+        for d in trial_dirs(exp)
+        for line in (d / "attempts.log").read_text().splitlines()
+    }
+    assert hosts == {"10.231.7.1", "10.231.7.2"}, hosts
+    assert len(results(exp)) == 2 * 2 * 2

@@ -1,11 +1,12 @@
 """Ray for the training work: one way to start or join it, used by the sweep and by sharded demo
 generation.
 
-Locally Ray starts on loopback only (its node address 127.0.0.1, no dashboard, no usage
-reporting), with ``num_cpus`` CPUs. With ``address`` it joins a running cluster (``ray start
---head`` on one host, ``ray start --address=HEAD:6379`` on the others) and uses that cluster's
-CPUs. Ray gives each task or trial of one CPU ``OMP_NUM_THREADS=1``; torch is set to one thread
-by the trainers themselves.
+Locally Ray starts on loopback only (every Ray process listens and connects on 127.0.0.1; no
+dashboard, no usage reporting), with ``num_cpus`` CPUs. With ``address`` it joins a running
+cluster (``ray start --head`` on one host, ``ray start --address=HEAD:6379`` on the others, with
+``RAY_AUTH_MODE=token`` and one token on every host and for the driver: Ray 2.60 starts a
+cluster with token authentication) and uses that cluster's CPUs. Ray gives each task or trial of
+one CPU ``OMP_NUM_THREADS=1``; torch is set to one thread by the trainers themselves.
 """
 
 from __future__ import annotations
@@ -27,6 +28,13 @@ def start_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
     if address:
         ray.init(address=address, logging_level="ERROR", log_to_driver=False)
         return True
+    # Ray replaces 127.0.0.1 by the address of the interface that routes to the internet
+    # unless it runs "without clusters" (its setting for Windows and macOS): read when Ray
+    # resolves the node address, and by the processes it starts (pinned in requirements.txt)
+    import ray._private.ray_constants as ray_constants
+
+    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+    ray_constants.ENABLE_RAY_CLUSTER = False
     ray.init(
         num_cpus=num_cpus or os.cpu_count() or 1,
         include_dashboard=False,

@@ -28,8 +28,9 @@ so a retried or resumed trial redoes only unfinished stages. Tune does the rest:
 * one CPU per trial (torch on one thread); locally Ray gets ``--workers`` CPUs (default: all),
   with ``--address`` the cluster's;
 * a failed trial is retried once (``FailureConfig(max_failures=1)``), a killed worker included;
-* results in Tune's layout under ``OUT/<name>``; Ctrl-C stops, and the same command resumes
-  (``Tuner.restore``) without redoing finished trials;
+* results in Tune's layout under ``OUT/<name>``, each trial's stages in its trial folder (on a
+  cluster, OUT must be a folder every host mounts at the same path); Ctrl-C stops, and the same
+  command resumes (``Tuner.restore``) without redoing finished trials;
 * a progress line per trial event: done / running / failed, and an ETA.
 
 At the end, ``results.csv`` and ``results.md`` (one row per trial, method and region, read
@@ -232,13 +233,17 @@ def run_trial(config: dict[str, Any]) -> None:
     its results reported to Tune and written to ``trial_result.json``."""
     from ray import tune
 
-    out = Path(tune.get_context().get_trial_dir())
+    # the trial's folder in Tune's storage (OUT/<name>/<trial>), not Tune's local staging copy:
+    # on a cluster OUT is a shared folder, so a retry on another host finds the finished stages
+    point = config["point"]
+    out = Path(config["exp_dir"]) / f"{tune.get_context().get_trial_id()}_{point_label(point)}"
     out.mkdir(parents=True, exist_ok=True)
+    import ray
+
     with open(out / "attempts.log", "a") as f:  # one line per start: a retry is visible
-        f.write(f"{time.time():.3f} pid {os.getpid()}\n")
+        f.write(f"{time.time():.3f} pid {os.getpid()} node {ray.util.get_node_ip_address()}\n")
     (out / "worker.pid").write_text(f"{os.getpid()}\n")
     grid = Grid(**config["grid"])
-    point = config["point"]
     trial = resolve(grid, point)
     run_stages(grid.stages, trial, out)
     result = {"point": point, **trial_metrics(out, grid.stages)}
@@ -427,7 +432,11 @@ def run_sweep(
             )
             tuner = tune.Tuner(
                 trainable,
-                param_space={"grid": grid.to_dict(), "point": tune.grid_search(points)},
+                param_space={
+                    "grid": grid.to_dict(),
+                    "exp_dir": str(exp_dir),
+                    "point": tune.grid_search(points),
+                },
                 tune_config=tune.TuneConfig(
                     trial_dirname_creator=lambda t: f"{t.trial_id}_{point_label(t.config['point'])}"
                 ),
