@@ -20,7 +20,7 @@ from pathlib import Path
 
 import yaml
 
-from gail_trainer.cluster import start_ray
+from gail_trainer.cluster import ray_session
 from gail_trainer.pipeline.sweep import load_grid, run_sweep
 
 
@@ -28,9 +28,8 @@ def ray_overhead() -> float:
     import ray
 
     t0 = time.monotonic()
-    start_ray(None, 2)
-    ray.get(ray.remote(num_cpus=1)(lambda: 0).remote())
-    ray.shutdown()
+    with ray_session(None, 2):
+        ray.get(ray.remote(num_cpus=1)(lambda: 0).remote())
     return time.monotonic() - t0
 
 

@@ -1,5 +1,6 @@
 """Sweeps on Ray Tune (local Ray) and sharded demo generation on Ray workers."""
 
+import contextlib
 import csv
 import json
 import os
@@ -66,14 +67,15 @@ def trial_dirs(exp: Path) -> list[Path]:
     return sorted(p for p in exp.iterdir() if p.is_dir() and (p / "params.json").exists())
 
 
-def wait_for(cond, timeout: float, what: str, proc=None):
+def wait_for(cond, timeout: float, what: str, proc=None, log: Path | None = None):
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         got = cond()
         if got:
             return got
         if proc is not None and proc.poll() is not None:
-            pytest.fail(f"the sweep exited ({proc.returncode}) before {what}")
+            tail = log.read_text()[-3000:] if log is not None else ""
+            pytest.fail(f"{proc.args[:6]} exited ({proc.returncode}) before {what}\n{tail}")
         time.sleep(0.2)
     pytest.fail(f"timed out waiting for {what}")
 
@@ -228,7 +230,7 @@ def test_sweep_on_a_two_host_ray_cluster(two_hosts, tmp_path):
     a, b = two_hosts
     ray_bin = Path(sys.executable).with_name("ray")
     env = {
-        **os.environ,
+        **{k: v for k, v in os.environ.items() if k != "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"},
         "RAY_AUTH_MODE": "token",
         "RAY_AUTH_TOKEN": os.urandom(16).hex(),
         "RAY_USAGE_STATS_ENABLED": "0",
@@ -236,28 +238,28 @@ def test_sweep_on_a_two_host_ray_cluster(two_hosts, tmp_path):
     common = ["--num-cpus=1", "--disable-usage-stats", "--block"]
     temp = Path(f"/tmp/acrl-ray-{os.getpid()}")  # Ray's socket paths must stay short
 
-    def on(ns: str, *args: str) -> subprocess.Popen:
+    def on(ns: str, name: str, *args: str) -> subprocess.Popen:
+        log = open(tmp_path / f"ray_{name}.log", "w")  # noqa: SIM115 - the node's lifetime
         return subprocess.Popen(
             ["ip", "netns", "exec", ns, str(ray_bin), "start", *args, *common],
-            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+            env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
         )  # fmt: skip
 
-    def listening(ns: str, port: int) -> bool:
-        cmd = ["ip", "netns", "exec", ns, "ss", "-tln"]
-        return f":{port} " in subprocess.run(cmd, capture_output=True, text=True).stdout
+    def started(name: str) -> bool:
+        return "Ray runtime started" in (tmp_path / f"ray_{name}.log").read_text()
 
     nodes = [
-        on(a, "--head", "--port=6391", "--node-ip-address=10.231.7.1",
+        on(a, "head", "--head", "--port=6391", "--node-ip-address=10.231.7.1",
            "--include-dashboard=false", f"--temp-dir={temp}-a")
     ]  # fmt: skip
     try:
-        wait_for(lambda: listening(a, 6391), 120, "the head's GCS", nodes[0])
+        wait_for(lambda: started("head"), 120, "the head", nodes[0], tmp_path / "ray_head.log")
         nodes.append(
-            on(b, "--address=10.231.7.1:6391", "--node-ip-address=10.231.7.2",
-               "--node-manager-port=6392", f"--temp-dir={temp}-b")
+            on(b, "node", "--address=10.231.7.1:6391", "--node-ip-address=10.231.7.2",
+               f"--temp-dir={temp}-b")
         )  # fmt: skip
-        wait_for(lambda: listening(b, 6392), 120, "host b's raylet", nodes[1])
-        time.sleep(3)  # its registration with the head
+        wait_for(lambda: started("node"), 120, "host b's node", nodes[1], tmp_path / "ray_node.log")
+        time.sleep(2)  # its registration with the head
         grid = write_grid(tmp_path, "hosts", [0.3, 0.4], **{"expert.total_steps": 30000})
         cmd = [*sweep_cmd(grid, tmp_path / "out"), "--address", "10.231.7.1:6391"]
         cmd.remove("--workers")
@@ -269,7 +271,8 @@ def test_sweep_on_a_two_host_ray_cluster(two_hosts, tmp_path):
         assert "on 2 CPU(s)" in p.stdout
     finally:
         for n in nodes:  # ray start --block stops its node's processes on SIGTERM
-            os.killpg(n.pid, signal.SIGTERM)
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(n.pid, signal.SIGTERM)
         for n in nodes:
             try:
                 n.wait(timeout=60)
@@ -285,3 +288,17 @@ def test_sweep_on_a_two_host_ray_cluster(two_hosts, tmp_path):
     }
     assert hosts == {"10.231.7.1", "10.231.7.2"}, hosts
     assert len(results(exp)) == 2 * 2 * 2
+
+
+def test_trial_failing_twice_ends_the_sweep_with_one_line(tmp_path):
+    # no evaluation runs: every attempt's evaluation fails (min of nothing), after training
+    grid = write_grid(tmp_path, "fails", [0.4], **{"job.eval_runs": 0, "expert.eval_runs": 0})
+    p = subprocess.run(
+        sweep_cmd(grid, tmp_path / "out", workers=1), capture_output=True, text=True, timeout=600
+    )
+    assert p.returncode == 1, p.stdout[-2000:] + p.stderr[-2000:]
+    (line,) = [x for x in p.stderr.splitlines() if x.startswith("sweep:")]
+    assert "1 of 1 trials failed twice" in line, line
+    (d,) = trial_dirs(tmp_path / "out" / "fails")
+    assert len((d / "attempts.log").read_text().splitlines()) == 2
+    assert not (d / TRIAL_RESULT).exists()

@@ -11,35 +11,52 @@ one CPU ``OMP_NUM_THREADS=1``; torch is set to one thread by the trainers themse
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 #: Ray's usage statistics would be sent to an outside address: never
-os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+_NO_CLUSTER = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 
 
-def start_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
-    """Start a local Ray (``address`` None) or connect to a cluster; True when this call
-    started it (the caller then shuts it down)."""
+@contextlib.contextmanager
+def ray_session(address: str | None = None, num_cpus: int | None = None):
+    """Ray for the ``with`` block: a local Ray (``address`` None) or a connection to a cluster,
+    shut down afterwards. Inside a running Ray session, that session is used as it is."""
     import ray
 
     if ray.is_initialized():
-        return False
-    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+        yield
+        return
     if address:
         ray.init(address=address, logging_level="ERROR", log_to_driver=False)
-        return True
+        try:
+            yield
+        finally:
+            ray.shutdown()
+        return
     # Ray replaces 127.0.0.1 by the address of the interface that routes to the internet
     # unless it runs "without clusters" (its setting for Windows and macOS): read when Ray
-    # resolves the node address, and by the processes it starts (pinned in requirements.txt)
+    # resolves the node address, and by the processes it starts (pinned in requirements.txt).
+    # Both are restored afterwards, so that a later `ray start` from this process can cluster.
     import ray._private.ray_constants as ray_constants
 
-    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+    saved = os.environ.get(_NO_CLUSTER), ray_constants.ENABLE_RAY_CLUSTER
+    os.environ[_NO_CLUSTER] = "0"
     ray_constants.ENABLE_RAY_CLUSTER = False
-    ray.init(
-        num_cpus=num_cpus or os.cpu_count() or 1,
-        include_dashboard=False,
-        _node_ip_address="127.0.0.1",
-        logging_level="ERROR",
-        log_to_driver=False,
-    )
-    return True
+    try:
+        ray.init(
+            num_cpus=num_cpus or os.cpu_count() or 1,
+            include_dashboard=False,
+            _node_ip_address="127.0.0.1",
+            logging_level="ERROR",
+            log_to_driver=False,
+        )
+        yield
+    finally:
+        ray.shutdown()
+        if saved[0] is None:
+            os.environ.pop(_NO_CLUSTER, None)
+        else:
+            os.environ[_NO_CLUSTER] = saved[0]
+        ray_constants.ENABLE_RAY_CLUSTER = saved[1]

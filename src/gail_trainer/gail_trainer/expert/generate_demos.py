@@ -170,10 +170,9 @@ def generate_demos(
 def _write_sharded(policy, task, plan, shards, staging, tmp, args, address) -> list[dict]:
     import ray
 
-    from gail_trainer.cluster import start_ray
+    from gail_trainer.cluster import ray_session
 
-    started = start_ray(address, num_cpus=shards)
-    try:
+    with ray_session(address, num_cpus=shards):
         remote = ray.remote(num_cpus=1, max_retries=0)(_shard_task)
         parts = np.array_split(np.arange(len(plan)), shards)
         folders = [staging / f"shard_{i}" for i in range(shards)]
@@ -189,9 +188,6 @@ def _write_sharded(policy, task, plan, shards, staging, tmp, args, address) -> l
             for idx, folder in zip(parts, folders, strict=True)
         ]
         spent = ray.get(futures)
-    finally:
-        if started:
-            ray.shutdown()
     bag.merge_bags(folders, tmp)
     return spent
 

@@ -28,6 +28,7 @@ so a retried or resumed trial redoes only unfinished stages. Tune does the rest:
 * one CPU per trial (torch on one thread); locally Ray gets ``--workers`` CPUs (default: all),
   with ``--address`` the cluster's;
 * a failed trial is retried once (``FailureConfig(max_failures=1)``), a killed worker included;
+  a trial that fails twice makes the sweep exit 1 naming the first error (rerun to retry);
 * results in Tune's layout under ``OUT/<name>``, each trial's stages in its trial folder (on a
   cluster, OUT must be a folder every host mounts at the same path); Ctrl-C stops, and the same
   command resumes (``Tuner.restore``) without redoing finished trials;
@@ -383,6 +384,10 @@ def _progress_callback(total: int, concurrency: int):
     return Progress()
 
 
+class SweepError(RuntimeError):
+    """Trials that failed on their retry too (the message names the first error)."""
+
+
 def finished_trials(exp_dir: Path) -> list[Path]:
     """The trial folders of ``exp_dir`` holding a finished trial's result."""
     return sorted(p.parent for p in exp_dir.glob(f"*/{TRIAL_RESULT}"))
@@ -392,11 +397,12 @@ def run_sweep(
     grid: Grid, out: Path, workers: int | None = None, address: str | None = None
 ) -> Path:
     """Run (or resume) the sweep; returns the experiment folder. Raises
-    :class:`KeyboardInterrupt` when interrupted (finished trials are kept)."""
+    :class:`KeyboardInterrupt` when interrupted (finished trials are kept), :class:`SweepError`
+    when trials failed twice."""
     import ray
     from ray import tune
 
-    from gail_trainer.cluster import start_ray
+    from gail_trainer.cluster import ray_session
 
     exp_dir = out.resolve() / grid.name
     grid_hash = content_hash(grid.to_dict())
@@ -407,8 +413,7 @@ def run_sweep(
             "remove that folder"
         )
     points = grid.points()
-    started = start_ray(address, workers)
-    try:
+    with ray_session(address, workers):
         concurrency = max(1, int(ray.cluster_resources().get("CPU", 1)))
         run_config = tune.RunConfig(
             name=grid.name,
@@ -443,17 +448,19 @@ def run_sweep(
                 run_config=run_config,
             )
         t0 = time.monotonic()
-        tuner.fit()
+        errors = tuner.fit().errors
         wall = time.monotonic() - t0
-    finally:
-        if started:
-            ray.shutdown()
+    if errors:
+        first = str(errors[0]).strip().splitlines()[-1][:300]
+        raise SweepError(
+            f"{len(errors)} of {len(points)} trials failed twice (first: {first}); their "
+            f"error.txt is in their folder under {exp_dir}; rerun the same command to retry them"
+        )
     done = finished_trials(exp_dir)
     if len(done) < len(points):
-        failed = len(points) - len(done)
         raise KeyboardInterrupt(
-            f"{failed} of {len(points)} trials did not finish (interrupted, or failed twice: "
-            f"see {exp_dir}/*/error.txt); rerun the same command to resume"
+            f"{len(points) - len(done)} of {len(points)} trials did not finish; rerun the same "
+            "command to resume"
         )
     print(f"[sweep] {len(points)} trials finished; this invocation's fit took {wall:.1f} s")
     return exp_dir
@@ -478,6 +485,9 @@ def main(argv: list[str] | None = None) -> None:
     except ConfigError as exc:
         print(f"sweep: error: {exc}", file=sys.stderr)
         sys.exit(2)
+    except SweepError as exc:
+        print(f"sweep: error: {exc}", file=sys.stderr)
+        sys.exit(1)
     except KeyboardInterrupt as exc:
         print(f"sweep: stopped: {exc or 'interrupted'}", file=sys.stderr)
         sys.exit(130)
