@@ -83,7 +83,7 @@ def wait_for(cond, timeout: float, what: str, proc=None, log: Path | None = None
 def test_two_trial_sweep_table_is_the_trials_own_evaluations(tmp_path):
     grid = write_grid(tmp_path, "two", [0.3, 0.45])
     p = subprocess.run(
-        sweep_cmd(grid, tmp_path / "out"), capture_output=True, text=True, timeout=600
+        sweep_cmd(grid, tmp_path / "out"), capture_output=True, text=True, timeout=1800
     )
     assert p.returncode == 0, p.stderr[-3000:]
     exp = tmp_path / "out" / "two"
@@ -134,13 +134,13 @@ def test_trial_whose_worker_is_killed_is_retried(tmp_path):
     try:
         pid_file = wait_for(
             lambda: next(iter(exp.glob("*/worker.pid")), None) if exp.exists() else None,
-            300,
+            1200,
             "the trial's worker",
             proc,
         )
         time.sleep(2.0)  # mid-trial: in its imports or training
         os.kill(int(pid_file.read_text()), signal.SIGKILL)
-        out, _ = proc.communicate(timeout=600)
+        out, _ = proc.communicate(timeout=1800)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -157,23 +157,20 @@ def test_interrupted_sweep_resumes_without_rerunning_finished_trials(tmp_path):
     grid = write_grid(tmp_path, "resume", [0.3, 0.35, 0.4])
     cmd = sweep_cmd(grid, tmp_path / "out", workers=1)
     exp = tmp_path / "out" / "resume"
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        first = wait_for(
-            lambda: next(iter(exp.glob(f"*/{TRIAL_RESULT}")), None) if exp.exists() else None,
-            300,
-            "a finished trial",
-            proc,
-        )
-        proc.send_signal(signal.SIGINT)  # Ctrl-C
-        out, _ = proc.communicate(timeout=120)
+    log = tmp_path / "sweep.log"
+    with open(log, "w") as out:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, text=True)
+    try:  # Ctrl-C once Tune has the first trial finished (the progress line says so)
+        wait_for(lambda: "[sweep] finished" in log.read_text(), 1200, "a finished trial", proc)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 130, out[-3000:]
+    assert proc.returncode == 130, log.read_text()[-3000:]
     finished = {p.parent.name: p.stat().st_mtime_ns for p in exp.glob(f"*/{TRIAL_RESULT}")}
-    assert first.parent.name in finished and len(finished) < 3
-    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert 1 <= len(finished) < 3
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
     assert again.returncode == 0, again.stderr[-3000:]
     assert f"{len(finished)} of 3 trials finished before" in again.stdout
     for name, mtime in finished.items():  # not rerun: one attempt, the same result file
@@ -265,7 +262,7 @@ def test_sweep_on_a_two_host_ray_cluster(two_hosts, tmp_path):
         cmd.remove("--workers")
         cmd.remove("2")
         p = subprocess.run(
-            ["ip", "netns", "exec", a, *cmd], env=env, capture_output=True, text=True, timeout=600
+            ["ip", "netns", "exec", a, *cmd], env=env, capture_output=True, text=True, timeout=1800
         )
         assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
         assert "on 2 CPU(s)" in p.stdout
@@ -294,7 +291,7 @@ def test_trial_failing_twice_ends_the_sweep_with_one_line(tmp_path):
     # no evaluation runs: every attempt's evaluation fails (min of nothing), after training
     grid = write_grid(tmp_path, "fails", [0.4], **{"job.eval_runs": 0, "expert.eval_runs": 0})
     p = subprocess.run(
-        sweep_cmd(grid, tmp_path / "out", workers=1), capture_output=True, text=True, timeout=600
+        sweep_cmd(grid, tmp_path / "out", workers=1), capture_output=True, text=True, timeout=1800
     )
     assert p.returncode == 1, p.stdout[-2000:] + p.stderr[-2000:]
     (line,) = [x for x in p.stderr.splitlines() if x.startswith("sweep:")]

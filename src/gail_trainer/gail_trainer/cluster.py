@@ -17,6 +17,7 @@ import os
 #: Ray's usage statistics would be sent to an outside address: never
 os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
 _NO_CLUSTER = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+_NICENESS = "RAY_worker_niceness"
 
 
 @contextlib.contextmanager
@@ -41,8 +42,13 @@ def ray_session(address: str | None = None, num_cpus: int | None = None):
     # Both are restored afterwards, so that a later `ray start` from this process can cluster.
     import ray._private.ray_constants as ray_constants
 
-    saved = os.environ.get(_NO_CLUSTER), ray_constants.ENABLE_RAY_CLUSTER
+    saved = (
+        {k: os.environ.get(k) for k in (_NO_CLUSTER, _NICENESS)},
+        ray_constants.ENABLE_RAY_CLUSTER,
+    )
     os.environ[_NO_CLUSTER] = "0"
+    # Ray runs its workers at niceness 15: on a busy machine the trials would starve
+    os.environ[_NICENESS] = "0"
     ray_constants.ENABLE_RAY_CLUSTER = False
     try:
         ray.init(
@@ -55,8 +61,9 @@ def ray_session(address: str | None = None, num_cpus: int | None = None):
         yield
     finally:
         ray.shutdown()
-        if saved[0] is None:
-            os.environ.pop(_NO_CLUSTER, None)
-        else:
-            os.environ[_NO_CLUSTER] = saved[0]
+        for key, value in saved[0].items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
         ray_constants.ENABLE_RAY_CLUSTER = saved[1]

@@ -239,9 +239,13 @@ def run_trial(config: dict[str, Any]) -> None:
     point = config["point"]
     out = Path(config["exp_dir"]) / f"{tune.get_context().get_trial_id()}_{point_label(point)}"
     out.mkdir(parents=True, exist_ok=True)
+    done = out / TRIAL_RESULT
+    if done.exists():  # finished, but stopped before Tune heard of it: report it again
+        tune.report(flat_metrics(json.loads(done.read_text())))
+        return
     import ray
 
-    with open(out / "attempts.log", "a") as f:  # one line per start: a retry is visible
+    with open(out / "attempts.log", "a") as f:  # one line per start of the work: a retry shows
         f.write(f"{time.time():.3f} pid {os.getpid()} node {ray.util.get_node_ip_address()}\n")
     (out / "worker.pid").write_text(f"{os.getpid()}\n")
     grid = Grid(**config["grid"])
@@ -250,7 +254,7 @@ def run_trial(config: dict[str, Any]) -> None:
     result = {"point": point, **trial_metrics(out, grid.stages)}
     tmp = out / f".{TRIAL_RESULT}.partial"
     tmp.write_text(json.dumps(result, indent=1) + "\n")
-    tmp.replace(out / TRIAL_RESULT)
+    tmp.replace(done)
     tune.report(flat_metrics(result))
 
 
