@@ -12,6 +12,20 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.fixture(scope="session", autouse=True)
+def ros_home(tmp_path_factory):
+    """Nodes keep their files (logs, the dual updater's saved states) under the session's own
+    ``ROS_HOME``, not the user's ``~/.ros``."""
+    home = tmp_path_factory.mktemp("ros_home")
+    old = os.environ.get("ROS_HOME")
+    os.environ["ROS_HOME"] = str(home)
+    yield home
+    if old is None:
+        os.environ.pop("ROS_HOME", None)
+    else:
+        os.environ["ROS_HOME"] = old
+
+
 @pytest.fixture(scope="session")
 def installed():
     """The node executables must be found through the ament index (as ``ros2 run`` does)."""

@@ -33,12 +33,12 @@ def inject_bad_messages(monitor):
     pubs["action"].publish(itf.make_action(math.nan, 0.0, t0))
     pubs["action"].publish(itf.make_action(0.0, 0.0, t0))
     pubs["action"].publish(itf.make_action(1.0, 0.0, t0))  # valid, but answers step 0: stale
-    pubs["lambda"].publish(itf.make_array([1.0, 2.0, 3.0], ["a", "b", "c"]))
-    pubs["lambda"].publish(itf.make_array([math.inf, 0.0], ["red", "blue"]))
+    pubs["lambda"].publish(itf.make_array([1.0, 2.0, 3.0], ["a", "b", "c"], 1, 0))
+    pubs["lambda"].publish(itf.make_array([math.inf, 0.0], ["red", "blue"], 1, 0))
     pose = itf.make_pose(0.0, 0.0, t0)
     pose.pose.position.x = math.nan
     pubs["pose"].publish(pose)
-    pubs["rewards"].publish(itf.make_array([1.0], ["red"]))
+    pubs["rewards"].publish(itf.make_array([1.0], ["red"], 1, 0))
 
 
 def test_bad_messages_are_dropped_counted_and_the_graph_carries_on(

@@ -274,8 +274,8 @@ def test_recorder_keeps_the_clock(recorded):
 
     with Reader(path) as r:
         clock = [c for c in r.connections if c.topic == "/clock"][0]
-        # /clock is a depth-1 topic: a busy recorder may skip some, but it records them
-        assert 0 < clock.msgcount <= steps
+        # every tick: the writer's history is as deep as the step topics', the reader keeps all
+        assert clock.msgcount == steps
 
 
 def encoded_steps(n: int, runs: int = 1, seed: int = 0):
@@ -290,36 +290,51 @@ def encoded_steps(n: int, runs: int = 1, seed: int = 0):
     steps_in_run = np.tile(np.arange(n // runs), runs)
     enc = bag.StepEncoder(task.region_names)
     msgs = enc.encode(steps_in_run, states, actions, rewards, lambdas[:n])
-    msgs["lambda_T"] = enc.encode(np.zeros(1), states[:1], actions[:1], rewards[:1], lambdas[n:])[
-        bag.LAMBDA_TOPIC
-    ]
+    # lambda_T: the multiplier after the last run's last step, of that run
+    last = dict(runs=np.array([runs - 1]))
+    msgs["lambda_T"] = enc.encode(
+        np.array([n // runs]), states[:1], actions[:1], rewards[:1], lambdas[n:], **last
+    )[bag.LAMBDA_TOPIC]
     return msgs, {"states": states, "actions": actions, "rewards": rewards, "lambdas": lambdas}
 
 
 @pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
-def test_finding_1_every_row_is_its_topics_kth_message_and_an_action_answers_its_pose(
-    tmp_path, storage
-):
+def test_finding_1_every_row_is_filled_from_the_step_its_message_carries(tmp_path, storage):
     """Before: on sqlite3 the reader skipped a late-logged action and left actions[-1] as
-    uninitialised memory. Now the k-th message of a topic is step k, so every row is filled:
-    a message logged late (but in order) reads at its place. An action out of its place (it
-    carries the stamp of another step's pose) fails the read naming the topic and step."""
+    uninitialised memory. Now every message is placed by the step it carries, and every row is
+    filled or the read fails naming the topic and the step: a message logged late, or two
+    logged in swapped order, read at their places; a missing one, or two different ones of
+    the same step, fail."""
     n = 20
     msgs, v = encoded_steps(n)
 
-    def write(path, action_step):
+    def write(path, action_step, actions=None):
+        actions = list(range(n)) if actions is None else actions
         with bag.BagWriter(path, storage) as w:
             for i in range(n):
                 for topic in (bag.REWARDS_TOPIC, bag.POSE_TOPIC, bag.CLOCK_TOPIC, bag.LAMBDA_TOPIC):
                     w.write(topic, i, msgs[topic][i].data)
+            for i in actions:
                 w.write(bag.ACTION_TOPIC, action_step(i), msgs[bag.ACTION_TOPIC][i].data)
 
     write(tmp_path / "late", lambda i: i + 1 if i == n - 1 else i)
-    tr = bag.read_bag(tmp_path / "late", 2)
-    np.testing.assert_array_equal(tr.actions, v["actions"])
+    np.testing.assert_array_equal(bag.read_bag(tmp_path / "late", 2).actions, v["actions"])
     write(tmp_path / "swapped", lambda i: {7: 8, 8: 7}.get(i, i))
-    with pytest.raises(bag.BagError, match=r"swapped: /acrl/action message 7 is stamped at step 8"):
-        bag.read_bag(tmp_path / "swapped", 2)
+    np.testing.assert_array_equal(bag.read_bag(tmp_path / "swapped", 2).actions, v["actions"])
+    write(tmp_path / "lost", lambda i: i, [i for i in range(n) if i != 12])
+    with pytest.raises(bag.BagError, match=r"lost: /acrl/action has no message for step 12"):
+        bag.read_bag(tmp_path / "lost", 2)
+    other = dict(msgs)
+    other[bag.ACTION_TOPIC] = msgs[bag.ACTION_TOPIC].copy()
+    # a second action of step 5, another one
+    five = bag.StepEncoder(TASK.region_names).encode(
+        np.array([5]), v["states"][:1], v["actions"][13:14], v["rewards"][:1], v["lambdas"][:1]
+    )
+    other[bag.ACTION_TOPIC][13] = five[bag.ACTION_TOPIC][0]
+    with bag.BagWriter(tmp_path / "twice", storage) as w:
+        w.write_steps(other, 0)
+    with pytest.raises(bag.BagError, match=r"/acrl/action has two messages of step 5 .* differ"):
+        bag.read_bag(tmp_path / "twice", 2)
 
 
 def write_like_ros2_bag_record(path, storage, msgs, n, order, same_instant=False):

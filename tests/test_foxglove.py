@@ -61,7 +61,7 @@ def test_a_websocket_client_gets_every_step_as_the_monitor_recorded_it(
         bridge.stop()
     for t in ("/acrl/pose", "/acrl/action", "/acrl/time_fraction"):
         assert replayed[t][STEPS:] == got[t], t  # payload for payload, step for step
-    lam_again = replayed["/acrl/lambda"][n_lam:]  # the player's writer: its own sequence
+    lam_again = replayed["/acrl/lambda"][n_lam:]  # the recorded steps, played again
     assert len(lam_again) >= STEPS and lam_again == got["/acrl/lambda"][: len(lam_again)]
     rec = run.recording.arrays()
     assert len(rec["poses"]) == STEPS and len(rec["lambdas"]) >= STEPS
@@ -72,7 +72,7 @@ def test_a_websocket_client_gets_every_step_as_the_monitor_recorded_it(
     actions = got["/acrl/action"]
     assert [a["step"] for a in actions] == list(range(STEPS))
     assert np.array_equal([[a["x"], a["y"]] for a in actions], rec["actions"])
-    lam = got["/acrl/lambda"]  # lambda_0 .. lambda_STEPS: the steps from the DDS sequence
+    lam = got["/acrl/lambda"]  # lambda_0 .. lambda_STEPS: the steps the messages carry
     assert [m["step"] for m in lam] == list(range(len(lam)))
     k = min(len(lam), len(rec["lambdas"]))
     assert np.array_equal([[m[n] for n in TASK.region_names] for m in lam[:k]], rec["lambdas"][:k])
@@ -108,7 +108,7 @@ def test_live_view_counts_gaps_repeats_and_stale_poses_never_absorbs_them():
         "dropped_stale_poses": 1,
     }
     assert list(view.path) == [(7.5, 2.5)]
-    assert view.on_lambda(1, [0.0, 0.3]) == {"step": 0, "red": 0.0, "blue": 0.3}
+    assert view.on_lambda(0, [0.0, 0.3]) == {"step": 0, "red": 0.0, "blue": 0.3}
 
 
 def test_shipped_layout_is_the_one_the_code_makes(installed):
@@ -152,7 +152,7 @@ def test_bad_input_is_dropped_counted_and_the_bridge_keeps_serving(installed, do
             off_step = itf.make_pose(1.0, 1.0, itf.step_stamp(0, 100_000_000))
             off_step.header.stamp.nanosec = 50_000_000  # half a step: no step of 0.1 s
             pose_pub.publish(off_step)
-            lam_pub.publish(itf.make_array([1.0, 2.0, 3.0], ["a", "b", "c"]))  # 3 values
+            lam_pub.publish(itf.make_array([1.0, 2.0, 3.0], ["a", "b", "c"], 1, 0))  # 3 values
             for k in range(3):  # and the valid ones after them are served
                 pose_pub.publish(itf.make_pose(2.5, 7.5, itf.step_stamp(k, 100_000_000)))
 
@@ -170,7 +170,7 @@ def test_bad_input_is_dropped_counted_and_the_bridge_keeps_serving(installed, do
         bridge.stop()
     text = log.read_text()  # a line for the first drop taken (then at most one a second)
     assert (
-        "dropped lambda message: lambda: expected 2 values, got 3" in text
+        "dropped lambda message: lambda: expected run, step and 2 values, got 5" in text
         or "dropped pose message: pose: non-finite position (nan, 0.0)" in text
     ), text
     assert "Exception" not in text and "Traceback" not in text  # and a clean shutdown

@@ -1,24 +1,27 @@
 """policy_node: serves a policy file on the graph (a thin adapter over :mod:`.policy_file`).
 
-An **expert** file acts on (s_t, lambda_t): the k-th pose is paired with the k-th lambda (both
-are one message per step, in order). A **distilled** file acts on s_t alone and does not
+An **expert** file acts on (s_t, lambda_t): the pose of step t (its stamp) is paired with the
+multiplier of step t (the step it carries), never by count; multipliers of another run, of a
+step already answered, or contradicting one held are counted and dropped
+(:class:`~.step_memory.LambdaByStep`). A **distilled** file acts on s_t alone and does not
 subscribe to lambda. A **recurrent** file acts on the pose history, also without lambda: its
 memory advances once per step, keyed by the step in the pose's stamp, and restarts on a pose
 of step 0; a pose that skips steps or arrives out of order is counted and logged, never
-absorbed (:mod:`.step_memory`). Which one runs is decided by the file, so the three-way swap is
-a change of the ``policy_file`` parameter on the same topics. The action is a unit vector
+absorbed (:mod:`.step_memory`). A recurrent policy started while a run is under way is served
+the sim's last 1,000 poses: from step 0 it rebuilds its memory and carries on; otherwise it
+exits with one line naming the step. Which one runs is decided by the file, so the three-way
+swap is a change of the ``policy_file`` parameter on the same topics. The action is a unit vector
 stamped with the stamp of the pose it answers.
 """
 
 from __future__ import annotations
 
 import sys
-from collections import deque
 
 import numpy as np
 
 from acrl_policy.policy_file import KINDS, PolicyFileError, load_policy
-from acrl_policy.step_memory import StepMemory
+from acrl_policy.step_memory import LambdaByStep, StepMemory
 from acrl_sim import interfaces as itf
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
 from acrl_sim.world import ConfigError, load_task_config
@@ -69,8 +72,9 @@ class PolicyNode(AcrlNode):
             if self.policy.is_recurrent
             else None
         )
-        self.poses: deque[tuple[itf.Time, np.ndarray]] = deque()
-        self.lambdas: deque[np.ndarray] = deque()
+        self.poses: dict[int, tuple[itf.Time, np.ndarray]] = {}  # waiting for their lambda
+        self.lambdas = LambdaByStep()
+        self.seen_pose = False
         self.last_answer: itf.Vector3Stamped | None = None
         self.action_pub = self.create_publisher(itf.Vector3Stamped, itf.ACTION_TOPIC, itf.STEP_QOS)
         # latched: a recorder writes it into the bag, so a bag says which policy made it
@@ -82,9 +86,9 @@ class PolicyNode(AcrlNode):
         )
         if self.policy.is_expert:
             self.create_subscription(
-                itf.Float64MultiArray, itf.LAMBDA_TOPIC, self.on_lambda, itf.STEP_QOS
+                itf.Float64MultiArray, itf.LAMBDA_TOPIC, self.on_lambda, itf.STEP_READER_QOS
             )
-        self.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, self.on_pose, itf.STEP_QOS)
+        self.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, self.on_pose, itf.STEP_READER_QOS)
         self.create_timer(0.05, self.act)
         self.get_logger().info(
             f"serving {self.policy.kind} policy {policy_path} "
@@ -92,57 +96,103 @@ class PolicyNode(AcrlNode):
         )
 
     def on_pose(self, msg: itf.PoseStamped) -> None:
+        if self.done.done():
+            return
         try:
             state = np.array(itf.read_pose(msg))
         except itf.BadMessage as exc:
             self.drop("pose", str(exc))
             return
+        ns = itf.stamp_ns(msg.header.stamp)
+        step, rest = divmod(ns, self.period_ns)
+        if rest or step < 0:
+            self.drop("pose", f"stamp {ns} ns is not a step of {self.period_ns} ns")
+            return
+        first, self.seen_pose = not self.seen_pose, True
         if self.last_answer is not None and msg.header.stamp == self.last_answer.header.stamp:
             self.action_pub.publish(self.last_answer)  # the sim re-sent a step: same answer
             self.count("repeated_actions")
             return
-        if self.poses and self.poses[-1][0] == msg.header.stamp:
-            self.count("duplicate_poses")  # re-sent while still waiting for its lambda
+        if self.memory is not None and first and step != 0:
+            self.get_logger().error(
+                f"joined a run at step {step} without its poses since step 0: the recurrent "
+                "memory cannot be rebuilt; restart the run"
+            )
+            self.done.set_result(1)
             return
-        self.poses.append((msg.header.stamp, state))
+        if self.policy.is_expert:
+            if step in self.poses:
+                self.count("duplicate_poses")  # re-sent while still waiting for its lambda
+                return
+            if 0 < step <= self.lambdas.answered:
+                self.drop(
+                    "stale_pose",
+                    f"pose of step {step}, step {self.lambdas.answered} is answered already",
+                )
+                return
+        self.poses[step] = (msg.header.stamp, state)
         self.act()
 
     def on_lambda(self, msg: itf.Float64MultiArray) -> None:
         try:
-            lam = np.array(itf.read_array(msg, self.m, "lambda"))
+            run, step, values = itf.read_array(msg, self.m, "lambda")
         except itf.BadMessage as exc:
             self.drop("lambda", str(exc))
             return
+        lam = np.array(values)
         if (lam < 0).any():
-            self.drop("lambda", f"negative multiplier in {lam.tolist()}")
+            self.drop("lambda", f"negative multiplier in {values} (step {step})")
             return
-        self.lambdas.append(lam)
+        held, last = self.lambdas.run, self.lambdas.answered
+        event = self.lambdas.add(run, step, lam)
+        if event == "run_start" and held is not None:
+            self.count("run_starts")
+            self.get_logger().info(f"new run {run}: run {held} ended after step {last}")
+        elif event == "repeated":
+            self.count("repeated_lambdas")
+        elif event == "stale":
+            self.count("stale_lambdas")  # a re-send of a step already answered
+        elif event == "conflict":
+            self.drop(
+                "lambda",
+                f"step {step} of run {run}: {values}, but the multiplier of "
+                f"that step is already {self.lambdas.lambdas[step].tolist()}",
+            )
+        elif event == "other_run":
+            self.drop("lambda", f"step {step} of run {run}, not of the current run {held}")
         self.act()
 
     def act(self) -> None:
         if self.action_pub.get_subscription_count() < self.wait_subscribers:
             return  # an action published before the sim matches would be lost
-        while self.poses and (self.lambdas or not self.policy.is_expert):
-            stamp, state = self.poses.popleft()
+        for step in sorted(self.poses):
+            if step not in self.poses:
+                continue  # skipped below
+            stamp, state = self.poses[step]
             if self.memory is not None:
-                a = self.recurrent_action(stamp, state)
+                del self.poses[step]
+                a = self.recurrent_action(step, state)
                 if a is None:
                     continue
+            elif self.policy.is_expert:
+                lam = self.lambdas.take(step)
+                if lam is None:
+                    continue  # its multiplier is not here yet
+                for s in [s for s in self.poses if s <= step]:
+                    if s < step:  # an older pose whose multiplier never came: obsolete
+                        self.count("skipped_poses")
+                    del self.poses[s]
+                a = self.policy.act(state[None], lam[None], self.rng, self.deterministic)[0]
             else:
-                lam = self.lambdas.popleft()[None] if self.policy.is_expert else None
-                a = self.policy.act(state[None], lam, self.rng, self.deterministic)[0]
+                del self.poses[step]
+                a = self.policy.act(state[None], None, self.rng, self.deterministic)[0]
             self.last_answer = itf.make_action(a[0], a[1], stamp)
             self.action_pub.publish(self.last_answer)
             self.count("actions")
 
-    def recurrent_action(self, stamp: itf.Time, state: np.ndarray) -> np.ndarray | None:
-        """Advance the recurrent memory by the pose of ``stamp``'s step, or count and log why
-        it cannot be (the memory is never advanced by a pose out of sequence)."""
-        ns = itf.stamp_ns(stamp)
-        step, rest = divmod(ns, self.period_ns)
-        if rest:
-            self.drop("pose", f"stamp {ns} ns is not a step of {self.period_ns} ns")
-            return None
+    def recurrent_action(self, step: int, state: np.ndarray) -> np.ndarray | None:
+        """Advance the recurrent memory by the pose of ``step``, or count and log why it
+        cannot be (the memory is never advanced by a pose out of sequence)."""
         expected = self.memory.next_step
         event, a = self.memory.on_pose(step, state)
         if event == "run_start":

@@ -53,3 +53,45 @@ class StepMemory:
         )[0]
         self.next_step = step + 1
         return event, a
+
+
+class LambdaByStep:
+    """The multipliers an expert policy pairs with poses, keyed by step (never by count).
+
+    Multipliers belong to a run (the identity the sim draws); one of step 0 of another run
+    starts that run and forgets the old one's. :meth:`add` says what became of a multiplier:
+    ``stored``, ``run_start``, ``repeated`` (the same values again: a re-send), ``stale`` (a
+    step already answered), ``conflict`` (other values for a step already held: refused) or
+    ``other_run`` (a step > 0 of a run that is not the current one).
+    """
+
+    def __init__(self) -> None:
+        self.run: int | None = None
+        self.answered = -1  #: the last step of the current run that was acted on
+        self.lambdas: dict[int, np.ndarray] = {}
+
+    def add(self, run: int, step: int, lam: np.ndarray) -> str:
+        event = "stored"
+        if run != self.run:
+            if step != 0 and self.run is not None:
+                return "other_run"
+            # step 0 of a new run, or the first multiplier this node sees (it joined a run)
+            event = "run_start" if step == 0 else event
+            self.run, self.answered = run, -1
+            self.lambdas.clear()
+        if step <= self.answered:
+            return "stale"
+        held = self.lambdas.get(step)
+        if held is not None:
+            return "repeated" if np.array_equal(held, lam) else "conflict"
+        self.lambdas[step] = lam
+        return event
+
+    def take(self, step: int) -> np.ndarray | None:
+        """The multiplier of ``step`` (the pose of that step is answered with it), or None."""
+        lam = self.lambdas.get(step)
+        if lam is not None:
+            self.answered = step
+            for s in [s for s in self.lambdas if s <= step]:
+                del self.lambdas[s]
+        return lam

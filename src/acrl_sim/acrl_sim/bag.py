@@ -13,10 +13,15 @@ topic                        type                          one message per step 
 ``/acrl/action``             geometry_msgs/msg/Vector3Stamped a_t (unit), stamp = the pose's
 ===========================  ============================  =================================
 
-Steps are counted over the whole bag: the k-th message of a topic, in log-time order, belongs
-to global step k (the lock-step contract); the k-th action carries the stamp of the k-th pose.
-The reader takes the steps from that alone, so a bag of ``ros2 bag record`` (wall-clock receive
-times, a step's messages in any order, extra topics, other QoS) reads like one of ours. Ours
+Poses and actions: the k-th message of the topic, in log-time order, belongs to global step k
+(the lock-step contract), and the k-th action carries the stamp of the k-th pose. The arrays
+carry their run and step (``data = [run, step, values]``, see :mod:`acrl_sim.interfaces`) and
+are placed by them: the i-th run identity to appear is the bag's i-th run, a re-sent copy is
+read once, and a copy with other values, a step outside its run or a step without its message
+fails the read naming the topic and the step (bags written before the arrays carried steps,
+``data_offset = 0``, are placed by rank). The reader takes the steps from that alone, so a bag
+of ``ros2 bag record`` (wall-clock receive times, a step's messages in any order, extra
+topics, other QoS) reads like one of ours. Ours
 log at ``k * step_period + rank`` nanoseconds, rank 0..4 in the order above, so log time is sim
 time. **Runs** (episodes) are delimited by the pose stamp: a run starts where a pose is stamped
 at step 0. Every MCAP chunk written here carries the CRC-32 of its records (rosbags leaves 0),
@@ -82,7 +87,7 @@ def _reliable_volatile(depth: int) -> Qos:
 
 #: the offered QoS stored with each connection (mirrors interfaces.STEP_QOS / CLOCK_QOS)
 STEP_QOS = _reliable_volatile(1000)
-CLOCK_QOS = _reliable_volatile(1)
+CLOCK_QOS = _reliable_volatile(1000)
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -99,6 +104,18 @@ def stamp_step(raw: bytes | memoryview, step_period_ns: int = DEFAULT_STEP_PERIO
     """The step of a stamped message (PoseStamped, Vector3Stamped, Clock) from its raw CDR."""
     sec, nanosec = struct.unpack_from("<iI", raw, 4)  # after the 4-byte encapsulation header
     return round((sec * 1_000_000_000 + nanosec) / step_period_ns)
+
+
+def run_step(raw: bytes | memoryview) -> tuple[int, int]:
+    """The run and step a per-region array (raw CDR) carries; :class:`BagError` if none."""
+    try:
+        msg = TYPESTORE.deserialize_cdr(bytes(raw), SCHEMA[LAMBDA_TOPIC][0])
+    except Exception as exc:  # noqa: BLE001 - any malformed CDR
+        raise BagError(f"not a Float64MultiArray ({exc})") from None
+    data = msg.data
+    if msg.layout.data_offset != 2 or len(data) < 2 or not np.all(np.isfinite(data[:2])):
+        raise BagError("array without its run and step (data_offset 2)")
+    return int(data[0]), int(data[1])
 
 
 PROVENANCE_SIDECAR = "acrl_provenance.json"
@@ -353,12 +370,6 @@ def read_bag(
         n = counts[POSE_TOPIC]
         if n == 0:
             raise BagError(f"{p}: no poses")
-        # a recorded run also holds lambda_T, published after the last step's rewards
-        if any(counts[t] != n for t in needed if t != LAMBDA_TOPIC) or counts[LAMBDA_TOPIC] not in (
-            n,
-            n + 1,
-        ):
-            raise BagError(f"{p}: steps are incomplete, messages per topic {counts}")
         custom = dict(reader.storage.metadata.custom or {})  # metadata.yaml custom_data
         fields = _read_fast(reader, topics, n, num_regions, step_period_ns, p)
         if fields is None:  # sqlite3, compressed or variable-size messages
@@ -369,14 +380,7 @@ def read_bag(
         raise BagError(f"{p}: corrupt bag ({exc.__class__.__name__}: {exc})") from None
     finally:
         reader.close()
-    states, actions, pose_steps = fields["states"], fields["actions"], fields["pose_steps"]
-    wrong = np.flatnonzero(fields["action_steps"] != pose_steps)
-    if len(wrong):  # the k-th action answers the k-th pose: it carries that pose's stamp
-        k = int(wrong[0])
-        raise BagError(
-            f"{p}: {ACTION_TOPIC} message {k} is stamped at step {fields['action_steps'][k]}, "
-            f"but pose {k} at step {pose_steps[k]}"
-        )
+    states, pose_steps = fields["states"], fields["pose_steps"]
     run_start = pose_steps == 0
     if not run_start[0]:
         raise BagError(f"{p}: the first pose is not a run start (stamp step {pose_steps[0]})")
@@ -384,14 +388,23 @@ def read_bag(
     step_in_run = np.arange(n) - np.flatnonzero(run_start)[run]
     if not np.array_equal(step_in_run, pose_steps):
         raise BagError(f"{p}: pose stamps are not consecutive within runs")
+    starts = np.flatnonzero(run_start)
+    a_steps = fields["action_steps"]
+    actions = _place(
+        p, ACTION_TOPIC, fields["actions"], np.cumsum(a_steps == 0) - 1, a_steps, starts, n
+    )
+    placed = {
+        topic: _place_arrays(p, topic, fields["arrays"][topic], fields["header"], starts, n, counts)
+        for topic in (REWARDS_TOPIC, LAMBDA_TOPIC)
+    }
     done = np.ones(n, dtype=bool)
     done[:-1] = run[1:] != run[:-1]
     next_states = np.where(done[:, None], np.nan, np.roll(states, -1, axis=0))
     return Transitions(
         states,
-        fields["lambdas"],
+        placed[LAMBDA_TOPIC],
         actions,
-        fields["rewards"],
+        placed[REWARDS_TOPIC],
         next_states,
         run,
         step_in_run,
@@ -399,6 +412,77 @@ def read_bag(
         fields["labels"],
         custom,
     )
+
+
+def _place_arrays(
+    p: Path, topic: str, data: np.ndarray, header: bool, starts: np.ndarray, n: int, counts: dict
+) -> np.ndarray:
+    """The rows of an array topic: ``data`` is its messages in log-time order, with ``[values,
+    run, step]`` columns when the arrays carry their step (``header``)."""
+    if not header:  # the k-th message is global step k; lambda_T may follow
+        if len(data) not in ((n, n + 1) if topic == LAMBDA_TOPIC else (n,)):
+            raise BagError(f"{p}: steps are incomplete, messages per topic {counts}")
+        return data[:n]
+    ids = data[:, -2]
+    change = np.ones(len(ids), dtype=bool)  # the i-th run identity to appear is the i-th run
+    change[1:] = ids[1:] != ids[:-1]
+    seen: set[float] = set()
+    for j, rid in enumerate(ids[change].tolist()):
+        if rid in seen:
+            k = int(np.flatnonzero(change)[j])
+            raise BagError(f"{p}: {topic} message {k} returns to run {rid:.0f}, which had ended")
+        seen.add(rid)
+    steps = data[:, -1].astype(np.int64)
+    return _place(p, topic, data[:, :-2], np.cumsum(change) - 1, steps, starts, n)
+
+
+def _place(
+    p: Path,
+    topic: str,
+    values: np.ndarray,
+    run_of: np.ndarray,
+    steps: np.ndarray,
+    starts: np.ndarray,
+    n: int,
+) -> np.ndarray:
+    """One row per step of the bag's runs (``starts``, from the poses) from messages that carry
+    their run index ``run_of`` and step: a re-sent copy is read once; a copy with other
+    values, a step outside its run and a step without a message fail naming the topic and the
+    step. Messages of the step after a run's last pose are not rows: the multiplier after the
+    last step (lambda_T), and a step the sim was killed in, whose pose it did not get out."""
+    lengths = np.diff(np.append(starts, n))
+    if len(run_of) and run_of[-1] + 1 != len(starts):
+        raise BagError(
+            f"{p}: {topic} belongs to {run_of[-1] + 1} run(s), the poses to {len(starts)}"
+        )
+    beyond = 2 if topic == LAMBDA_TOPIC else 1  # lambda: also the one after the killed step
+    bad = (steps < 0) | (steps >= lengths[run_of] + beyond)
+    if np.any(bad):
+        k = int(np.flatnonzero(bad)[0])
+        raise BagError(
+            f"{p}: {topic} message {k} is of step {steps[k]}, outside its run of "
+            f"{lengths[run_of[k]]} steps"
+        )
+    keep = steps < lengths[run_of]
+    rows, values = starts[run_of[keep]] + steps[keep], values[keep]
+    out = np.full((n, values.shape[1]), np.nan)
+    first = np.zeros(len(rows), dtype=bool)
+    first[np.unique(rows, return_index=True)[1]] = True
+    out[rows[first]] = values[first]
+    filled = np.zeros(n, dtype=bool)
+    filled[rows[first]] = True
+    differ = np.flatnonzero(~first)[np.any(out[rows[~first]] != values[~first], axis=1)]
+
+    def where(r: int) -> str:
+        return f"step {r - starts[np.searchsorted(starts, r, 'right') - 1]} (global step {r})"
+
+    if len(differ):
+        raise BagError(
+            f"{p}: {topic} has two messages of {where(int(rows[differ[0]]))} that differ"
+        )
+    if not filled.all():
+        raise BagError(f"{p}: {topic} has no message for {where(int(np.flatnonzero(~filled)[0]))}")
+    return out
 
 
 def _template(msgtype: str, fill) -> tuple[bytes, dict[str, int]]:
@@ -419,8 +503,13 @@ class StepEncoder:
     """Vectorised CDR encoding of a batch of steps: one template per topic, fields patched in
     with numpy, so generating millions of messages needs no per-message Python objects."""
 
-    def __init__(self, region_names: list[str], frame_id: str = "map") -> None:
+    def __init__(
+        self, region_names: list[str], frame_id: str = "map", array_header: bool = True
+    ) -> None:
         t = TYPESTORE.types
+        #: arrays as the graph sends them, ``[run, step, values]`` (False: values alone, as in
+        #: bags written before the arrays carried their step; for reading those)
+        self.array_header = array_header
         Time, Header = t["builtin_interfaces/msg/Time"], t["std_msgs/msg/Header"]
         label = "region:" + ",".join(region_names)
         m = len(region_names)
@@ -457,8 +546,12 @@ class StepEncoder:
             values = [1000.5 + 17.25 * i for i in range(m)]
             for i, v in enumerate(values):
                 s[f"v{i}"] = (v, "<d")
+            if array_header:
+                s["run"], s["step"] = (-7777.125, "<d"), (-8888.375, "<d")
+                values = [-7777.125, -8888.375, *values]
             dim = t["std_msgs/msg/MultiArrayDimension"](label=label, size=m, stride=m)
-            layout = t["std_msgs/msg/MultiArrayLayout"](dim=[dim], data_offset=0)
+            header = 2 if array_header else 0
+            layout = t["std_msgs/msg/MultiArrayLayout"](dim=[dim], data_offset=header)
             return t["std_msgs/msg/Float64MultiArray"](
                 layout=layout, data=np.array(values, dtype=np.float64)
             )
@@ -488,9 +581,14 @@ class StepEncoder:
         rewards: np.ndarray,
         lambdas: np.ndarray,
         step_period_ns: int = DEFAULT_STEP_PERIOD_NS,
+        runs: np.ndarray | None = None,
     ) -> dict[str, np.ndarray]:
-        """``(n, size)`` uint8 arrays of serialised messages per topic for n steps."""
+        """``(n, size)`` uint8 arrays of serialised messages per topic for n steps. ``runs``:
+        the run identity of each step (default: runs counted from 0, a run starting at each
+        step 0)."""
         n = len(steps_in_run)
+        if runs is None:
+            runs = np.cumsum(np.asarray(steps_in_run) == 0) - 1
         ns = np.asarray(steps_in_run, dtype=np.int64) * step_period_ns
         sec, nsec = (ns // 1_000_000_000).astype("<i4"), (ns % 1_000_000_000).astype("<u4")
         out = {}
@@ -507,6 +605,9 @@ class StepEncoder:
             buf, off = self._batch(topic, n)
             for i in range(self.m):
                 self._put(buf, off[f"v{i}"], values[:, i], "<f8")
+            if self.array_header:
+                self._put(buf, off["run"], runs, "<f8")
+                self._put(buf, off["step"], steps_in_run, "<f8")
             out[topic] = buf
         return out
 
@@ -516,52 +617,48 @@ _STEP_TOPICS = [POSE_TOPIC, REWARDS_TOPIC, LAMBDA_TOPIC, ACTION_TOPIC]
 
 def _read_slow(reader, topics, n, m, step_period_ns, p) -> dict:
     """Decode message by message (any storage)."""
-    states = np.empty((n, 2))
-    actions = np.empty((n, 2))
-    pose_steps = np.empty(n, dtype=np.int64)
-    action_steps = np.empty(n, dtype=np.int64)
-    arrays: dict[str, np.ndarray] = {}
+    stamped: dict[str, list[tuple[float, float, int]]] = {POSE_TOPIC: [], ACTION_TOPIC: []}
+    arrays: dict[str, list[np.ndarray]] = {REWARDS_TOPIC: [], LAMBDA_TOPIC: []}
     labels: list[str] = []
-    seen = dict.fromkeys(_STEP_TOPICS, 0)
+    header: bool | None = None
     for conn, _, raw in reader.messages(connections=[topics[t] for t in _STEP_TOPICS]):
         topic = conn.topic
-        k = seen[topic]  # the k-th message of a topic (in log-time order) is global step k
-        seen[topic] += 1
-        if k >= n:  # lambda_T after the last step (the counts were checked)
-            continue
         msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
         if topic in (POSE_TOPIC, ACTION_TOPIC):
             st = msg.header.stamp
             step = round((st.sec * 1_000_000_000 + st.nanosec) / step_period_ns)
-            if topic == POSE_TOPIC:
-                states[k] = (msg.pose.position.x, msg.pose.position.y)
-                pose_steps[k] = step
-            else:
-                actions[k] = (msg.vector.x, msg.vector.y)
-                action_steps[k] = step
-        else:
-            data = np.asarray(msg.data, dtype=np.float64)
-            if m is None:
-                m = len(data)
-            if len(data) != m:
-                raise BagError(
-                    f"{p}: {topic} step {k} has {len(data)} values, the config has {m} regions"
-                )
-            if topic not in arrays:
-                arrays[topic] = np.empty((n, m))
-                if msg.layout.dim:
-                    labels = _region_names(msg.layout.dim[0].label)
-            arrays[topic][k] = data
-    for topic, k in seen.items():  # every row filled, or the read fails
-        if k < n:
-            raise BagError(f"{p}: {topic} has no message for step {k} (of 0..{n - 1})")
+            xy = msg.pose.position if topic == POSE_TOPIC else msg.vector
+            stamped[topic].append((xy.x, xy.y, step))
+            continue
+        k = len(arrays[topic])
+        offset = int(msg.layout.data_offset)
+        if header is None:
+            header = offset == 2
+        if offset != (2 if header else 0):
+            raise BagError(
+                f"{p}: {topic} message {k} has data_offset {offset}, unlike the first array's"
+            )
+        data = np.asarray(msg.data, dtype=np.float64)
+        values = data[offset:]
+        if m is None:
+            m = len(values)
+        if len(values) != m:
+            raise BagError(
+                f"{p}: {topic} message {k} has {len(values)} values, the config has {m} regions"
+            )
+        if not labels and msg.layout.dim:
+            labels = _region_names(msg.layout.dim[0].label)
+        arrays[topic].append(np.concatenate([values, data[:offset]]))
+    if len(stamped[POSE_TOPIC]) != n:  # the k-th pose (in log-time order) is global step k
+        raise BagError(f"{p}: {POSE_TOPIC} has {len(stamped[POSE_TOPIC])} messages, not {n}")
+    poses, acts = (np.array(stamped[t]).reshape(-1, 3) for t in (POSE_TOPIC, ACTION_TOPIC))
     return {
-        "states": states,
-        "actions": actions,
-        "pose_steps": pose_steps,
-        "action_steps": action_steps,
-        "rewards": arrays[REWARDS_TOPIC],
-        "lambdas": arrays[LAMBDA_TOPIC],
+        "states": poses[:, :2],
+        "actions": acts[:, :2],
+        "pose_steps": poses[:, 2].astype(np.int64),
+        "action_steps": acts[:, 2].astype(np.int64),
+        "arrays": {t: np.array(v).reshape(len(v), -1) for t, v in arrays.items()},
+        "header": bool(header),
         "labels": labels,
     }
 
@@ -617,16 +714,19 @@ def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
                 continue
             pose0 = TYPESTORE.deserialize_cdr(first[POSE_TOPIC], SCHEMA[POSE_TOPIC][0])
             lam0 = TYPESTORE.deserialize_cdr(first[LAMBDA_TOPIC], SCHEMA[LAMBDA_TOPIC][0])
-            if m is not None and len(lam0.data) != m:
+            header = int(lam0.layout.data_offset)
+            if header not in (0, 2):
+                return None
+            if m is not None and len(lam0.data) - header != m:
                 raise BagError(
-                    f"{p}: {LAMBDA_TOPIC} step 0 has {len(lam0.data)} values, "
+                    f"{p}: {LAMBDA_TOPIC} message 0 has {len(lam0.data) - header} values, "
                     f"the config has {m} regions"
                 )
-            m = len(lam0.data)
+            m = len(lam0.data) - header
             names = _region_names(lam0.layout.dim[0].label) if lam0.layout.dim else []
             if len(names) != m:
                 return None
-            enc = StepEncoder(names, pose0.header.frame_id)
+            enc = StepEncoder(names, pose0.header.frame_id, array_header=header == 2)
             sizes = {t: len(enc.templates[t][0]) for t in _STEP_TOPICS}
             if any(len(first[t]) != sizes[t] for t in _STEP_TOPICS):
                 return None
@@ -638,23 +738,22 @@ def _read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
         pending = []
     if enc is None:
         return None
-    out: dict = {"labels": names}
+    out: dict = {"labels": names, "header": enc.array_header, "arrays": {}}
     for topic in _STEP_TOPICS:
         logs = np.concatenate([x[0] for x in parts[topic]]).astype(np.int64)
         vals = np.concatenate([x[1] for x in parts[topic]])
         if len(logs) > 1 and not np.all(logs[1:] > logs[:-1]):
             order = np.argsort(logs, kind="stable")
             logs, vals = logs[order], vals[order]
-        # the k-th message of a topic (in log-time order) is global step k; lambda_T may follow
-        vals = vals[:n]
-        if len(vals) < n:
-            raise BagError(f"{p}: {topic} has no message for step {len(vals)} (of 0..{n - 1})")
-        if topic in (POSE_TOPIC, ACTION_TOPIC):
-            out["states" if topic == POSE_TOPIC else "actions"] = vals[:, :2]
-            steps = np.rint(vals[:, 2] / step_period_ns).astype(np.int64)
-            out["pose_steps" if topic == POSE_TOPIC else "action_steps"] = steps
-        else:
-            out["rewards" if topic == REWARDS_TOPIC else "lambdas"] = vals
+        if topic in (REWARDS_TOPIC, LAMBDA_TOPIC):  # placed by their steps (_place_arrays)
+            out["arrays"][topic] = vals
+            continue
+        # the k-th pose (in log-time order) is global step k; actions are placed by step
+        if topic == POSE_TOPIC and len(vals) != n:
+            raise BagError(f"{p}: {topic} has {len(vals)} messages, not {n}")
+        out["states" if topic == POSE_TOPIC else "actions"] = vals[:, :2]
+        steps = np.rint(vals[:, 2] / step_period_ns).astype(np.int64)
+        out["pose_steps" if topic == POSE_TOPIC else "action_steps"] = steps
     return out
 
 
@@ -698,4 +797,5 @@ def _fields(
         nsec = _gather(buf, data_at + off["nanosec"], "<u4").astype(np.int64)
         cols.append((sec * 1_000_000_000 + nsec).astype(np.float64))  # the stamp
         return np.stack(cols, axis=1)
-    return np.stack([_gather(buf, data_at + off[f"v{i}"], "<f8") for i in range(m)], axis=1)
+    cols = [f"v{i}" for i in range(m)] + (["run", "step"] if enc.array_header else [])
+    return np.stack([_gather(buf, data_at + off[c], "<f8") for c in cols], axis=1)

@@ -117,8 +117,7 @@ class FoxgloveBridge(AcrlNode):
         }
         self.scene = SceneUpdateChannel(SCENE_CHANNEL)
         # The readers live on a node no executor spins: a timer takes what they hold in batches
-        # (no per-message callback), with the message info (lambda's step is its writer's
-        # publication sequence number - 1). Deeper than the writers' history, so a bridge that
+        # (no per-message callback). Deeper than the writers' history, so a bridge that
         # falls behind while the graph runs at full speed catches up without losing a message.
         self.reader = rclpy.create_node("foxglove_bridge_reader", context=self.context)
         qos = QoSProfile(
@@ -201,13 +200,10 @@ class FoxgloveBridge(AcrlNode):
 
     def on_lambda(self, msg: itf.Float64MultiArray, info) -> None:
         try:
-            values = itf.read_array(msg, self.m, "lambda")
+            _, step, values = itf.read_array(msg, self.m, "lambda")
         except itf.BadMessage as exc:
             return self.drop("lambda", str(exc))
-        seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
-        if not seq:
-            return self.drop("lambda", "no publication sequence number: its step is unknown")
-        self._log("lambda", self.view.on_lambda(int(seq), values))
+        self._log("lambda", self.view.on_lambda(step, values))
 
     def publish_scene(self) -> None:
         """The whole scene, while a client is subscribed (so a viewer that joins gets it)."""

@@ -9,10 +9,10 @@ topic                       type                            content
                                                             frame ``map``; stamp = sim time of
                                                             step t (``t * step_period``)
 ``/acrl/constraint_rewards`` std_msgs/Float64MultiArray     r_i(s_t), one per region, sent with
-                                                            the pose of step t
-``/acrl/lambda``            std_msgs/Float64MultiArray      lambda_0 at start-up, then lambda_{t+1}
-                                                            in answer to the rewards of step t:
-                                                            the k-th message is lambda of step k
+                                                            the pose of step t, carrying t
+``/acrl/lambda``            std_msgs/Float64MultiArray      lambda_0 and lambda_1 in answer to the
+                                                            rewards of step 0, then lambda_{t+1}
+                                                            to those of step t, carrying t + 1
 ``/acrl/action``            geometry_msgs/Vector3Stamped    unit direction a_t (z=0); stamp = the
                                                             stamp of the pose it answers
 ``/clock``                  rosgraph_msgs/Clock             sim time, one tick per step
@@ -25,11 +25,16 @@ topic                       type                            content
 ==========================  ==============================  ======================================
 
 Array layout: ``layout.dim`` has one dimension, ``label = "region:<name>,<name>,..."`` (the
-task config's region names, in config order), ``size = stride = m``, ``data_offset = 0``.
+task config's region names, in config order), ``size = stride = m``; ``data_offset = 2``, and
+the two elements before the values are the **run** and the **step** they belong to:
+``data = [run, step, v_1 .. v_m]`` (integers below 2**53, exact in float64).
 
-Step alignment: poses and actions carry the step in their stamp. Rewards and lambda (arrays, no
-header) are one message per step, in step order, over reliable keep-last queues that are deeper
-than the lock-step pipeline can fill, so the k-th lambda belongs to the k-th pose.
+Step alignment: every step message carries its step, and a node pairs by step, never by
+count. Poses and actions carry it in their stamp (``step * step_period``), the arrays in
+``data[1]``. The run is a random identity the sim draws when it starts (``data[0]``), so a node
+tells a new run from an old one, e.g. after a restart; a pose of step 0 starts a run too.
+Readers of step topics keep every message (``STEP_READER_QOS``, keep-all): a flood of foreign
+messages is read, counted and dropped, and can never push a real message out of a queue.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -75,10 +81,29 @@ STEP_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
-#: /clock as rclpy's time source expects it (a reliable writer also serves best-effort readers).
-CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-#: a recorder's reader of /clock: volatile like the writer, but a deep queue
-CLOCK_RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+#: The readers of step topics: keep-all, so no message is overwritten in a reader's queue (a
+#: flood waits in the writers' reliable resends instead). History is not part of QoS matching.
+STEP_READER_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_ALL,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+#: The sim's reader of actions: keep-all and volatile. A sim (re)started is never served the
+#: answers to an earlier run's steps (actions carry no run); an action its writer sent before
+#: matching is recovered by the lock-step re-send.
+ACTION_READER_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_ALL,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: /clock: volatile and reliable, as rclpy's time source reads it (a reliable writer also
+#: serves best-effort readers); a writer history as deep as the step topics', so a reader
+#: that falls behind (a recorder) is not overtaken: with depth 1 a recorder lost 14-27 ticks.
+CLOCK_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+#: a recorder's reader of /clock: volatile like the writer, keep-all
+CLOCK_RECORD_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE
+)
 DIAGNOSTICS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 #: latched: a viewer started later still gets the regions
 LATCHED_QOS = QoSProfile(
@@ -114,24 +139,49 @@ def region_label(names: Sequence[str]) -> str:
     return "region:" + ",".join(names)
 
 
-def make_array(values: Sequence[float], names: Sequence[str]) -> Float64MultiArray:
-    """A labelled per-region array (constraint rewards or lambda)."""
+#: elements of a step array before its values: the run and the step
+ARRAY_HEADER = 2
+#: run identities and steps are integers that float64 holds exactly
+MAX_ID = 2**53
+
+
+def make_array(
+    values: Sequence[float], names: Sequence[str], run: int, step: int
+) -> Float64MultiArray:
+    """A labelled per-region array (constraint rewards or lambda) of ``step`` of ``run``."""
     msg = Float64MultiArray()
     msg.layout.dim = [
         MultiArrayDimension(label=region_label(names), size=len(names), stride=len(names))
     ]
-    msg.data = [float(v) for v in values]
+    msg.layout.data_offset = ARRAY_HEADER
+    msg.data = [float(run), float(step), *(float(v) for v in values)]
     return msg
 
 
-def read_array(msg: Float64MultiArray, m: int, what: str) -> list[float]:
-    """The values of a per-region array; raises :class:`BadMessage` on length or NaN/inf."""
+class StepArray(NamedTuple):
+    run: int
+    step: int
+    values: list[float]
+
+
+def read_array(msg: Float64MultiArray, m: int, what: str) -> StepArray:
+    """Run, step and values of a per-region array; :class:`BadMessage` says what is wrong
+    (no run and step, a wrong count, a non-finite value)."""
+    if msg.layout.data_offset != ARRAY_HEADER:
+        raise BadMessage(
+            f"{what}: data_offset {msg.layout.data_offset}, expected {ARRAY_HEADER} "
+            "(run and step before the values)"
+        )
     data = list(msg.data)
-    if len(data) != m:
-        raise BadMessage(f"{what}: expected {m} values, got {len(data)}")
+    if len(data) != ARRAY_HEADER + m:
+        raise BadMessage(f"{what}: expected run, step and {m} values, got {len(data)} elements")
     if not all(math.isfinite(v) for v in data):
         raise BadMessage(f"{what}: non-finite value in {data}")
-    return data
+    run, step = data[0], data[1]
+    for name, v in (("run", run), ("step", step)):
+        if not (v == int(v) and 0 <= v < MAX_ID):
+            raise BadMessage(f"{what}: {name} {v!r} is not an integer in 0..2**53")
+    return StepArray(int(run), int(step), data[ARRAY_HEADER:])
 
 
 def make_pose(x: float, y: float, stamp: Time) -> PoseStamped:

@@ -17,14 +17,12 @@ channel                 payload
                         fraction, the agent and its recent path
 ======================  ============================================================
 
-Lambda messages have no stamp (the topic contract): the k-th message of a lambda writer is
-lambda_k. The bridge passes the DDS publication sequence number of each message (1 for the
-writer's first), so a lambda's step is exact even for a bridge that joined a run late and was
-served the writer's history. The running fraction counts from the first pose of the run the
-view has seen: ``from_step`` is 0 when it saw the run from its start; a pose that skips steps
-restarts the count at its step (``pose_gaps``), one that repeats a step (a lock-step re-send)
-is ignored (``repeated_poses``), one from before the current step is dropped
-(``dropped_stale_poses``).
+A lambda's step is the one the message carries (the topic contract), so it is exact even for
+a bridge that joined a run late and was served the writer's history. The running fraction
+counts from the first pose of the run the view has seen: ``from_step`` is 0 when it saw the run
+from its start; a pose that skips steps restarts the count at its step (``pose_gaps``), one
+that repeats a step (a lock-step re-send) is ignored (``repeated_poses``), one from before the
+current step is dropped (``dropped_stale_poses``).
 """
 
 from __future__ import annotations
@@ -128,9 +126,9 @@ class LiveView:
     def on_action(self, step: int, ax: float, ay: float) -> dict:
         return {"step": step, "x": ax, "y": ay}
 
-    def on_lambda(self, sequence_number: int, values: list[float]) -> dict:
-        """``sequence_number``: the writer's DDS publication sequence number (1 = lambda_0)."""
-        return {"step": sequence_number - 1, **dict(zip(self.names, values, strict=True))}
+    def on_lambda(self, step: int, values: list[float]) -> dict:
+        """``step``: the step the multiplier is in force at (the message carries it)."""
+        return {"step": step, **dict(zip(self.names, values, strict=True))}
 
     # -- the 3D scene --------------------------------------------------------------------------
     def scene(self):

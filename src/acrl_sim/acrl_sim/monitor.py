@@ -79,15 +79,15 @@ class GraphMonitor:
         self.lock = threading.Lock()
         n = self.node
         self.full = full
-        n.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, self._pose, itf.STEP_QOS)
+        qos = itf.STEP_READER_QOS
+        n.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, self._pose, qos)
         if full:
             n.create_subscription(
-                itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC, self._rewards, itf.STEP_QOS
+                itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC, self._rewards, qos
             )
-            n.create_subscription(
-                itf.Float64MultiArray, itf.LAMBDA_TOPIC, self._lambda, itf.STEP_QOS
-            )
-            n.create_subscription(itf.Vector3Stamped, itf.ACTION_TOPIC, self._action, itf.STEP_QOS)
+            n.create_subscription(itf.Float64MultiArray, itf.LAMBDA_TOPIC, self._lambda, qos)
+            n.create_subscription(itf.Vector3Stamped, itf.ACTION_TOPIC, self._action, qos)
+        self.run: int | None = None  # the run the arrays belong to (the first one seen)
         n.create_subscription(
             itf.DiagnosticArray, itf.DIAGNOSTICS_TOPIC, self._diagnostics, itf.DIAGNOSTICS_QOS
         )
@@ -122,19 +122,25 @@ class GraphMonitor:
             self.rec.poses.append(xy)
             self.pose_times.append(time.monotonic())
 
-    def _rewards(self, msg: itf.Float64MultiArray) -> None:
+    def _array(self, msg: itf.Float64MultiArray, what: str, rows: list) -> None:
+        """Keep the array of the next step of the run (re-sends and strays are rejected)."""
         with self.lock:
             try:
-                self.rec.rewards.append(itf.read_array(msg, self.m, "rewards"))
+                run, step, values = itf.read_array(msg, self.m, what)
             except itf.BadMessage:
-                self._reject("rewards")
+                return self._reject(what)
+            self.run = run if self.run is None else self.run
+            if run != self.run:
+                return self._reject(f"{what}_other_run")
+            if step != len(rows):
+                return self._reject(f"{what}_repeated" if step < len(rows) else f"{what}_gap")
+            rows.append(values)
+
+    def _rewards(self, msg: itf.Float64MultiArray) -> None:
+        self._array(msg, "rewards", self.rec.rewards)
 
     def _lambda(self, msg: itf.Float64MultiArray) -> None:
-        with self.lock:
-            try:
-                self.rec.lambdas.append(itf.read_array(msg, self.m, "lambda"))
-            except itf.BadMessage:
-                self._reject("lambda")
+        self._array(msg, "lambda", self.rec.lambdas)
 
     def _action(self, msg: itf.Vector3Stamped) -> None:
         with self.lock:

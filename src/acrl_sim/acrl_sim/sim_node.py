@@ -1,15 +1,19 @@
 """sim_node: the task's world as a ROS 2 node (a thin adapter over :mod:`acrl_sim.world`).
 
 Publishes the pose and constraint rewards of step t and ``/clock``; applies the action that
-answers step t. In ``lockstep`` mode (default) step t+1 happens only once the action for step t
-has arrived, so a run is deterministic and no step is skipped or applied twice. In
-``free_running`` mode it steps at ``rate_hz`` with the latest valid action (holding still before
-the first one), counting the steps that had no fresh action.
+answers step t. Each start is a new run with a random identity, carried by the rewards, so the
+rest of the graph tells it from an earlier one (a sim restarted mid-run starts a new run).
+In ``lockstep`` mode (default) step t+1 happens only once the action for step t has arrived,
+so a run is deterministic and no step is skipped or applied twice; its action reader is
+volatile, so a restarted sim is not served the answers to an earlier run. In ``free_running``
+mode it steps at ``rate_hz`` with the latest valid action (holding still before the first
+one), counting the steps that had no fresh action.
 """
 
 from __future__ import annotations
 
 import math
+import secrets
 import sys
 import time
 from collections import deque
@@ -76,6 +80,7 @@ class SimNode(AcrlNode):
         else:
             self.state = np.clip([start_x, start_y], 0.0, self.task.size).astype(np.float64)
         self.step_index = 0
+        self.run_id = secrets.randbelow(itf.MAX_ID)  # an identity, not a source of randomness
         self.started = False
         self.latest_action: np.ndarray | None = None
         self.fresh_action = False
@@ -86,7 +91,7 @@ class SimNode(AcrlNode):
         )
         self.clock_pub = self.create_publisher(itf.Clock, itf.CLOCK_TOPIC, itf.CLOCK_QOS)
         self.action_sub = self.create_subscription(
-            itf.Vector3Stamped, itf.ACTION_TOPIC, self.on_action, itf.STEP_QOS
+            itf.Vector3Stamped, itf.ACTION_TOPIC, self.on_action, itf.ACTION_READER_QOS
         )
         self.wait_timer = self.create_timer(0.05, self.try_start)
         # visualisation (RViz / Foxglove): off the step loop, on a timer
@@ -101,12 +106,13 @@ class SimNode(AcrlNode):
             self.create_timer(1.0 / self.viz_rate_hz, self.publish_viz)
         self.step_timer = None
         self.last_pose: itf.PoseStamped | None = None
+        self.last_rewards: itf.Float64MultiArray | None = None
         self.last_publish = time.monotonic()
         if self.mode == "lockstep" and self.resend_after > 0:
             self.create_timer(self.resend_after / 2, self.resend_if_stalled)
         self.get_logger().info(
             f"{self.mode} sim of {self.task.source} with {self.task.num_regions} regions, "
-            f"start ({self.state[0]:.3f}, {self.state[1]:.3f})"
+            f"run {self.run_id}, start ({self.state[0]:.3f}, {self.state[1]:.3f})"
         )
 
     # -- start-up: wait until the graph is matched so step 0 is not lost ----------------------
@@ -131,7 +137,8 @@ class SimNode(AcrlNode):
         stamp = itf.step_stamp(self.step_index, self.period_ns)
         # rewards first: they start the longer path (sim -> dual_updater -> policy)
         rewards = self.world.constraint_rewards(self.state)
-        self.reward_pub.publish(itf.make_array(rewards, self.names))
+        self.last_rewards = itf.make_array(rewards, self.names, self.run_id, self.step_index)
+        self.reward_pub.publish(self.last_rewards)
         self.last_pose = itf.make_pose(self.state[0], self.state[1], stamp)
         self.last_publish = time.monotonic()
         self.pose_pub.publish(self.last_pose)
@@ -147,11 +154,13 @@ class SimNode(AcrlNode):
         self.path_pub.publish(itf.make_path(self.path, stamp))
 
     def resend_if_stalled(self) -> None:
-        """A lost action would stall lock-step for good: ask again (the policy answers alike)."""
+        """A lost message would stall lock-step for good: send the step again (the dual updater
+        answers with its lambda again, the policy with its action; both pair by step)."""
         waited = time.monotonic() - self.last_publish
         if self.started and self.last_pose is not None and waited > self.resend_after:
             self.count("pose_resends")
             self.last_publish = time.monotonic()
+            self.reward_pub.publish(self.last_rewards)
             self.pose_pub.publish(self.last_pose)
 
     def advance(self, action: np.ndarray) -> None:

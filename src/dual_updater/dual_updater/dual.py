@@ -95,3 +95,73 @@ def dual_trajectory(
         out[t] = dual.lambdas
         dual.step(r[t])
     return out
+
+
+class RunDual:
+    """Algorithm 2 on the graph: rewards keyed by (run, step) in, multipliers keyed by step out.
+
+    :meth:`on_rewards` applies the rewards of a run's steps exactly once and in order, and
+    returns an event with the multipliers to publish, each ``(step, lambda_step)``:
+
+    * ``run_start``: rewards of step 0 (of a new run): ``lambda_0`` and ``lambda_1``;
+    * ``applied``: the next step's rewards: ``lambda_{step+1}``;
+    * ``repeated``: rewards of a step already applied (a re-send): ``lambda_step`` and
+      ``lambda_{step+1}`` again, unchanged, for a reader that lost one;
+    * ``ahead``: rewards of a later step than the next (one was lost; the sim re-sends it):
+      nothing, the step is not applied;
+    * ``other_run``: a step > 0 of a run that is not the current one: nothing;
+    * ``no_history``: the first rewards seen are of a step > 0 of a run this updater has no
+      state of (see :meth:`restore`): lambda cannot be recomputed.
+
+    :meth:`state` and :meth:`restore` carry the whole state across a restart, so a restored
+    updater goes on exactly where the saved one stopped (lambda, the epoch's accumulated
+    rewards and its position in the epoch).
+    """
+
+    KEEP = 8  #: multipliers kept for re-sends
+
+    def __init__(self, requirements, eta: float = 0.1, epoch: int = 1) -> None:
+        self.dual = DualDynamics(requirements, eta, epoch)
+        self.run: int | None = None
+        self.next_step = 0  #: the step whose rewards are applied next
+        self.history: dict[int, np.ndarray] = {}
+
+    def _keep(self, step: int) -> tuple[int, np.ndarray]:
+        lam = self.dual.lambdas.copy()
+        self.history[step] = lam
+        self.history.pop(step - self.KEEP, None)
+        return step, lam
+
+    def state(self) -> tuple[int, int, np.ndarray, np.ndarray]:
+        """``(run, next_step, lambda in force at next_step, rewards accumulated in its epoch)``."""
+        return self.run, self.next_step, self.dual.lambdas.copy(), self.dual._accumulated.copy()
+
+    def restore(self, run: int, next_step: int, lambdas, accumulated) -> None:
+        self.run, self.next_step = run, int(next_step)
+        d = self.dual
+        d.lambdas = np.asarray(lambdas, dtype=np.float64).copy()
+        d._accumulated = np.asarray(accumulated, dtype=np.float64).copy()
+        d.steps = self.next_step
+        d._run_steps = np.array(self.next_step, dtype=np.int64)  # its position in the epoch
+        self.history = {self.next_step: d.lambdas.copy()}
+
+    def on_rewards(self, run: int, step: int, rewards) -> tuple[str, list]:
+        if step == 0 and run != self.run:
+            self.run, self.next_step = run, 0
+            self.dual.reset()
+            self.history.clear()
+            out = [self._keep(0)]
+            self.dual.step(np.asarray(rewards, dtype=np.float64))
+            self.next_step = 1
+            return "run_start", [*out, self._keep(1)]
+        if self.run is None:
+            return "no_history", []
+        if run != self.run:
+            return "other_run", []
+        if step < self.next_step:
+            return "repeated", [(s, self.history[s]) for s in (step, step + 1) if s in self.history]
+        if step > self.next_step:
+            return "ahead", []
+        self.dual.step(np.asarray(rewards, dtype=np.float64))
+        self.next_step += 1
+        return "applied", [self._keep(step + 1)]

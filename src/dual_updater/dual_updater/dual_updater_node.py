@@ -1,11 +1,20 @@
 """dual_updater_node: Algorithm 2's dual dynamics as a ROS 2 node (adapter over :mod:`.dual`).
 
-It publishes lambda_0 = 0 at start-up, and for every constraint-reward message (step t) the
-multiplier in force at step t + 1 (updated at the end of each epoch of T_0 steps, else
-unchanged): the k-th lambda message is the multiplier of step k. Publishing one step ahead
-takes the dual updater off the lock-step critical path (sim -> policy -> sim): lambda_{t+1} is
-on its way while the policy answers step t. Messages are held back (in order) until
-``/acrl/lambda`` has ``wait_lambda_subscribers`` subscribers, so the policy never misses one.
+For the rewards of step t of a run it publishes the multiplier in force at step t + 1
+(updated at the end of each epoch of T_0 steps, else unchanged), stamped with that step and
+the run; the rewards of step 0 also bring lambda_0 = 0. Publishing one step ahead takes the
+dual updater off the lock-step critical path (sim -> policy -> sim): lambda_{t+1} is on its way
+while the policy answers step t. Rewards are applied by step, exactly once and in order
+(:class:`~dual_updater.dual.RunDual`): a re-sent step is answered again with the same
+multipliers, a new run (another run identity at step 0) starts again from lambda_0 = 0.
+
+After every step its state is saved in ``state_dir`` under the run's identity
+(:mod:`.state_file`). A dual updater killed and started again with the same command is served
+the sim's last 1,000 rewards: it finds the run's saved state and carries on exactly (a step it
+had applied is answered again with the same multipliers). Without a saved state it recomputes
+the run if the rewards reach back to step 0; otherwise lambda cannot be known, and it exits
+with one line naming the run and the step. Messages are held back (in order) until
+``/acrl/lambda`` has ``wait_lambda_subscribers`` subscribers.
 """
 
 from __future__ import annotations
@@ -18,7 +27,8 @@ import numpy as np
 from acrl_sim import interfaces as itf
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
 from acrl_sim.world import ConfigError, load_task_config
-from dual_updater.dual import DualDynamics
+from dual_updater.dual import RunDual
+from dual_updater.state_file import StateFile, StateFileError, default_dir
 
 
 class DualUpdaterNode(AcrlNode):
@@ -30,41 +40,101 @@ class DualUpdaterNode(AcrlNode):
         self.wait_subscribers = self.param(
             "wait_lambda_subscribers", 1, "Hold lambda back until this many subscribers match."
         )
+        state_dir = self.param(
+            "state_dir", "", "Folder of the runs' saved states; '': $ROS_HOME/acrl/dual_updater."
+        )
+        self.save_state = self.param(
+            "save_state", True, "Save the state after every step (to resume after a crash)."
+        )
+        self.state_dir = state_dir or str(default_dir())
+        self.state: StateFile | None = None
         try:
             task = load_task_config(task_path)
         except ConfigError as exc:
             raise FatalNodeError(str(exc)) from None
         try:
-            self.dual = DualDynamics(
-                task.requirements, eta or task.dual.eta, epoch or task.dual.epoch
-            )
+            self.dual = RunDual(task.requirements, eta or task.dual.eta, epoch or task.dual.epoch)
         except ValueError as exc:
             raise FatalNodeError(f"dual dynamics: {exc}") from None
         self.names = task.region_names
         self.pending: deque[itf.Float64MultiArray] = deque()
-        self.pending.append(itf.make_array(self.dual.lambdas, self.names))  # lambda_0
         self.lambda_pub = self.create_publisher(
             itf.Float64MultiArray, itf.LAMBDA_TOPIC, itf.STEP_QOS
         )
         self.create_subscription(
-            itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC, self.on_rewards, itf.STEP_QOS
+            itf.Float64MultiArray,
+            itf.CONSTRAINT_REWARDS_TOPIC,
+            self.on_rewards,
+            itf.STEP_READER_QOS,
         )
         self.create_timer(0.05, self.flush)
+        d = self.dual.dual
         self.get_logger().info(
-            f"dual dynamics eta={self.dual.eta} T0={self.dual.epoch} "
-            f"c={self.dual.requirements.tolist()}"
+            f"dual dynamics eta={d.eta} T0={d.epoch} c={d.requirements.tolist()}"
         )
 
     def on_rewards(self, msg: itf.Float64MultiArray) -> None:
+        if self.done.done():
+            return
         try:
-            rewards = np.array(itf.read_array(msg, self.dual.num_constraints, "rewards"))
+            run, step, values = itf.read_array(msg, self.dual.dual.num_constraints, "rewards")
         except itf.BadMessage as exc:
             self.drop("rewards", str(exc))
             return
-        self.dual.step(rewards)
-        self.pending.append(itf.make_array(self.dual.lambdas, self.names))
-        self.count("steps")
+        previous = (self.dual.run, self.dual.next_step)
+        if run != self.dual.run and step > 0 and self.save_state:
+            self.resume(run, step)
+        event, out = self.dual.on_rewards(run, step, np.array(values))
+        if event == "no_history":
+            self.get_logger().error(
+                f"joined run {run} at step {step} with no saved state of it in {self.state_dir}: "
+                "lambda needs the run's rewards since step 0, which the graph no longer holds; "
+                "restart the run"
+            )
+            self.done.set_result(1)
+            return
+        if event == "run_start":
+            if previous[0] is not None:
+                self.get_logger().warning(
+                    f"new run {run} at step 0: run {previous[0]} ended after step {previous[1] - 1}"
+                )
+                self.count("run_starts")
+            if self.state is not None:
+                self.state.remove()  # the earlier run's
+            self.state = StateFile(self.state_dir, run) if self.save_state else None
+        elif event == "repeated":
+            self.count("repeated_rewards")
+        elif event == "ahead":
+            self.drop("rewards", f"step {step} of run {run}, but step {previous[1]} is next")
+        elif event == "other_run":
+            self.drop("rewards", f"step {step} of run {run}, not of the current run {previous[0]}")
+        if event in ("run_start", "applied"):
+            self.count("steps")
+        for s, lam in out:
+            self.pending.append(itf.make_array(lam, self.names, run, s))
         self.flush()
+        if self.state is not None and event in ("run_start", "applied"):
+            _, next_step, lam, acc = self.dual.state()
+            self.state.save(next_step, lam, acc)  # after the multipliers went out
+
+    def resume(self, run: int, step: int) -> None:
+        """Take up run ``run`` from its saved state, if this machine has one."""
+        state = StateFile(self.state_dir, run)
+        try:
+            saved = state.load(self.dual.dual.num_constraints)
+        except StateFileError as exc:
+            self.get_logger().error(f"{exc}: not resuming run {run}")
+            return
+        if saved is None:
+            return
+        next_step, lam, acc = saved
+        self.dual.restore(run, next_step, lam, acc)
+        self.state = state
+        self.count("resumed")
+        self.get_logger().warning(
+            f"resumed run {run} at step {next_step} from {state.path} "
+            f"(lambda {lam.tolist()}); rewards of step {step} came first"
+        )
 
     def flush(self) -> None:
         if self.lambda_pub.get_subscription_count() < self.wait_subscribers:

@@ -90,7 +90,8 @@ def write_shard(
                 x.transpose(1, 0, 2).reshape(-1, x.shape[-1])
                 for x in (ro.states, ro.actions, ro.rewards.astype(np.float64), ro.lambdas)
             ]
-            msgs = enc.encode(np.tile(np.arange(steps), b.n), *flat)
+            runs = np.repeat(b.first_run + np.arange(b.n), steps)  # a run's identity: its index
+            msgs = enc.encode(np.tile(np.arange(steps), b.n), *flat, runs=runs)
             t2 = time.monotonic()
             writer.write_steps(msgs, b.first_run * steps)
             t3 = time.monotonic()

@@ -149,6 +149,7 @@ def run_graph(
                     "acrl_sim",
                     "record",
                     {
+                        **task_param,
                         "output": str(record_bag),
                         "storage": storage,
                         "exit_after_steps": steps,

@@ -1,0 +1,329 @@
+"""Faults on the live graph: floods of bad messages, lost messages, nodes killed and restarted.
+
+Every step message carries its step (and the arrays their run), and every node pairs by step:
+the runs here are checked offline against the cores, step by step, from the recorded bag.
+"""
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from acrl_policy.policy_file import load_policy
+from acrl_sim import bag
+from acrl_sim import interfaces as itf
+from acrl_sim.launch import NodeProcess, graph_env, wait_until
+from acrl_sim.world import TaskConfig, World
+from dual_updater.dual import dual_trajectory
+from gail_trainer.pipeline.run_graph import run_graph
+
+pytestmark = pytest.mark.graph
+
+TASK = TaskConfig()
+
+
+def check_bag_offline(path, policy_file, steps):
+    """The recorded run is exact: every step once, s' = f(s, a), lambda = Algorithm 2 on the
+    recorded rewards, and each action is the deterministic policy's answer to (s_t, lambda_t)."""
+    tr = bag.read_bag(path, 2)
+    assert tr.step.tolist() == list(range(steps))
+    world = World(TASK)
+    np.testing.assert_allclose(world.step(tr.states[:-1], tr.actions[:-1]), tr.states[1:], 0, 1e-12)
+    np.testing.assert_array_equal(tr.rewards, world.constraint_rewards(tr.states))
+    np.testing.assert_allclose(tr.lambdas, dual_trajectory(tr.rewards, [0.4, 0.4]), 0, 1e-12)
+    policy = load_policy(policy_file, task=TASK)
+    answers = policy.act(tr.states, tr.lambdas, np.random.default_rng(0), deterministic=True)
+    wrong = np.flatnonzero(np.abs(answers - tr.actions).max(axis=1) > 1e-9)
+    assert not len(wrong), f"{len(wrong)} actions do not answer (s_t, lambda_t): {wrong[:5]}"
+    return tr
+
+
+def bad_lambdas(run_id: int, n: int):
+    """``n`` bad multipliers of every kind a node must drop (cycled)."""
+    kinds = [
+        itf.make_array([1.0, 2.0, 3.0], ["a", "b", "c"], run_id, 5),  # 3 regions
+        itf.make_array([math.nan, 0.0], TASK.region_names, run_id, 6),  # not finite
+        itf.make_array([-1.0, 0.0], TASK.region_names, run_id, 7),  # negative
+        itf.make_array([1.0, 1.0], TASK.region_names, run_id + 1, 8),  # another run, step > 0
+        itf.make_array([1.0, 1.0], TASK.region_names, run_id, 9),  # a step's values, data_offset 0
+    ]
+    kinds[-1].layout.data_offset = 0
+    kinds[-1].data = [1.0, 1.0]
+    return [kinds[i % len(kinds)] for i in range(n)]
+
+
+def test_finding_11_a_flood_of_bad_lambdas_at_full_speed_is_counted_and_lambda_t_used(
+    installed, random_expert, domain_id, tmp_path
+):
+    """Before: the policy paired the k-th pose with the k-th lambda. A flood overflowed the
+    1,000-deep reader queues, a lost lambda shifted the pairing for the rest of the run
+    (lambda_{t+1} used for s_t in 3 of 4 floods), and only 39-77 % of the bad messages were
+    counted. Now lambda carries its step and is paired by it, the readers keep every message
+    (keep-all), and every bad message that reached the policy is counted."""
+    steps, flood = 3000, 10_000
+    sent = {}
+
+    def flood_lambda(monitor):
+        # a keep-all writer: DDS delivers all of it, so the policy must count exactly `flood`
+        qos = itf.QoSProfile(
+            history=itf.HistoryPolicy.KEEP_ALL,
+            reliability=itf.ReliabilityPolicy.RELIABLE,
+            durability=itf.DurabilityPolicy.TRANSIENT_LOCAL,  # as the graph's readers request
+        )
+        pub = monitor.node.create_publisher(itf.Float64MultiArray, itf.LAMBDA_TOPIC, qos)
+        assert wait_until(lambda: pub.get_subscription_count() >= 3, 30)  # policy, rec., monitor
+        assert wait_until(lambda: monitor.run is not None, 30), "no lambda from the graph"
+        msgs = bad_lambdas(monitor.run, flood)
+        sent["from_step"] = monitor.counts()["actions"]
+        for m in msgs:  # as fast as DDS takes them, while the graph runs on
+            pub.publish(m)
+        sent["to_step"] = monitor.counts()["actions"]
+
+        def counted() -> int:
+            return monitor.snapshot().diagnostics.get("policy_node", {}).get("dropped_lambda", 0)
+
+        # the policy keeps serving after the sim's last step, so it can be asked what it counted
+        wait_until(lambda: counted() >= flood, 120)
+
+    run = run_graph(
+        random_expert,
+        steps,
+        seed=4,
+        deterministic=True,
+        domain_id=domain_id,
+        log_dir=tmp_path,
+        record_bag=tmp_path / "flooded",
+        monitor_hook=flood_lambda,
+        timeout=600,
+    )
+    assert sent["from_step"] < steps // 2, sent  # the flood hit the run under way
+    diag = run.recording.diagnostics["policy_node"]
+    assert diag["dropped_lambda"] == flood, diag
+    assert diag["actions"] >= steps
+    check_bag_offline(tmp_path / "flooded", random_expert, steps)
+    assert "dropped lambda message" in (tmp_path / "policy_node.log").read_text()
+
+
+class Graph:
+    """The lock-step graph and a recorder as separate processes, each restartable with the
+    same command, for fault injection."""
+
+    def __init__(self, policy_file, steps, domain, logs, dual_params=None):
+        from acrl_sim.monitor import GraphMonitor
+
+        self.env = graph_env(domain)
+        self.logs = logs
+        self.monitor = GraphMonitor(2, domain_id=domain)  # lambda, pose, action, diagnostics
+        self.commands = {
+            "record": ("acrl_sim", "record", {"output": str(logs / "bag")}),
+            "dual_updater_node": (
+                "dual_updater",
+                "dual_updater_node",
+                {"wait_lambda_subscribers": 3, **(dual_params or {})},
+            ),
+            "policy_node": (
+                "acrl_policy",
+                "policy_node",
+                {
+                    "policy_file": str(policy_file),
+                    "deterministic": True,
+                    "wait_action_subscribers": 3,
+                },
+            ),
+            "sim_node": (
+                "acrl_sim",
+                "sim_node",
+                {
+                    "max_steps": steps,
+                    "seed": 1,
+                    "wait_pose_subscribers": 3,
+                    "wait_reward_subscribers": 3,
+                    "wait_action_publishers": 1,
+                    "resend_after": 0.5,
+                },
+            ),
+        }
+        self.procs = {}
+        self.starts = dict.fromkeys(self.commands, 0)
+        for name in self.commands:
+            self.start(name)
+
+    def start(self, name):
+        pkg, exe, params = self.commands[name]
+        self.starts[name] += 1
+        log = self.logs / f"{name}.{self.starts[name]}.log"
+        self.procs[name] = NodeProcess(pkg, exe, params, env=self.env, log_path=log)
+
+    def kill(self, name):
+        self.procs[name].proc.kill()  # SIGKILL: no clean-up of any kind
+        self.procs[name].proc.wait()
+
+    def recorded(self) -> int:
+        return self.monitor.snapshot().diagnostics.get("recorder", {}).get("recorded_steps", 0)
+
+    def finish(self, timeout):
+        """Wait for the sim to end its run and the recorder to write all it got; close."""
+        try:
+            assert self.procs["sim_node"].wait(timeout) == 0, self.procs["sim_node"].log_tail()
+            last, stable = -1, 0
+            while stable < 3:  # the recorder's count (1 Hz) unchanged for 3 s
+                time.sleep(1.0)
+                now = self.recorded()
+                stable, last = (stable + 1 if now == last else 0), now
+        finally:
+            for p in self.procs.values():
+                p.stop()
+            self.monitor.close()
+
+    def log(self, name, start=None) -> str:
+        return (self.logs / f"{name}.{start or self.starts[name]}.log").read_text()
+
+
+def runs_of(tr):
+    """Per run of a bag: (states, actions, rewards, lambdas)."""
+    return [
+        tuple(x[tr.run == r] for x in (tr.states, tr.actions, tr.rewards, tr.lambdas))
+        for r in range(tr.run[-1] + 1)
+    ]
+
+
+def check_run(policy, states, actions, rewards, lambdas):
+    world = World(TASK)
+    np.testing.assert_allclose(world.step(states[:-1], actions[:-1]), states[1:], 0, 1e-12)
+    np.testing.assert_array_equal(rewards, world.constraint_rewards(states))
+    np.testing.assert_allclose(lambdas, dual_trajectory(rewards, [0.4, 0.4]), 0, 1e-12)
+    answers = policy.act(states, lambdas, np.random.default_rng(0), deterministic=True)
+    np.testing.assert_allclose(answers, actions, 0, 1e-9)
+
+
+@pytest.mark.parametrize("node", ["policy_node", "dual_updater_node", "sim_node"])
+def test_finding_12_a_node_killed_and_restarted_resumes_exactly_or_starts_a_new_run(
+    installed, random_expert, domain_id, tmp_path, node
+):
+    """Before: a restarted policy_node used lambda_{t-3} for every remaining step, a restarted
+    dual_updater_node began again at lambda = 0 and replayed 1,000 old rewards (the run
+    collapsed, lambda near 550), a restarted sim_node started a new run while the dual kept
+    the old lambda; all with diagnostics "ok". Now, killed with SIGKILL past the graph's
+    1,000-step history and started again with the same command: the policy and the dual
+    updater resume exactly (every step once, lambda = Algorithm 2 over the whole run, each
+    action the answer to (s_t, lambda_t)); the sim starts a new run, which the others tell
+    from the old one by its identity (the old run ends, each run exact)."""
+    steps, kill_at = 2500, 1300
+    g = Graph(random_expert, steps, domain_id, tmp_path)
+    try:
+        assert wait_until(lambda: g.monitor.counts()["actions"] >= kill_at, 120), g.monitor.counts()
+        g.kill(node)
+        time.sleep(1.0)  # the graph stalls: the sim re-sends the step, nobody answers
+        g.start(node)
+    finally:
+        g.finish(timeout=240)
+    tr = bag.read_bag(tmp_path / "bag", 2)
+    policy = load_policy(random_expert, task=TASK)
+    runs = runs_of(tr)
+    if node == "sim_node":  # the killed sim's run ended; the restarted sim's run is whole
+        assert len(runs) == 2 and kill_at <= len(runs[0][0]) < steps and len(runs[1][0]) == steps
+        new_run = "new run" in g.log("dual_updater_node") and "ended after step" in g.log(
+            "dual_updater_node"
+        )
+        assert new_run, g.log("dual_updater_node")
+    else:
+        assert len(runs) == 1 and tr.step.tolist() == list(range(steps))
+    for r in runs:
+        check_run(policy, *r)
+    if node == "dual_updater_node":
+        assert "resumed run" in g.log(node), g.log(node)
+
+
+def test_finding_12_a_dual_updater_without_the_runs_state_stops_with_one_line(
+    installed, random_expert, domain_id, tmp_path
+):
+    """Restarted past the graph's 1,000-step history with no saved state, lambda cannot be
+    known: the dual updater exits 1 with one line naming the run and the step."""
+    steps, kill_at = 2500, 1300
+    g = Graph(random_expert, steps, domain_id, tmp_path, dual_params={"save_state": False})
+    try:
+        assert wait_until(lambda: g.monitor.counts()["actions"] >= kill_at, 120), g.monitor.counts()
+        g.kill("dual_updater_node")
+        g.start("dual_updater_node")
+        assert g.procs["dual_updater_node"].wait(60) == 1
+    finally:
+        for p in g.procs.values():
+            p.stop()
+        g.monitor.close()
+    errors = [line for line in g.log("dual_updater_node").splitlines() if "[ERROR]" in line]
+    assert len(errors) == 1 and "joined run" in errors[0] and "at step" in errors[0], errors
+
+
+def test_finding_5_a_run_flooded_with_bad_messages_records_as_the_same_run_unflooded(
+    installed, random_expert, domain_id, tmp_path
+):
+    """Before: a flood of foreign messages on the graph's topics ended up in the bag, which was
+    then refused (``steps are incomplete``); NaN actions stamped with the current step hid 176
+    real actions from the recorder's de-duplication; the recorder lost 14-27 ``/clock`` ticks.
+    Now the recorder checks what it writes as the nodes do, and keeps every /clock tick: the
+    flooded run's bag equals, array for array, the bag of the same run without the flood."""
+    steps, per_topic = 2000, 2000
+    keep_all = itf.QoSProfile(
+        history=itf.HistoryPolicy.KEEP_ALL,
+        reliability=itf.ReliabilityPolicy.RELIABLE,
+        durability=itf.DurabilityPolicy.TRANSIENT_LOCAL,
+    )
+
+    def flood_every_topic(monitor):
+        node = monitor.node
+        pubs = {
+            t: node.create_publisher(itf.TOPIC_TYPES[t], t, keep_all)
+            for t in (itf.POSE_TOPIC, itf.ACTION_TOPIC, itf.CONSTRAINT_REWARDS_TOPIC)
+        }
+        lam = node.create_publisher(itf.Float64MultiArray, itf.LAMBDA_TOPIC, keep_all)
+        assert wait_until(lambda: monitor.run is not None, 30), "no lambda from the graph"
+        period = 100_000_000
+        bad = {
+            itf.POSE_TOPIC: [
+                itf.make_pose(math.nan, 1.0, itf.step_stamp(k, period)) for k in range(per_topic)
+            ],
+            # NaN actions stamped with every step, as the graph's answers are
+            itf.ACTION_TOPIC: [
+                itf.make_action(math.nan, 0.0, itf.step_stamp(k, period)) for k in range(per_topic)
+            ],
+            itf.CONSTRAINT_REWARDS_TOPIC: [
+                itf.make_array([1.0], ["red"], monitor.run, k) for k in range(per_topic)
+            ],
+        }
+
+        def send():
+            for k in range(per_topic):
+                for t, p in pubs.items():
+                    p.publish(bad[t][k])
+            for m in bad_lambdas(monitor.run, per_topic):
+                lam.publish(m)
+
+        threading.Thread(target=send, daemon=True).start()
+
+    common = dict(seed=6, deterministic=True, timeout=600)
+    clean = run_graph(
+        random_expert, steps, domain_id=domain_id, record_bag=tmp_path / "clean", **common
+    )
+    flooded = run_graph(
+        random_expert,
+        steps,
+        domain_id=domain_id,
+        log_dir=tmp_path / "logs",
+        record_bag=tmp_path / "flooded",
+        monitor_hook=flood_every_topic,
+        **common,
+    )
+    a, b = (bag.read_bag(tmp_path / name, 2) for name in ("clean", "flooded"))
+    for field in ("states", "actions", "rewards", "lambdas", "run", "step"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+    check_bag_offline(tmp_path / "flooded", random_expert, steps)
+    from rosbags.rosbag2 import Reader
+
+    for path in (tmp_path / "clean", tmp_path / "flooded"):
+        with Reader(path) as r:
+            assert {c.topic: c.msgcount for c in r.connections}["/clock"] == steps
+    dropped = flooded.recording.diagnostics["recorder"]
+    assert dropped["dropped_pose"] >= 1 and dropped["dropped_action"] >= 1, dropped
+    assert clean.recording.diagnostics["recorder"].get("dropped_action", 0) == 0
