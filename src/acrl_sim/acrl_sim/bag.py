@@ -456,15 +456,20 @@ def _place(
             f"{p}: {topic} belongs to {run_of[-1] + 1} run(s), the poses to {len(starts)}"
         )
     beyond = 2 if topic == LAMBDA_TOPIC else 1  # lambda: also the one after the killed step
-    bad = (steps < 0) | (steps >= lengths[run_of] + beyond)
+    limit = lengths[run_of]
+    bad = (steps < 0) | (steps >= limit + beyond)
     if np.any(bad):
         k = int(np.flatnonzero(bad)[0])
         raise BagError(
             f"{p}: {topic} message {k} is of step {steps[k]}, outside its run of "
             f"{lengths[run_of[k]]} steps"
         )
-    keep = steps < lengths[run_of]
-    rows, values = starts[run_of[keep]] + steps[keep], values[keep]
+    rows = starts[run_of] + steps
+    keep = steps < limit
+    if not keep.all():
+        rows, values = rows[keep], values[keep]
+    if len(rows) == n and rows[0] == 0 and rows[-1] == n - 1 and np.all(np.diff(rows) == 1):
+        return values  # one message per row, in order (every bag written here)
     out = np.full((n, values.shape[1]), np.nan)
     first = np.zeros(len(rows), dtype=bool)
     first[np.unique(rows, return_index=True)[1]] = True

@@ -237,7 +237,7 @@ def run_graph(
                 return (
                     min(c["poses"], c["rewards"]) >= steps
                     and (c["actions"] >= steps or not lockstep)
-                    and (c["lambdas"] >= steps or not with_dual)
+                    and (c["lambdas"] >= steps + 1 or not with_dual)  # lambda_0 .. lambda_T
                 )
 
             if not wait_until(complete, 30.0):
