@@ -5,7 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dual_updater.dual import DualDynamics, dual_trajectory
+from dual_updater.dual import DualDynamics, RunDual, dual_trajectory
+from dual_updater.state_file import StateFile, StateFileError
 
 
 def test_t0_1_by_hand():
@@ -79,3 +80,35 @@ def test_time_average_bound_holds_for_any_reward_sequence(rewards, eta):
     for row in r:
         d.step(row)
     assert np.all(r.mean(axis=0) >= 0.4 - d.lambdas / (eta * len(r)) - 1e-9)
+
+
+def test_run_dual_resumes_from_its_saved_state_exactly_mid_epoch(tmp_path):
+    """RunDual + StateFile, as the node uses them across a kill -9: with T0 = 3 and the state
+    saved mid-epoch, the restored updater's multipliers equal the uninterrupted ones; a re-sent
+    step is answered with the same lambda, a later one is not applied, a damaged file refused."""
+    rng = np.random.default_rng(3)
+    rewards = rng.integers(0, 2, (50, 2)).astype(float)
+    whole = RunDual([0.4, 0.3], eta=0.2, epoch=3)
+    assert whole.on_rewards(7, 5, rewards[5]) == ("no_history", [])
+    out = [lam for t in range(50) for _, lam in whole.on_rewards(7, t, rewards[t])[1]]
+    first = RunDual([0.4, 0.3], eta=0.2, epoch=3)
+    for t in range(20):  # step 20 is mid-epoch (20 % 3 == 2)
+        first.on_rewards(7, t, rewards[t])
+        state = StateFile(tmp_path, 7)
+        state.save(*first.state()[1:])
+    again = RunDual([0.4, 0.3], eta=0.2, epoch=3)
+    again.restore(7, *StateFile(tmp_path, 7).load(2))
+    event, resent = again.on_rewards(7, 19, rewards[19])
+    assert event == "repeated" and [s for s, _ in resent] == [20]
+    np.testing.assert_array_equal(resent[0][1], out[20])
+    assert again.on_rewards(7, 22, rewards[22]) == ("ahead", [])
+    assert again.on_rewards(8, 25, rewards[25]) == ("other_run", [])
+    rest = [again.on_rewards(7, t, rewards[t])[1][0] for t in range(20, 50)]
+    assert [s for s, _ in rest] == list(range(21, 51))
+    np.testing.assert_array_equal(np.array([lam for _, lam in rest]), np.array(out[21:]))
+    raw = bytearray(state.path.read_bytes())
+    raw[30] ^= 0xFF
+    state.path.write_bytes(bytes(raw))
+    with pytest.raises(StateFileError, match="fails its CRC"):
+        StateFile(tmp_path, 7).load(2)
+    assert StateFile(tmp_path, 9).load(2) is None

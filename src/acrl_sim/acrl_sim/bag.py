@@ -106,18 +106,6 @@ def stamp_step(raw: bytes | memoryview, step_period_ns: int = DEFAULT_STEP_PERIO
     return round((sec * 1_000_000_000 + nanosec) / step_period_ns)
 
 
-def run_step(raw: bytes | memoryview) -> tuple[int, int]:
-    """The run and step a per-region array (raw CDR) carries; :class:`BagError` if none."""
-    try:
-        msg = TYPESTORE.deserialize_cdr(bytes(raw), SCHEMA[LAMBDA_TOPIC][0])
-    except Exception as exc:  # noqa: BLE001 - any malformed CDR
-        raise BagError(f"not a Float64MultiArray ({exc})") from None
-    data = msg.data
-    if msg.layout.data_offset != 2 or len(data) < 2 or not np.all(np.isfinite(data[:2])):
-        raise BagError("array without its run and step (data_offset 2)")
-    return int(data[0]), int(data[1])
-
-
 PROVENANCE_SIDECAR = "acrl_provenance.json"
 
 
