@@ -1,14 +1,23 @@
-"""Distillation speed: env steps and wall time to the distilled criterion, default vs plain GAIL.
+"""Distillation into a memoryless pi(s): what BC alone, BC + GAIL and GAIL from scratch reach.
 
-    python bench/distill_speed.py --expert out/quick/expert.json --demos out/quick/bags/demos \\
-        [--budget 600000] [--seeds 0 1 2] [--plain-budget 300000]
+    python bench/distill_speed.py [--expert out/quick/expert.json] [--demos out/quick/bags/demos]
+        [--budget 600000] [--scratch-budget 3000000] [--seeds 0 1 2] [--json F]
 
-For each seed the ``default`` profile trains for ``--budget`` learner env steps; the ``plain``
-profile (no warm start, thesis-like settings) trains once at ``--plain-budget`` in the same run.
-Each run prints when its periodic evaluation first met the criterion (mean >= 0.40 and worst
-run >= 0.35 in every region, 100 runs x 5,000 steps), the exported policy's final evaluation
-(seed 0, the main job's protocol) with its occupancy JS to the expert against the expert's
-split-half JS, and the learner's throughput. Nothing is hard-coded: every figure is measured.
+With no arguments it uses the quick main job's expert and demos (``./run.sh`` writes them). For
+each seed, in the same run:
+
+* **default** (the quick main job's GAIL settings): the BC warm start, then GAIL for ``--budget``
+  learner env steps, the best evaluated checkpoint exported. Its start row *is* BC alone, so
+  GAIL's contribution is the difference between the two.
+* **from scratch**: the same profile with no warm start (``bc_epochs=0``, the thesis's
+  Algorithm 3 as written) for ``--scratch-budget`` steps.
+
+Every exported policy, BC alone included, is evaluated the same way: the memoryless criterion of
+the task (mean >= c_i over 100 runs x 5,000 steps; imitation JS to the demos under their own
+protocol <= 2 x the demos' split-half), the worst run, and the JS to the expert under the
+evaluation protocol beside the expert's split-half and the tabular imitator's JS (the memoryless
+bound of the same demos). "steps/wall to criterion" is when a periodic evaluation during
+training first met it. The last line summarises; every figure is measured in this run.
 """
 
 from __future__ import annotations
@@ -16,104 +25,152 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from pathlib import Path
 
+import numpy as np
 import torch
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim.world import load_task_config
-from gail_trainer.distill.demos import load_demos
+from gail_trainer.distill.demos import Demos, imitation_js, load_demos
 from gail_trainer.distill.gail import train_gail
+from gail_trainer.distill.tabular import tabular_imitator
+from gail_trainer.pipeline.main_job import PROFILES
 from gail_trainer.pipeline.profiles import config_dir, load_profile
 from gail_trainer.report.evaluation import distilled_criterion, evaluate, occupancy_js, rollout
 
 
-def run(profile: str, overrides: list[str], task, demos, expert_states, split_half) -> dict:
-    cfg = load_profile(config_dir() / "gail.yaml", profile, overrides)
-    t0 = time.monotonic()
-    policy, rep = train_gail(cfg, task, demos, progress=False)
-    wall = time.monotonic() - t0
+def judge(policy, task, demos: Demos, expert_states: np.ndarray) -> dict:
+    """The memoryless criterion and the figures beside it, for any pi(s) (seeded)."""
     summary, ro = evaluate(policy, task, 100, 5000, seed=0, criterion=distilled_criterion(task))
-    js = occupancy_js(ro.states, expert_states, task.size)
+    im = imitation_js(policy, task, demos, seed=1)
     return {
-        "profile": profile,
+        "regions": {
+            n: {"mean": round(r["mean"], 4), "worst": round(r["worst"], 4)}
+            for n, r in summary["regions"].items()
+        },
+        "imitation_js": round(im["imitation_js"], 5),
+        "js_limit": round(im["limit"], 5),
+        "js_to_expert": round(occupancy_js(ro.states, expert_states, task.size), 5),
+        "met": bool(summary["meets_criterion"] and im["meets_js"]),
+    }
+
+
+def train(overrides: list[str], task, tr, demos, expert_states) -> tuple[dict, dict | None]:
+    """Train with the default profile, the quick main job's settings and ``overrides``; judge
+    the export (and the start)."""
+    quick = PROFILES["quick"]
+    cfg = load_profile(config_dir() / "gail.yaml", quick["gail"], [*quick["gail_set"], *overrides])
+    t0 = time.monotonic()
+    policy, rep, start_policy = train_gail(cfg, task, tr, progress=False, return_start=True)
+    wall = time.monotonic() - t0
+    out = {
         "overrides": overrides,
         "env_steps": rep["env_steps"],
         "wall_s": round(wall, 1),
-        "steps_per_s": round(rep["env_steps"] / wall),
-        "reached_criterion_at": rep["reached_criterion_at"],
-        "exported_at_env_steps": (rep["selected"] or {"env_steps": rep["env_steps"]})["env_steps"],
-        "final": {
-            n: (round(r["mean"], 4), round(r["worst"], 4)) for n, r in summary["regions"].items()
-        },
-        "meets_time_criterion": summary["meets_criterion"],
-        "occupancy_js": round(js, 5),
-        "js_limit": round(2 * split_half, 5),
-        "meets_js": js <= 2 * split_half,
+        "bc": rep.get("bc"),
+        "reached": rep["reached_criterion_at"],
+        "exported_at": (rep["selected"] or {"env_steps": rep["env_steps"]})["env_steps"],
+        **judge(policy, task, demos, expert_states),
     }
+    start = None
+    if cfg["bc_epochs"] > 0:  # the start row's weights are BC alone: judge them the same way
+        start = {
+            "bc_wall_s": rep["bc"]["wall_s"],
+            **judge(start_policy, task, demos, expert_states),
+        }
+    return out, start
+
+
+def row(label: str, r: dict, names: list[str]) -> str:
+    fr = "  ".join(
+        f"{n} {r['regions'][n]['mean']:.3f}/{r['regions'][n]['worst']:.3f}" for n in names
+    )
+    reached = r.get("reached")
+    to = "-" if not reached else f"{reached['env_steps']:,} steps / {reached['wall_s']:.0f} s"
+    return (
+        f"  {label:<14} {fr}  imitation JS {r['imitation_js']:.5f} (limit {r['js_limit']:.5f})"
+        f"  JS to expert {r['js_to_expert']:.5f}  {'met' if r['met'] else 'NOT met'}"
+        + ("" if "reached" not in r else f"  to criterion: {to}")
+    )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--expert", required=True)
-    ap.add_argument("--demos", nargs="+", required=True)
+    ap.add_argument("--expert", default="out/quick/expert.json")
+    ap.add_argument("--demos", nargs="+", default=["out/quick/bags/demos"])
     ap.add_argument("--budget", type=int, default=600_000)
-    ap.add_argument("--plain-budget", type=int, default=300_000)
+    ap.add_argument("--scratch-budget", type=int, default=3_000_000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
+    for p in [args.expert, *args.demos]:
+        if not Path(p).exists():
+            raise SystemExit(
+                f"error: {p} does not exist (run ./run.sh first, or pass --expert/--demos)"
+            )
     torch.set_num_threads(1)
     task = load_task_config(None)
-    expert = load_policy(args.expert, task.num_regions)
-    demos = load_demos(args.demos, task)
+    names = task.region_names
+    expert = load_policy(args.expert, task=task)
+    tr = load_demos(args.demos, task)
+    demos = Demos(tr, task)
     ex_a = rollout(expert, task, 100, 5000, seed=0)
     ex_b = rollout(expert, task, 100, 5000, seed=1)
-    split_half = occupancy_js(ex_a.states, ex_b.states, task.size)
-    ev, _ = evaluate(expert, task, 100, 5000, seed=0)
+    split = occupancy_js(ex_a.states, ex_b.states, task.size)
+    table = judge(tabular_imitator(demos.states, demos.actions, task), task, demos, ex_a.states)
     print(
-        "expert (100 x 5000): "
-        + ", ".join(f"{n} {r['mean']:.4f}/{r['worst']:.4f}" for n, r in ev["regions"].items())
-        + f" (mean/worst); split-half occupancy JS {split_half:.5f} bits"
+        f"expert split-half JS (100 x 5000) {split:.5f}; "
+        f"demos {demos.runs} runs x {demos.steps_per_run}"
     )
+    print(row("tabular bound", table, names))
     results = []
     for seed in args.seeds:
-        results.append(
-            run(
-                "default",
-                [f"seed={seed}", f"total_steps={args.budget}"],
-                task,
-                demos,
-                ex_a.states,
-                split_half,
-            )
+        default, bc = train(
+            [f"seed={seed}", f"total_steps={args.budget}"], task, tr, demos, ex_a.states
         )
-        print(json.dumps(results[-1]), flush=True)
-    results.append(
-        run(
-            "plain",
-            ["seed=0", f"total_steps={args.plain_budget}"],
+        scratch, _ = train(
+            [
+                f"seed={seed}",
+                f"total_steps={args.scratch_budget}",
+                "bc_epochs=0",
+                "bc_anchor_updates=0",  # no demos in the actor's loss: GAIL alone
+                f"eval_every={max(100_000, args.scratch_budget // 12)}",
+            ],
             task,
+            tr,
             demos,
             ex_a.states,
-            split_half,
         )
-    )
-    print(json.dumps(results[-1]), flush=True)
-    d = [r for r in results if r["profile"] == "default"]
-    p = results[-1]
-    met = sum(r["meets_time_criterion"] and r["meets_js"] for r in d)
-    print(
-        f"default: criterion (time + JS) met by {met}/{len(d)} seeds; reached during training "
-        f"by {sum(r['reached_criterion_at'] is not None for r in d)}/{len(d)}; throughput "
-        f"{sum(r['steps_per_s'] for r in d) / len(d):.0f} steps/s vs plain {p['steps_per_s']} "
-        f"(ratio {sum(r['steps_per_s'] for r in d) / len(d) / p['steps_per_s']:.1f}x)"
-    )
-    print(
-        f"plain GAIL at {p['env_steps']} steps: final {p['final']}, JS {p['occupancy_js']}, "
-        f"reached {p['reached_criterion_at']}"
-    )
+        results.append({"seed": seed, "bc_alone": bc, "default": default, "scratch": scratch})
+        print(f"seed {seed}: (mean/worst per region)")
+        print(row("BC alone", bc, names) + f"  wall {bc['bc_wall_s']:.0f} s")
+        print(row("BC + GAIL", default, names) + f"  wall {default['wall_s']:.0f} s")
+        print(row("from scratch", scratch, names) + f"  wall {scratch['wall_s']:.0f} s", flush=True)
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"expert": ev, "split_half_js": split_half, "runs": results}, f, indent=2)
+        Path(args.json).write_text(
+            json.dumps(
+                {"expert_split_half_js": split, "tabular": table, "seeds": results}, indent=2
+            )
+        )
+    n = len(results)
+
+    def to(kind: str, key: str) -> str:
+        return "/".join(
+            "-" if not r[kind]["reached"] else f"{r[kind]['reached'][key]:,.0f}" for r in results
+        )
+
+    d_met = sum(r["default"]["met"] for r in results)
+    s_met = sum(r["scratch"]["met"] for r in results)
+    gain = sum(r["default"]["imitation_js"] < r["bc_alone"]["imitation_js"] for r in results)
+    print(
+        f"memoryless criterion met: {d_met}/{n} seeds (default), {s_met}/{n} (from scratch), "
+        f"{sum(r['bc_alone']['met'] for r in results)}/{n} (BC alone); GAIL lowered the imitation "
+        f"JS of its start in {gain}/{n}; steps to criterion {to('default', 'env_steps')} "
+        f"(default), {to('scratch', 'env_steps')} (from scratch); wall "
+        f"{'/'.join(str(round(r['default']['wall_s'])) for r in results)} s (default), "
+        f"{'/'.join(str(round(r['scratch']['wall_s'])) for r in results)} s (from scratch)"
+    )
 
 
 if __name__ == "__main__":

@@ -75,6 +75,9 @@ def test_finding_11_a_flood_of_bad_lambdas_at_full_speed_is_counted_and_lambda_t
         pub = monitor.node.create_publisher(itf.Float64MultiArray, itf.LAMBDA_TOPIC, qos)
         assert wait_until(lambda: pub.get_subscription_count() >= 3, 30)  # policy, rec., monitor
         assert wait_until(lambda: monitor.run is not None, 30), "no lambda from the graph"
+        # the policy must know the run first: until it has seen one lambda of the run, a
+        # well-formed lambda of another run is one of a run it joins (finding 5's limit)
+        assert wait_until(lambda: monitor.counts()["actions"] > 0, 30), "no action yet"
         msgs = bad_lambdas(monitor.run, flood)
         sent["from_step"] = monitor.counts()["actions"]
         for m in msgs:  # as fast as DDS takes them, while the graph runs on

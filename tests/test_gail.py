@@ -122,8 +122,16 @@ def test_bc_warm_start_lowers_js_to_the_demos(demos):
 
 
 def test_short_gail_run_lowers_js_from_its_start(demos):
-    # plain occupancy GAIL from a random learner (no warm start), a small budget
+    # plain occupancy GAIL from a random MLP learner (no warm start), a small budget
     c = cfg(
+        tilings=0,
+        actor_net_arch=[64, 64],
+        n_steps=64,
+        gamma=0.99,
+        target_kl=0.0,
+        reward_form="gail",
+        disc_batch_size=1024,
+        disc_replay=1,
         bc_epochs=0,
         total_steps=120_000,
         eval_every=25_000,
@@ -162,7 +170,14 @@ def test_occupancy_js_bounds():
 
 
 def test_asymmetric_critic_keeps_the_exported_policy_position_only(demos):
-    c = cfg(bc_epochs=2, total_steps=4096, n_steps=64, critic_sees_lambda=True)
+    c = cfg(
+        bc_epochs=2,
+        total_steps=4096,
+        n_steps=64,
+        critic_sees_lambda=True,
+        tilings=0,
+        actor_net_arch=[64, 64],
+    )
     policy, rep = gail.train_gail(c, TASK, demos, progress=False)
     assert policy.weights["hidden.0.weight"].shape == (64, 2)
     # the actor ignores lambda: the exported pi(s) gives the learner's own probabilities
@@ -203,3 +218,56 @@ def test_discriminator_inputs_follow_the_options(demos):
         progress=False,
     )
     assert rep["env_steps"] >= 4096
+
+
+def test_a_tile_coded_learner_exports_the_probabilities_it_trained_with(demos, tmp_path):
+    from acrl_policy.policy_file import load_policy, save_policy
+
+    c = cfg(tilings=3, tile_cells=10, actor_net_arch=[], bc_epochs=1, bc_learning_rate=0.01)
+    env = gail.DirectionVecEnv(4, TASK, c["directions"], 10, Demos(demos, TASK), 0.0, 0)
+    model = gail.make_ppo(c, env)
+    gail.bc_warm_start(model, Demos(demos, TASK), c["directions"], 1, 256, 0.01, 0, TASK)
+    obs = np.random.default_rng(0).uniform(0, 1, (500, 2)).astype(np.float32)
+    obs[:3] = [[0, 0], [1, 1], [0.3, 1]]  # the walls
+    with torch.no_grad():
+        p = model.policy.get_distribution(torch.as_tensor(obs)).distribution.probs.numpy()
+    path = save_policy(gail.ppo_to_policy(model, TASK, c["directions"]), tmp_path / "t.json")
+    exported = load_policy(path, task=TASK)
+    assert exported.metadata["architecture"]["position_tiles"] == {"tilings": 3, "cells": 10}
+    assert exported.metadata["architecture"]["obs_dim"] == 3 * 121
+    np.testing.assert_allclose(exported.direction_probabilities(obs), p, atol=1e-5)
+    assert np.abs(p - 1 / c["directions"]).max() > 0.05  # BC moved it off uniform
+
+
+def test_bc_of_the_tile_learner_beats_the_mlp_learner_on_held_out_nll():
+    # a fixed small demo set, 100 runs of 500 steps; every 10th run is held out
+    d = Demos(as_transitions(ScriptedExpert(), 100, 500, seed=1), TASK)
+    nll = {}
+    for name, over in (
+        ("mlp", {"tilings": 0, "actor_net_arch": [64, 64], "bc_learning_rate": 0.001}),
+        ("tiles", {}),  # the default profile's learner
+    ):
+        c = cfg(**over)
+        model = gail.make_ppo(c, gail.DirectionVecEnv(4, TASK, 16, 10, d, 0.0, 0))
+        bc = gail.bc_warm_start(model, d, 16, 3, 1024, c["bc_learning_rate"], 0, TASK)
+        assert bc["heldout_transitions"] == 5000
+        nll[name] = bc["bc_heldout_nll"]
+    # measured when written: 2.521 against 2.682 (uniform 2.773)
+    assert nll["tiles"] < nll["mlp"] - 0.05, nll
+
+
+def test_on_a_small_budget_the_adversarial_stage_lowers_js_from_its_bc_start(demos):
+    # a coarse warm start (3 BC epochs on 40 runs), then GAIL alone: no BC term in its updates
+    c = cfg(
+        tile_cells=10,
+        bc_epochs=3,
+        bc_anchor_updates=0,
+        total_steps=65536,
+        eval_every=16384,
+        keep_best=False,
+    )
+    _, rep = gail.train_gail(c, TASK, demos, progress=False)
+    start = rep["start"]["js_to_demos"]
+    during = [h["js_to_demos"] for h in rep["history"][1:]]
+    # measured when written: 0.116 at the start, 0.087 at best (3 seeds: ratio 0.74-0.76)
+    assert min(during) < 0.85 * start, (start, during)

@@ -219,3 +219,59 @@ def test_finding_10_policy_files_get_the_umask_default_mode(tmp_path):
         0o644,
         0o644,
     )
+
+
+def test_tile_coded_policy_round_trips_and_its_tiles_are_one_per_grid(tmp_path):
+    from acrl_policy.policy_file import Policy, make_metadata, position_tiles
+
+    # every grid has exactly one active tile, and a grid's shift moves the tile boundaries
+    u = np.random.default_rng(0).uniform(0, 1, (500, 2))
+    u[:4] = [[0, 0], [1, 1], [0, 1], [0.5, 0.5]]  # corners and walls are inside the grids
+    tiles = position_tiles(u, 4, 5)
+    assert tiles.shape == (500, 4 * 36)
+    np.testing.assert_array_equal(tiles.reshape(500, 4, 36).sum(axis=2), 1.0)
+    a, b = position_tiles(np.array([[0.19, 0.5], [0.21, 0.5]]), 1, 5)
+    assert (a != b).any()  # x = 0.2 is a cell boundary of grid 0 (5 cells)
+    a, b = position_tiles(np.array([[0.19, 0.5], [0.21, 0.5]]), 2, 5)[:, 36:]
+    assert (a == b).all()  # grid 1 is shifted by half a cell in x: no boundary at 0.2
+
+    k, arch = 4, {"tilings": 2, "cells": 5}
+    rng = np.random.default_rng(1)
+    weights = {"logits.weight": rng.normal(size=(k, 72)), "logits.bias": rng.normal(size=k)}
+    meta = make_metadata(
+        "distilled",
+        ["red", "blue"],
+        {
+            "type": "categorical_direction_mlp",
+            "activation": "tanh",
+            "hidden": [],
+            "obs_dim": 72,
+            "action_dim": 2,
+            "directions": k,
+            "position_tiles": arch,
+        },
+        10.0,
+        10.0,
+    )
+    path = save_policy(Policy(meta, weights), tmp_path / "tiles.json")
+    pol = load_policy(path, 2)
+    s = rng.uniform(0, 10, (300, 2))
+    logits = position_tiles(s / 10.0, 2, 5) @ weights["logits.weight"].T + weights["logits.bias"]
+    expect = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
+    # the dense tiles and the position alone (a sum of weight columns) give the same
+    np.testing.assert_allclose(pol.direction_probabilities(pol.observe(s)), expect, atol=1e-6)
+    np.testing.assert_allclose(pol.direction_probabilities(s / 10.0), expect, atol=1e-6)
+    # a tile setting that does not match the weights, or is not whole, is one line
+    for bad, message in (
+        ({"tilings": 3, "cells": 5}, "do not match"),
+        ({"tilings": 2, "cells": 0}, "ints > 0"),
+        ({"tilings": 2.5, "cells": 5}, "ints > 0"),
+        ({"tilings": 1000, "cells": 99}, "more than"),
+    ):
+        m = json.loads(path.read_text())
+        m["architecture"]["position_tiles"] = bad
+        if message == "do not match":
+            m["architecture"]["obs_dim"] = bad["tilings"] * 36
+        path.write_text(json.dumps(m))
+        with pytest.raises(PolicyFileError, match=message):
+            load_policy(path, 2)

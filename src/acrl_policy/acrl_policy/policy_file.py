@@ -26,6 +26,11 @@ lambda_i / lambda_scale ...]`` in layout order. Architectures:
   probability softmax(logits)_k, at an angle uniform within the bin,
   ``theta = (k + u) * 2 pi / K``, u ~ U[0, 1) (``deterministic``: the most likely bin's centre).
   A distribution over directions can be multimodal, which a Gaussian cannot: see ``gail.py``.
+  With ``position_tiles`` (``{"tilings": T, "cells": C}``) the input is a tile coding of the
+  position in place of it (:func:`position_tiles`): T grids of C cells a side over the square,
+  grid j shifted by ``(j / T, 3 j / T) mod 1`` of a cell, one indicator per tile (``obs_dim``
+  T (C + 1)^2). With ``hidden: []`` the logits are linear in the tiles, a local policy class
+  that resolves the region edges at the tile width (``gail.py``).
 
 * ``categorical_direction_gru`` (kind ``recurrent``, the sequence-BC learner): a GRU cell of
   ``hidden_size`` H over the position and, when the architecture has ``region_inputs``
@@ -74,6 +79,8 @@ KIND_ARCHITECTURES = {
 }
 ACTIVATIONS = {"relu": lambda x: np.maximum(x, 0.0), "tanh": np.tanh}
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+#: the most tile indicators a policy file may ask for (its input is dense)
+MAX_TILES = 100_000
 
 
 class PolicyFileError(ValueError):
@@ -82,6 +89,33 @@ class PolicyFileError(ValueError):
 
 def observation_layout(region_names: list[str], expert: bool) -> list[str]:
     return ["x", "y"] + ([f"lambda:{n}" for n in region_names] if expert else [])
+
+
+def tile_count(tiles: dict[str, Any]) -> int:
+    """The number of tile indicators of a ``position_tiles`` setting: T (C + 1)^2."""
+    return int(tiles["tilings"]) * (int(tiles["cells"]) + 1) ** 2
+
+
+def tile_indices(scaled: np.ndarray, tilings: int, cells: int) -> np.ndarray:
+    """The active tile of every grid for positions scaled to ``[0, 1]^2`` (``(N, 2)``):
+    ``(N, T)`` indices into the ``T (C + 1)^2`` tiles. Grid j is shifted by
+    ``(j / T, 3 j / T) mod 1`` of a cell (asymmetric offsets, Sutton & Barto 9.5.4), so each grid
+    needs C + 1 cells a side."""
+    u = np.asarray(scaled, dtype=np.float64)[:, :2] * cells
+    side = cells + 1
+    j = np.arange(tilings)
+    offsets = np.stack([np.mod(j / tilings, 1.0), np.mod(3 * j / tilings, 1.0)], axis=-1)
+    idx = np.clip(np.floor(u[:, None, :] + offsets), 0, cells).astype(np.int64)  # (N, T, 2)
+    return j * side * side + idx[..., 0] * side + idx[..., 1]
+
+
+def position_tiles(scaled: np.ndarray, tilings: int, cells: int) -> np.ndarray:
+    """The tile coding of positions scaled to ``[0, 1]^2``: ``(N, T (C + 1)^2)`` indicators,
+    one per grid set (:func:`tile_indices`)."""
+    flat = tile_indices(scaled, tilings, cells)
+    out = np.zeros((len(flat), tilings * (cells + 1) ** 2))
+    np.put_along_axis(out, flat, 1.0, axis=1)
+    return out
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
@@ -143,6 +177,8 @@ class Policy:
             self._centers = None if ri is None else np.asarray(ri["centers"], dtype=np.float64)
             self._radii = None if ri is None else np.asarray(ri["radii"], dtype=np.float64)
             return
+        tiles = arch.get("position_tiles")
+        self._tiles = None if tiles is None else (int(tiles["tilings"]), int(tiles["cells"]))
         n = len(arch["hidden"])
         # transposed once, so a forward pass is h @ W + b
         self._layers = [
@@ -202,8 +238,12 @@ class Policy:
             feat = np.tanh(np.concatenate([h, obs], axis=-1) @ w + b)
         return feat @ self._mu[0] + self._mu[1]
 
-    def observe(self, states: np.ndarray, lambdas: np.ndarray | None = None) -> np.ndarray:
-        """The network input for positions ``(N, 2)`` and, for an expert, lambda ``(N, m)``."""
+    def observe(
+        self, states: np.ndarray, lambdas: np.ndarray | None = None, dense_tiles: bool = True
+    ) -> np.ndarray:
+        """The network input for positions ``(N, 2)`` and, for an expert, lambda ``(N, m)``
+        (``dense_tiles`` false: a tile policy's scaled position alone, which it reads its tiles
+        from)."""
         s = np.asarray(states, dtype=np.float64)
         obs = s / self.position_scale
         if self._recurrent and self._centers is not None:
@@ -211,6 +251,8 @@ class Policy:
             inside = (dist**2 <= self._radii**2).astype(np.float64)  # as World.constraint_rewards
             edge = np.clip((dist - self._radii) / self._radii, -1.0, 1.0)
             obs = np.concatenate([obs, inside, edge], axis=-1)
+        if not self._recurrent and self._tiles is not None and dense_tiles:
+            obs = position_tiles(obs, *self._tiles)
         if self.is_expert:
             if lambdas is None:
                 raise ValueError(f"{self.path}: an expert policy needs lambda")
@@ -219,7 +261,16 @@ class Policy:
 
     def _head(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         h = np.asarray(obs, dtype=np.float64)
-        for w, b in self._layers:
+        layers = self._layers
+        if self._tiles is not None and h.shape[-1] == 2:
+            # the scaled position of a tile policy: the first product with its tiles is a sum
+            # of T rows (the same as with the dense indicators of observe())
+            w, b = layers[0] if layers else self._mu
+            h = w[tile_indices(h, *self._tiles)].sum(axis=1) + b
+            if not layers:
+                return h, h
+            h, layers = self._act(h), layers[1:]
+        for w, b in layers:
             h = self._act(h @ w + b)
         return h, h @ self._mu[0] + self._mu[1]
 
@@ -261,7 +312,7 @@ class Policy:
         """Unit-length directions for a batch of positions (and lambda, for an expert). A
         recurrent policy takes its runs' ``memory`` (:meth:`initial_memory`) and advances it in
         place by this step, so call it exactly once per step of each run."""
-        obs = self.observe(states, lambdas)
+        obs = self.observe(states, lambdas, dense_tiles=False)
         if self._recurrent:
             if memory is None or memory.shape != (len(obs), self.hidden_size):
                 raise ValueError(
@@ -506,6 +557,16 @@ def load_policy(
             if not (np.asarray(ri["radii"], dtype=float) > 0).all():
                 raise PolicyFileError("region_inputs radii must be > 0")
             inputs += 2 * len(regions)
+        if arch.get("position_tiles") is not None:
+            tiles = arch["position_tiles"]
+            if arch["type"] != "categorical_direction_mlp" or kind != "distilled":
+                raise PolicyFileError("position_tiles need a distilled categorical_direction_mlp")
+            sizes = (tiles.get("tilings"), tiles.get("cells"))
+            if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in sizes):
+                raise PolicyFileError(f"position_tiles {tiles}: tilings and cells must be ints > 0")
+            if tile_count(tiles) > MAX_TILES:
+                raise PolicyFileError(f"position_tiles {tiles}: more than {MAX_TILES} tiles")
+            inputs = tile_count(tiles)  # the tiles replace the position
         if arch["obs_dim"] != inputs or arch["action_dim"] != 2:
             raise PolicyFileError("architecture obs_dim/action_dim do not match the layout")
         if num_regions is not None and len(regions) != num_regions:

@@ -103,10 +103,10 @@ class PolicyNode(AcrlNode):
         except itf.BadMessage as exc:
             self.drop("pose", str(exc))
             return
-        ns = itf.stamp_ns(msg.header.stamp)
-        step, rest = divmod(ns, self.period_ns)
-        if rest or step < 0:
-            self.drop("pose", f"stamp {ns} ns is not a step of {self.period_ns} ns")
+        try:
+            step = itf.read_step(msg.header.stamp, self.period_ns)
+        except itf.BadMessage as exc:
+            self.drop("pose", str(exc))
             return
         first, self.seen_pose = not self.seen_pose, True
         if self.last_answer is not None and msg.header.stamp == self.last_answer.header.stamp:
@@ -135,14 +135,11 @@ class PolicyNode(AcrlNode):
 
     def on_lambda(self, msg: itf.Float64MultiArray) -> None:
         try:
-            run, step, values = itf.read_array(msg, self.m, "lambda")
+            run, step, values = itf.read_lambda(msg, self.m)
         except itf.BadMessage as exc:
             self.drop("lambda", str(exc))
             return
         lam = np.array(values)
-        if (lam < 0).any():
-            self.drop("lambda", f"negative multiplier in {values} (step {step})")
-            return
         held, last = self.lambdas.run, self.lambdas.answered
         event = self.lambdas.add(run, step, lam)
         if event == "run_start" and held is not None:

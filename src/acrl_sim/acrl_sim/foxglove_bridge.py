@@ -158,11 +158,11 @@ class FoxgloveBridge(AcrlNode):
                 handler(*taken)
 
     def _step(self, stamp: itf.Time, what: str) -> int | None:
-        step, rest = divmod(itf.stamp_ns(stamp), self.period_ns)
-        if rest or step < 0:
-            self.drop(what, f"stamp {itf.stamp_ns(stamp)} ns is not a step of {self.period_ns} ns")
+        try:
+            return itf.read_step(stamp, self.period_ns)
+        except itf.BadMessage as exc:
+            self.drop(what, str(exc))
             return None
-        return step
 
     def _log(self, key: str, payload: dict) -> None:
         self.channels[key].log(payload, log_time=self.view.log_time(payload["step"]))
@@ -200,7 +200,7 @@ class FoxgloveBridge(AcrlNode):
 
     def on_lambda(self, msg: itf.Float64MultiArray, info) -> None:
         try:
-            _, step, values = itf.read_array(msg, self.m, "lambda")
+            _, step, values = itf.read_lambda(msg, self.m)
         except itf.BadMessage as exc:
             return self.drop("lambda", str(exc))
         self._log("lambda", self.view.on_lambda(step, values))

@@ -135,6 +135,16 @@ def stamp_ns(stamp: Time) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
+def read_step(stamp: Time, step_period_ns: int) -> int:
+    """The step a pose or action stamp names; :class:`BadMessage` unless it is a whole step
+    >= 0 of ``step_period_ns``."""
+    ns = stamp_ns(stamp)
+    step, rest = divmod(ns, step_period_ns)
+    if rest or step < 0:
+        raise BadMessage(f"stamp {ns} ns is not a step of {step_period_ns} ns")
+    return step
+
+
 def region_label(names: Sequence[str]) -> str:
     return "region:" + ",".join(names)
 
@@ -182,6 +192,14 @@ def read_array(msg: Float64MultiArray, m: int, what: str) -> StepArray:
         if not (v == int(v) and 0 <= v < MAX_ID):
             raise BadMessage(f"{what}: {name} {v!r} is not an integer in 0..2**53")
     return StepArray(int(run), int(step), data[ARRAY_HEADER:])
+
+
+def read_lambda(msg: Float64MultiArray, m: int) -> StepArray:
+    """A multiplier array (:func:`read_array`), refused when a multiplier is negative."""
+    arr = read_array(msg, m, "lambda")
+    if min(arr.values) < 0:
+        raise BadMessage(f"lambda: negative multiplier in {arr.values} (step {arr.step})")
+    return arr
 
 
 def make_pose(x: float, y: float, stamp: Time) -> PoseStamped:

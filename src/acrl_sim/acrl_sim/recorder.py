@@ -159,17 +159,13 @@ class Recorder(AcrlNode):
         elif topic == itf.ACTION_TOPIC:
             itf.read_action(msg)
         if topic in (itf.POSE_TOPIC, itf.ACTION_TOPIC):
-            ns = itf.stamp_ns(msg.header.stamp)
-            if ns % self.period_ns:
-                raise itf.BadMessage(f"stamp {ns} ns is not a step of {self.period_ns} ns")
-            return 0, ns // self.period_ns
+            return 0, itf.read_step(msg.header.stamp, self.period_ns)
         label = msg.layout.dim[0].label if msg.layout.dim else ""
         if label != self.label:
             raise itf.BadMessage(f"label {label!r}, the task's regions are {self.label!r}")
-        run, step, values = itf.read_array(msg, self.m, topic.rsplit("/", 1)[-1])
-        if topic == itf.LAMBDA_TOPIC and min(values) < 0:
-            raise itf.BadMessage(f"lambda: negative multiplier in {values} (step {step})")
-        return run, step
+        if topic == itf.LAMBDA_TOPIC:
+            return itf.read_lambda(msg, self.m)[:2]
+        return itf.read_array(msg, self.m, topic.rsplit("/", 1)[-1])[:2]
 
     def _complete(self) -> bool:
         n = self.exit_after

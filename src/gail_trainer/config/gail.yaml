@@ -1,9 +1,12 @@
 # GAIL distillation profiles (train_gail --profile NAME; --set key=value overrides).
 #
-# default: BC warm start, then GAIL with a categorical direction policy, many batched learners,
-#          equal expert/learner batches, gradient penalty; stops once the criterion holds.
-# plain:   GAIL as in the thesis / imitation's tutorial: no warm start, no gradient penalty,
-#          no input normalisation, no demo resets, one learner per few hundred steps of PPO.
+# default: BC warm start, then GAIL with a categorical direction policy linear in a tile coding
+#          of the position, many batched learners, a lambda-free discriminator on large equal
+#          batches with a replay of recent rollouts, small target-KL PPO steps at gamma 0.999;
+#          exports the best evaluated checkpoint, the warm start included.
+# plain:   GAIL as in the thesis / imitation's tutorial: an MLP learner, no warm start, no
+#          gradient penalty, no input normalisation, no demo resets, one learner per few hundred
+#          steps of PPO.
 default:
   total_steps: 600000        # learner env transitions (all learners together)
   directions: 16             # K direction bins of the categorical policy
@@ -12,31 +15,36 @@ default:
   reset_from_demos: 0.0      # P(episode starts at a demonstrated (s, lambda)), else uniform, lambda 0
   burn_in: 0                 # steps dropped at the start of every demo run
   # PPO learner
-  learning_rate: 0.00003     # small: the warm-started policy is close already
-  n_steps: 64                # per learner per rollout (64 x 64 = 4096 transitions)
+  learning_rate: 0.0001      # small: the warm-started policy is close already
+  n_steps: 256               # per learner per rollout (64 x 256 = 16,384 transitions)
   batch_size: 1024
   n_epochs: 2
-  gamma: 0.99
+  gamma: 0.999               # a stay in a region lasts about 190 steps
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0
-  target_kl: 0.0            # > 0: PPO stops an update once the KL to the old policy exceeds it
-  net_arch: [64, 64]
+  target_kl: 0.002           # > 0: PPO stops an update once the KL to the old policy exceeds it
+  net_arch: [64, 64]         # the critic's hidden layers
+  actor_net_arch: []         # the actor's hidden layers ([] with tiles: logits linear in them)
+  tilings: 4                 # > 0: the networks read a tile coding of the position, this many grids
+  tile_cells: 25             # cells a side of each tile grid (0.4 wide on the thesis square)
   critic_sees_lambda: false  # asymmetric actor-critic: the value net also sees the run's lambda
   # discriminator
-  reward_form: gail          # gail: -log(1 - D); logit: log D - log(1 - D)
+  reward_form: logit         # gail: -log(1 - D); logit: log D - log(1 - D)
   disc_net_arch: [64, 64]
   disc_learning_rate: 0.001
-  disc_updates: 32           # minibatch updates per rollout
-  disc_batch_size: 1024      # per side (expert and learner batches are equal)
-  grad_penalty: 0.1
+  disc_updates: 64           # minibatch updates per rollout
+  disc_batch_size: 8192      # per side (expert and learner batches are equal)
+  disc_replay: 8             # D's learner side: the pairs of this many recent rollouts
+  grad_penalty: 0.0
   normalize_inputs: true
-  disc_sees_lambda: true     # D(s, a, lambda): lambda from the dual dynamics of the run (see gail.py)
+  disc_sees_lambda: false    # D(s, a, lambda): lambda from the dual dynamics of the run (see gail.py)
   disc_sees_action: true     # false: a state-only discriminator D(s[, lambda])
   # behavioural-cloning warm start (0 epochs: none)
   bc_epochs: 30
   bc_batch_size: 1024
-  bc_learning_rate: 0.001
+  bc_learning_rate: 0.01     # the tile learner's; 0.001 for an MLP actor
+  bc_anchor_updates: 16      # BC minibatch steps (at PPO's learning rate) after every rollout
   # evaluation (same evaluate() as the expert) and occupancy JS to the demos
   eval_every: 100000
   eval_runs: 100
@@ -47,6 +55,14 @@ default:
   torch_threads: 1
   seed: 0
 plain:
+  bc_anchor_updates: 0
+  gamma: 0.99
+  target_kl: 0.0
+  reward_form: gail
+  disc_replay: 1
+  tilings: 0                 # the thesis's learner: an MLP on the position
+  actor_net_arch: [64, 64]
+  bc_learning_rate: 0.001
   num_envs: 8
   episode_steps: 200
   learning_rate: 0.0003
@@ -63,6 +79,14 @@ plain:
   bc_epochs: 0
   keep_best: false
 thesis:                      # the thesis's scale: plain GAIL for 15M learner steps
+  bc_anchor_updates: 0
+  gamma: 0.99
+  target_kl: 0.0
+  reward_form: gail
+  disc_replay: 1
+  tilings: 0                 # the thesis's learner: an MLP on the position
+  actor_net_arch: [64, 64]
+  bc_learning_rate: 0.001
   total_steps: 15000000
   num_envs: 8
   episode_steps: 200

@@ -15,6 +15,15 @@ therefore a **categorical distribution over K direction bins** (``directions``, 
 with the angle uniform within the chosen bin: any distribution over directions up to the bin
 width, multimodal included. This is ``categorical_direction_mlp`` in the policy file.
 
+**Features.** The time in a region is set by the rare choices that leave it, at the disc edges,
+and the stationary occupancy amplifies small errors there: an MLP on (x, y) with a better
+held-out NLL than the tabular imitator still missed the occupancy. The default learner is
+therefore local: its logits are linear in a **tile coding** of the position (``tilings`` grids
+of ``tile_cells`` cells a side, each shifted; ``position_tiles`` in the policy file), which
+resolves the edges at a tenth of the disc radius and generalises across the shifted grids. BC
+on it is a convex fit; its held-out NLL is reported beside the tabular imitator's on the same
+split (every ``HOLDOUT``-th demo run held out). ``tilings: 0`` is the MLP learner.
+
 **What the discriminator sees.** D(s, a) gets the position s / size and the unit direction the
 simulator applies: the expert's recorded unit action, and for the learner the bin angle plus
 its uniform jitter (continuous, unit length, like the expert's). Feeding it anything else (a
@@ -23,6 +32,11 @@ bin index, an unnormalised network output) lets it separate the two by form, not
 **Reward.** D = sigmoid(logit) is the probability that (s, a) is the expert's. ``reward_form``:
 ``gail`` gives r = -log(1 - D) (Ho & Ermon's cost log D_learner, negated); ``logit`` gives
 r = log D - log(1 - D), the log density ratio estimate (its expected sum is -KL(rho_pi||rho_E)).
+
+**Against drift.** D's learner side holds the pairs of the last ``disc_replay`` rollouts (a
+smoother estimate of the learner's occupancy than one rollout), and ``bc_anchor_updates`` BC
+minibatch steps after every rollout keep the actor where the demos put it unless D's reward
+consistently says otherwise.
 
 **Occupancy.** Demonstrations start at lambda = 0 from uniform positions, so their first steps hold
 the expert's calibration transient; ``burn_in`` drops that many steps of every demo run. The
@@ -49,6 +63,7 @@ default exports the best evaluated checkpoint (``keep_best``).
 from __future__ import annotations
 
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -61,12 +76,13 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from acrl_policy.policy_file import Policy
+from acrl_policy.policy_file import Policy, position_tiles, tile_count, tile_indices
 from acrl_sim.bag import Transitions
 from acrl_sim.envs import BatchedVecEnv, make_observation, observation_space
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import DualDynamics
 from gail_trainer.distill.demos import Demos, bin_directions, direction_bins, evaluation_row
+from gail_trainer.distill.tabular import tabular_imitator
 from gail_trainer.expert.train_expert import EvalLog, tensorboard_logger, torch_mlp_policy
 
 # -- the learner's environment ----------------------------------------------------------------
@@ -279,6 +295,24 @@ class PositionOnly(BaseFeaturesExtractor):
         return obs * self.mask
 
 
+class TileFeatures(BaseFeaturesExtractor):
+    """The tile coding of the position (``position_tiles`` of the policy file, the same
+    function): the input of a ``categorical_direction_mlp`` with ``position_tiles``."""
+
+    def __init__(self, observation_space: spaces.Box, tilings: int, cells: int) -> None:
+        self.tilings, self.cells = tilings, cells
+        super().__init__(observation_space, tile_count({"tilings": tilings, "cells": cells}))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        tiles = position_tiles(obs[:, :2].detach().cpu().numpy(), self.tilings, self.cells)
+        return torch.as_tensor(tiles, dtype=obs.dtype)
+
+    def indices(self, obs: torch.Tensor) -> torch.Tensor:
+        """The active tile of every grid, ``(N, T)``: the same features, as indices."""
+        idx = tile_indices(obs[:, :2].detach().cpu().numpy(), self.tilings, self.cells)
+        return torch.as_tensor(idx)
+
+
 class PositionActorPolicy(ActorCriticPolicy):
     """Asymmetric actor-critic: the actor sees the position only, the critic also the run's
     lambda (the discriminator's reward depends on it, so values without it are noisy)."""
@@ -290,7 +324,20 @@ class PositionActorPolicy(ActorCriticPolicy):
 
 
 def make_ppo(cfg: dict[str, Any], env: VecEnv) -> PPO:
-    """SB3 PPO with a profile's settings, a categorical policy over the direction bins."""
+    """SB3 PPO with a profile's settings, a categorical policy over the direction bins: an MLP
+    on the position (``actor_net_arch``) or, with ``tilings`` > 0, on the position and its tile
+    coding (actor and critic each read the tiles; ``actor_net_arch: []`` is linear in them)."""
+    kwargs: dict[str, Any] = {
+        "net_arch": {"pi": list(cfg["actor_net_arch"]), "vf": list(cfg["net_arch"])}
+    }
+    if cfg["tilings"] > 0:
+        if cfg["critic_sees_lambda"]:
+            raise ValueError("tilings > 0 and critic_sees_lambda: tiles cover the position only")
+        kwargs["features_extractor_class"] = TileFeatures
+        kwargs["features_extractor_kwargs"] = {
+            "tilings": cfg["tilings"],
+            "cells": cfg["tile_cells"],
+        }
     return PPO(
         PositionActorPolicy if cfg["critic_sees_lambda"] else "MlpPolicy",
         env,
@@ -303,51 +350,117 @@ def make_ppo(cfg: dict[str, Any], env: VecEnv) -> PPO:
         clip_range=cfg["clip_range"],
         ent_coef=cfg["ent_coef"],
         target_kl=cfg["target_kl"] if cfg["target_kl"] > 0 else None,
-        policy_kwargs={"net_arch": {"pi": list(cfg["net_arch"]), "vf": list(cfg["net_arch"])}},
+        policy_kwargs=kwargs,
         seed=cfg["seed"],
         device="cpu",
         verbose=0,
     )
 
 
-def bc_warm_start(
-    model: PPO, demos: Demos, k: int, epochs: int, batch_size: int, lr: float, seed: int
-) -> dict[str, float]:
-    """Behavioural cloning of the policy head: maximise log pi(bin(a_E) | s_E) (thesis 2.3)."""
+#: behavioural cloning holds out every HOLDOUT-th demo run, to report a held-out NLL
+HOLDOUT = 10
+
+
+def actor_parameters(model: PPO) -> list[torch.nn.Parameter]:
     pol = model.policy
+    return [*pol.mlp_extractor.policy_net.parameters(), *pol.action_net.parameters()]
+
+
+def bc_inputs(model: PPO, demos: Demos, k: int):
+    """What behavioural cloning of the actor needs: ``log_prob(rows, bins)`` over the demos, the
+    demos' bins and the held-out mask (every ``HOLDOUT``-th run, given that many runs)."""
     obs = demos.obs
-    extra = pol.observation_space.shape[0] - obs.shape[1]  # lambda columns (masked for pi)
+    extra = model.policy.observation_space.shape[0] - obs.shape[1]  # lambda columns (masked)
     obs = torch.as_tensor(np.pad(obs, ((0, 0), (0, extra))), dtype=torch.float32)
     target = torch.as_tensor(direction_bins(demos.actions, k))
-    params = [*pol.mlp_extractor.policy_net.parameters(), *pol.action_net.parameters()]
-    opt = torch.optim.Adam(params, lr=lr)
+    held = demos.run % HOLDOUT == HOLDOUT - 1 if demos.runs >= HOLDOUT else np.zeros(len(obs), bool)
+    return _bc_log_prob(model.policy, obs), target, held
+
+
+def _bc_log_prob(pol: ActorCriticPolicy, obs: torch.Tensor):
+    """``log pi(bin | obs[rows])`` of the actor, as a function of (rows, bins). An actor linear in
+    its tiles is evaluated as a sum of T weight columns, the same logits as its dense features
+    (SB3's forward), without building them."""
+    fx = pol.pi_features_extractor
+    if isinstance(fx, TileFeatures) and len(pol.mlp_extractor.policy_net) == 0:
+        tiles = fx.indices(obs)  # once for all demos: (N, T)
+        lin = pol.action_net
+
+        def linear_tiles(rows: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
+            logits = lin.weight.T[tiles[rows]].sum(dim=1) + lin.bias
+            return torch.distributions.Categorical(logits=logits).log_prob(bins)
+
+        return linear_tiles
+    return lambda rows, bins: pol.get_distribution(obs[rows]).log_prob(bins)
+
+
+def bc_warm_start(
+    model: PPO,
+    demos: Demos,
+    k: int,
+    epochs: int,
+    batch_size: int,
+    lr: float,
+    seed: int,
+    task: TaskConfig | None = None,
+) -> dict[str, float]:
+    """Behavioural cloning of the policy head: maximise log pi(bin(a_E) | s_E) (thesis 2.3).
+
+    With at least ``HOLDOUT`` demo runs, every ``HOLDOUT``-th run is held out: the report has the
+    learner's held-out NLL and, given ``task``, that of the tabular imitator counted from the
+    same training runs (the memoryless bound's fit, :mod:`tabular`), on the same split."""
+    log_prob, target, held = bc_inputs(model, demos, k)
+    fit = np.flatnonzero(~held)
+    opt = torch.optim.Adam(actor_parameters(model), lr=lr)
     gen = torch.Generator().manual_seed(seed)
-    n = len(obs)
+    n = len(fit)
     loss = torch.tensor(0.0)
     for _ in range(epochs):
-        perm = torch.randperm(n, generator=gen)
+        perm = torch.as_tensor(fit)[torch.randperm(n, generator=gen)]
         for i in range(0, n, batch_size):
             idx = perm[i : i + batch_size]
-            logp = pol.get_distribution(obs[idx]).log_prob(target[idx])
+            logp = log_prob(idx, target[idx])
             loss = -logp.mean()
             opt.zero_grad()
             loss.backward()
             opt.step()
-    return {"bc_final_nll": float(loss.detach()), "bc_uniform_nll": float(np.log(k))}
+    out = {"bc_final_nll": float(loss.detach()), "bc_uniform_nll": float(np.log(k))}
+    if held.any():
+        test = np.flatnonzero(held)
+        with torch.no_grad():
+            test_t = torch.as_tensor(test)
+            nll = [
+                -log_prob(test_t[i : i + 8192], target[test_t[i : i + 8192]])
+                for i in range(0, len(test), 8192)
+            ]
+        out["heldout_transitions"] = int(len(test))
+        out["bc_heldout_nll"] = round(float(torch.cat(nll).mean()), 5)
+        if task is not None:
+            table = tabular_imitator(demos.states[fit], demos.actions[fit], task, bins=k)
+            out["table_heldout_nll"] = round(table.nll(demos.states[test], demos.actions[test]), 5)
+    return out
 
 
 def ppo_to_policy(model: PPO, task: TaskConfig, k: int, extra: dict[str, Any] | None = None):
     """The PPO actor (tanh MLP + logits) as a ``categorical_direction_mlp`` :class:`Policy`; its
-    first layer keeps the position inputs only (lambda, if observed, is masked for the actor)."""
+    first layer keeps the position inputs only (lambda, if observed, is masked for the actor),
+    or the position and its tiles (``position_tiles``)."""
     pol = model.policy
+    arch: dict[str, Any] = {"type": "categorical_direction_mlp", "activation": "tanh"}
+    arch["directions"] = k
+    obs_dim = 2
+    fx = pol.pi_features_extractor
+    if isinstance(fx, TileFeatures):
+        arch["position_tiles"] = {"tilings": fx.tilings, "cells": fx.cells}
+        obs_dim = fx.features_dim
     return torch_mlp_policy(
         "distilled",
         task,
-        {"type": "categorical_direction_mlp", "activation": "tanh", "directions": k},
+        arch,
         [m for m in pol.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)],
         {"logits": pol.action_net},
         extra,
-        obs_dim=2,
+        obs_dim=obs_dim,
     )
 
 
@@ -366,6 +479,9 @@ class GailCallback(BaseCallback):
         self.expert = expert_inputs(demos, cfg)
         self.opt = torch.optim.Adam(disc.parameters(), lr=cfg["disc_learning_rate"])
         self.gen = torch.Generator().manual_seed(cfg["seed"])
+        # the learner's pairs of the last disc_replay rollouts, D's learner side
+        self.replay: deque[torch.Tensor] = deque(maxlen=max(1, cfg["disc_replay"]))
+        self.anchor = None
         self.split_half_js = float("nan")  # the matched yardstick, from the first evaluation
         self.next_eval = cfg["eval_every"]
         self.reached_at: dict[str, Any] | None = None
@@ -382,13 +498,16 @@ class GailCallback(BaseCallback):
     def _on_rollout_end(self) -> None:
         obs, act, lam = self.training_env.take_samples()
         lam = lam if self.lambda_scale else None
+        self.replay.append(
+            disc_inputs(
+                obs, act if self.cfg["disc_sees_action"] else None, lam, self.lambda_scale or 1.0
+            )
+        )
         self.last_disc = train_discriminator(
             self.disc,
             self.opt,
             self.expert,
-            disc_inputs(
-                obs, act if self.cfg["disc_sees_action"] else None, lam, self.lambda_scale or 1.0
-            ),
+            torch.cat(list(self.replay)),
             self.cfg["disc_updates"],
             self.cfg["disc_batch_size"],
             self.cfg["grad_penalty"],
@@ -396,9 +515,34 @@ class GailCallback(BaseCallback):
         )
         for key, value in self.last_disc.items():  # dumped by PPO after this rollout
             self.logger.record(f"gail/{key}", value)
+        if self.anchor is not None:
+            self.logger.record("gail/bc_anchor_nll", self.anchor_step())
         if self.num_timesteps >= self.next_eval:
             self.next_eval += self.cfg["eval_every"]
             self.evaluate_now()
+
+    def start_anchor(self, model: PPO) -> None:
+        """BC steps between rollouts (``bc_anchor_updates`` > 0), on the demos BC fitted: the
+        adversarial updates then move the actor only where D's reward says so consistently,
+        instead of diffusing it (GAIL with a BC term)."""
+        if self.cfg["bc_anchor_updates"] <= 0:
+            return
+        log_prob, target, held = bc_inputs(model, self.demos, self.cfg["directions"])
+        rows = torch.as_tensor(np.flatnonzero(~held))
+        opt = torch.optim.Adam(actor_parameters(model), lr=self.cfg["learning_rate"])
+        self.anchor = (log_prob, target, rows, opt)
+
+    def anchor_step(self) -> float:
+        log_prob, target, rows, opt = self.anchor
+        losses = []
+        for _ in range(self.cfg["bc_anchor_updates"]):
+            idx = rows[torch.randint(len(rows), (self.cfg["bc_batch_size"],), generator=self.gen)]
+            loss = -log_prob(idx, target[idx]).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            losses.append(float(loss.detach()))
+        return float(np.mean(losses))
 
     def evaluate_now(self, model: PPO | None = None, env_steps: int | None = None):
         """Evaluate the current learner (or ``model`` before training); keep the best."""
@@ -446,8 +590,10 @@ def train_gail(
     log_path: Path | None = None,
     progress: bool = True,
     tensorboard: str | Path | None = None,
-) -> tuple[Policy, dict[str, Any]]:
-    """Distil the demonstrations ``tr`` with GAIL; return the policy and a training report.
+    return_start: bool = False,
+):
+    """Distil the demonstrations ``tr`` with GAIL; return the policy and a training report
+    (``return_start``: and the policy GAIL started from, BC alone when there is a warm start).
     ``tensorboard``: a folder for SB3's TensorBoard logger (PPO's scalars, ``gail/disc_loss``
     and ``gail/disc_accuracy`` per rollout, and every evaluation row as ``eval/<column>``)."""
     torch.set_num_threads(cfg["torch_threads"])
@@ -489,6 +635,7 @@ def train_gail(
     cb = GailCallback(cfg, task, demos, disc, log_path, t_start, bar, tb)
     report: dict[str, Any] = {"demo_transitions": len(demos), "demo_runs": demos.runs}
     if cfg["bc_epochs"] > 0:
+        t_bc = time.monotonic()
         report["bc"] = bc_warm_start(
             model,
             demos,
@@ -497,8 +644,12 @@ def train_gail(
             cfg["bc_batch_size"],
             cfg["bc_learning_rate"],
             cfg["seed"],
+            task,
         )
+        report["bc"]["wall_s"] = round(time.monotonic() - t_bc, 2)
     report["start"] = cb.evaluate_now(model, env_steps=0)  # after the warm start, if any
+    cb.start_anchor(model)
+    start = ppo_to_policy(model, task, k) if return_start else None
     model.learn(cfg["total_steps"], callback=cb)
     if bar is not None:
         bar.close()
@@ -516,6 +667,7 @@ def train_gail(
                 "demo_transitions": len(demos),
                 "demo_sha256": tr.custom_data.get("acrl.policy_sha256", ""),
                 "selected": cb.best[1] if cfg["keep_best"] and cb.best else None,
+                "bc": report.get("bc"),
             }
         },
     )
@@ -530,4 +682,4 @@ def train_gail(
             "history": cb.history,
         }
     )
-    return policy, report
+    return (policy, report, start) if return_start else (policy, report)

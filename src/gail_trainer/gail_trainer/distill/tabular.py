@@ -25,13 +25,22 @@ class TabularPolicy:
     path = "<tabular occupancy imitator>"
 
     def __init__(self, probs: np.ndarray, grid: int, size: float) -> None:
-        self.cdf, self.grid, self.size = probs.cumsum(axis=1), grid, size
+        self.probs, self.grid, self.size = probs, grid, size
+        self.cdf = probs.cumsum(axis=1)
+
+    def _cells(self, states: np.ndarray) -> np.ndarray:
+        cells = np.clip((np.asarray(states) / self.size * self.grid).astype(int), 0, self.grid - 1)
+        return cells[:, 0] * self.grid + cells[:, 1]
 
     def act(self, states, lambdas, rng, deterministic=False):
-        cells = np.clip((states / self.size * self.grid).astype(int), 0, self.grid - 1)
-        cdf = self.cdf[cells[:, 0] * self.grid + cells[:, 1]]
+        cdf = self.cdf[self._cells(states)]
         k = np.minimum((rng.random((len(states), 1)) > cdf).sum(axis=1), cdf.shape[1] - 1)
         return bin_directions(k, rng.random(len(k)), cdf.shape[1])
+
+    def nll(self, states: np.ndarray, actions: np.ndarray) -> float:
+        """The mean negative log-likelihood of the direction bins of unit ``actions``."""
+        k = direction_bins(actions, self.probs.shape[1])
+        return float(-np.log(self.probs[self._cells(states), k]).mean())
 
 
 def tabular_imitator(

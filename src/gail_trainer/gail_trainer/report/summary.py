@@ -129,6 +129,7 @@ def build_summary(
             for k, g in graphs.items()
         },
         "demos": demos,
+        "gail_bc": distilled_meta.get("bc"),
         "gail_exported_at_env_steps": (distilled_meta.get("selected") or {}).get(
             "env_steps", distilled_meta["env_steps"]
         ),
@@ -165,6 +166,17 @@ def _table(summary: dict[str, Any]) -> list[str]:
         )
         lines.append("| " + " | ".join(cells) + " |")
     return lines
+
+
+def _bc_sentence(bc: dict[str, Any] | None) -> str:
+    """The warm start's fit beside the tabular imitator's, when both were measured."""
+    if not bc or "table_heldout_nll" not in bc:
+        return ""
+    return (
+        f" Its behavioural-cloning fit: held-out NLL {bc['bc_heldout_nll']:.4f} nats against the "
+        f"tabular imitator's {bc['table_heldout_nll']:.4f} on the same "
+        f"{bc['heldout_transitions']} held-out demo transitions."
+    )
 
 
 def _eta(seconds: float | None) -> str:
@@ -204,7 +216,9 @@ def write_markdown(out: Path, summary: dict[str, Any]) -> Path:
             for n, r in s["policies"]["GAIL distilled pi(s)"]["regions"].items()
         )
         + f". Its file is GAIL's evaluated checkpoint at {s['gail_exported_at_env_steps']} learner "
-        "env steps (0: the behavioural-cloning warm start). Recurrent pi(s_t | s_0..s_t): "
+        "env steps (0: the behavioural-cloning warm start)."
+        + _bc_sentence(s.get("gail_bc"))
+        + " Recurrent pi(s_t | s_0..s_t): "
         f"criterion {'met' if s['recurrent_meets_criterion'] else '**not met**'}; R^2 of a "
         "linear readout of its memory onto lambda: "
         + ", ".join(
