@@ -167,7 +167,7 @@ def test_bad_input_is_dropped_counted_and_the_bridge_keeps_serving(installed, do
             assert bridge.poll() is None
     finally:
         monitor.close()
-        bridge.stop()
+        bridge.stop(timeout=30.0)  # a clean shutdown, however busy the cores are
     text = log.read_text()  # a line for the first drop taken (then at most one a second)
     assert (
         "dropped lambda message: lambda: expected run, step and 2 values, got 5" in text

@@ -131,7 +131,7 @@ def test_tiny_main_job_writes_every_output_and_resumes(installed, tmp_path):
 
 
 def test_interrupted_during_gail_resumes_without_redoing_finished_stages(installed, tmp_path):
-    cmd = main_job_cmd(tmp_path, "--gail-set", "total_steps=600000")
+    cmd = main_job_cmd(tmp_path, "--gail-set", "total_steps=100000")
     # SIGINT at its default disposition in the child: a test runner started in the
     # background (``cmd &``) ignores SIGINT, and a child would inherit that
     proc = subprocess.Popen(
@@ -146,7 +146,7 @@ def test_interrupted_during_gail_resumes_without_redoing_finished_stages(install
         lines.append(line)
         if line.startswith("[gail] running"):
             break
-    time.sleep(4.0)  # inside the GAIL loop (600k steps take ~30 s)
+    time.sleep(4.0)  # inside the GAIL loop (100k steps take ~30 s)
     proc.send_signal(signal.SIGINT)
     rest, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-2000:]

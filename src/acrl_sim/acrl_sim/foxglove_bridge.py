@@ -116,6 +116,11 @@ class FoxgloveBridge(AcrlNode):
             )
         }
         self.scene = SceneUpdateChannel(SCENE_CHANNEL)
+        # said before the readers exist: once the graph sees them matched, the line is written
+        self.get_logger().info(
+            f"serving ws://{host}:{self.server.port} (Foxglove WebSocket): "
+            f"{', '.join([*CHANNELS.values(), SCENE_CHANNEL])}"
+        )
         # The readers live on a node no executor spins: a timer takes what they hold in batches
         # (no per-message callback). Deeper than the writers' history, so a bridge that
         # falls behind while the graph runs at full speed catches up without losing a message.
@@ -137,10 +142,6 @@ class FoxgloveBridge(AcrlNode):
         self.create_timer(1.0 / poll_hz, self.take_all)
         if rate > 0:
             self.create_timer(1.0 / rate, self.publish_scene)
-        self.get_logger().info(
-            f"serving ws://{host}:{self.server.port} (Foxglove WebSocket): "
-            f"{', '.join([*CHANNELS.values(), SCENE_CHANNEL])}"
-        )
 
     def take_all(self) -> None:
         """Hand every message the readers hold to its handler, topic by topic, in order."""

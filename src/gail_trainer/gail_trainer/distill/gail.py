@@ -20,7 +20,7 @@ and the stationary occupancy amplifies small errors there: an MLP on (x, y) with
 held-out NLL than the tabular imitator still missed the occupancy. The default learner is
 therefore local: its logits are linear in a **tile coding** of the position (``tilings`` grids
 of ``tile_cells`` cells a side, each shifted; ``position_tiles`` in the policy file), which
-resolves the edges at a tenth of the disc radius and generalises across the shifted grids. BC
+puts a tile boundary every 0.1 and generalises across the shifted grids. BC
 on it is a convex fit; its held-out NLL is reported beside the tabular imitator's on the same
 split (every ``HOLDOUT``-th demo run held out). ``tilings: 0`` is the MLP learner.
 
@@ -51,13 +51,15 @@ lingers in one region drives the other lambda beyond anything the expert shows.
 ``critic_sees_lambda``: the value network also sees lambda (the actor still sees s only:
 :class:`PositionActorPolicy`), since the reward depends on it.
 
-**What it achieves here** (README, "Distillation"; ``bench/occupancy_bound.py``,
-``bench/distill_speed.py``). Even exact occupancy matching (a tabular pi(a|s) = rho_E(s, a) /
-rho_E(s)) reproduces the expert's occupancy and mean time fractions. It also reproduces its
-mean visit length, but not its regular visits: a memoryless policy's stays in a region have a
-long tail, and the worst of 100 runs falls far below 0.35. The warm start gets close to that
-bound on the mean. In every setting tried, adversarial training moved away from it, and the
-default exports the best evaluated checkpoint (``keep_best``).
+**What it achieves here** (README, "Distillation"; ``bench/distill_speed.py``,
+``bench/occupancy_bound.py``). On the quick expert's 2,000 x 1,000 demos, BC of the tile
+learner has a better held-out NLL than the tabular imitator (2.5548 against 2.5574 nats). Its
+occupancy is still a sensitive fit's: over seeds its imitation JS lands on either side of the
+limit. From that start the adversarial stage lowered the JS in the seeds measured, and the
+export met the memoryless criterion (mean >= c_i, JS <= 2 x the demos' split-half) within
+115k learner steps. The worst run stays at the memoryless bound, near 0: a memoryless
+policy's stays in a region have a long tail. From scratch (no warm start, no BC term) these
+small steps learn nothing in 3M learner steps.
 """
 
 from __future__ import annotations

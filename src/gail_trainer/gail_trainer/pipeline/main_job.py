@@ -95,6 +95,8 @@ PROFILES: dict[str, dict[str, Any]] = {
             "eval_steps=1000",
             "js_runs=10",
             "episode_steps=200",
+            "disc_batch_size=1024",  # a smoke test: smaller discriminator steps than quick's
+            "disc_updates=16",
         ],
         "recurrent": "default",
         "recurrent_set": ["epochs=2", "eval_every_epochs=1", "eval_runs=20", "eval_steps=1000"],
