@@ -470,8 +470,9 @@ def ppo_to_policy(model: PPO, task: TaskConfig, k: int, extra: dict[str, Any] | 
 
 
 class GailCallback(BaseCallback):
-    """Between PPO rollouts: train D on the rollout's pairs vs the expert's; evaluate every
-    ``eval_every`` env steps (criterion of the distilled policy, JS to the demos); log."""
+    """Between PPO rollouts: train D on the recent rollouts' pairs vs the expert's, take the BC
+    term's steps (if any); evaluate every ``eval_every`` env steps (criterion of the distilled
+    policy, JS to the demos); log."""
 
     def __init__(self, cfg, task, demos, disc, log_path, t_start, progress, tb=None) -> None:
         super().__init__()
