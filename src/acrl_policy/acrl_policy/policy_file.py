@@ -113,7 +113,7 @@ def position_tiles(scaled: np.ndarray, tilings: int, cells: int) -> np.ndarray:
     """The tile coding of positions scaled to ``[0, 1]^2``: ``(N, T (C + 1)^2)`` indicators,
     one per grid set (:func:`tile_indices`)."""
     flat = tile_indices(scaled, tilings, cells)
-    out = np.zeros((len(flat), tilings * (cells + 1) ** 2))
+    out = np.zeros((len(flat), tile_count({"tilings": tilings, "cells": cells})))
     np.put_along_axis(out, flat, 1.0, axis=1)
     return out
 

@@ -327,8 +327,9 @@ class PositionActorPolicy(ActorCriticPolicy):
 
 def make_ppo(cfg: dict[str, Any], env: VecEnv) -> PPO:
     """SB3 PPO with a profile's settings, a categorical policy over the direction bins: an MLP
-    on the position (``actor_net_arch``) or, with ``tilings`` > 0, on the position and its tile
-    coding (actor and critic each read the tiles; ``actor_net_arch: []`` is linear in them)."""
+    on the position (``actor_net_arch``) or, with ``tilings`` > 0, on the tile coding of the
+    position in its place (actor and critic each read the tiles; ``actor_net_arch: []`` is
+    linear in them)."""
     kwargs: dict[str, Any] = {
         "net_arch": {"pi": list(cfg["actor_net_arch"]), "vf": list(cfg["net_arch"])}
     }
