@@ -7,7 +7,7 @@ import pytest
 from conftest import replay_into_policy_node
 
 from acrl_policy.policy_file import load_policy
-from acrl_sim import bag
+from acrl_sim import bag, recorder
 from acrl_sim.launch import NodeProcess, find_executable, graph_env, ros_args, wait_until
 from acrl_sim.world import TaskConfig
 from dual_updater.dual import dual_trajectory
@@ -480,3 +480,57 @@ def test_finding_3_chunk_crcs_are_written_and_a_flipped_byte_fails_the_read(
     with pytest.raises(bag.BagError, match=f"chunk at byte {start} fails its CRC"):
         reindex(tmp_path / "d")
     assert mcap.read_bytes() == bytes(data) and not (tmp_path / "d.orig").exists()  # untouched
+
+
+def _place(events):
+    """Feed an ActionPlacer poses ("p", step) and actions ("a", step, tag) in the order the
+    recorder takes them; what it wrote (bag row -> tag) and counted."""
+    placer = recorder.ActionPlacer()
+    last_pose, rows, counts = None, {}, {}
+
+    def take(placed):
+        for p in placed:
+            counts[p.what] = counts.get(p.what, 0) + 1
+            if p.what in ("write", "gap"):
+                assert p.index not in rows, f"row {p.index} written twice"
+                rows[p.index] = p.raw.decode()
+
+    for kind, step, *tag in events:
+        if kind == "p":
+            new_run = last_pose is None or (step == 0 and last_pose != 0)
+            last_pose = step
+            take(placer.pose(step, new_run))
+        else:
+            take(placer.action(step, tag[0].encode()))
+    take(placer.end())
+    return rows, counts
+
+
+def test_finding_13_an_action_taken_before_the_pose_it_answers_goes_to_that_pose():
+    """Before: the recorder took a restarted sim's first answer (action of step 0) before that
+    run's pose 0, counted it and the next 1,301 as repeats of the old run's, and wrote the rest
+    as the old run's (CI, test_finding_12 [sim_node]). Now an action waits for its pose."""
+    old = [e for k in range(3) for e in (("p", k), ("a", k, f"A{k}"))]
+    # the sim killed in step 3: its pose reached the policy, not the recorder
+    new = [("a", 3, "A3"), ("a", 0, "B0"), ("p", 0), ("a", 1, "B1"), ("p", 1), ("p", 2)]
+    rows, counts = _place([*old, *new, ("a", 2, "B2")])
+    assert rows == {0: "A0", 1: "A1", 2: "A2", 3: "B0", 4: "B1", 5: "B2"}
+    assert counts == {"write": 6, "unanswered": 1}
+    # the killed step's pose reached the recorder after the new run's first answer
+    rows, counts = _place([*old, ("a", 0, "B0"), ("p", 3), ("p", 0), ("a", 1, "B1"), ("p", 1)])
+    assert rows == {0: "A0", 1: "A1", 2: "A2", 4: "B0", 5: "B1"}, "pose 3 has no answer"
+
+
+def test_a_repeated_first_answer_waits_and_is_counted_once_the_run_goes_on():
+    # a lock-step re-send of step 0, then the answer to pose 1 before pose 1
+    events = [("p", 0), ("a", 0, "A0"), ("a", 0, "A0"), ("a", 1, "A1"), ("p", 1), ("p", 2)]
+    rows, counts = _place([*events, ("a", 2, "A2")])
+    assert rows == {0: "A0", 1: "A1", 2: "A2"} and counts == {"write": 3, "repeated": 1}
+    # a restarted policy answers the sim's history again, from step 0
+    run = [e for k in range(5) for e in (("p", k), ("a", k, f"A{k}"))]
+    again = [("a", k, f"R{k}") for k in range(5)]
+    rows, counts = _place([*run, ("p", 5), *again, ("a", 5, "A5"), ("p", 6), ("a", 6, "A6")])
+    assert rows == {k: f"A{k}" for k in range(7)} and counts == {"write": 7, "repeated": 5}
+    # the recording ends while a repeat of step 0 waits: the steps behind it are written
+    rows, counts = _place([("p", 0), ("a", 0, "A0"), ("p", 1), ("a", 0, "A0"), ("a", 1, "A1")])
+    assert rows == {0: "A0", 1: "A1"} and counts == {"write": 2, "repeated": 1}

@@ -65,6 +65,8 @@ def test_vecenv_is_seeded():
 def test_sb3_sac_trains_on_the_vecenv():
     from stable_baselines3 import SAC
 
+    from gail_trainer.expert.train_expert import quiet_logger
+
     venv = RegionsVecEnv(16, augmented=True, seed=0)
     model = SAC(
         "MlpPolicy",
@@ -74,5 +76,6 @@ def test_sb3_sac_trains_on_the_vecenv():
         seed=0,
         policy_kwargs={"net_arch": [32, 32]},
     )
+    model.set_logger(quiet_logger())  # no empty /tmp/SB3-* folder
     model.learn(320)
     assert model.num_timesteps == 320 and model.replay_buffer.size() == 320 // 16

@@ -17,6 +17,24 @@ JSON_TOPICS = {"/acrl/pose", "/acrl/action", "/acrl/lambda", "/acrl/time_fractio
 STEPS = 400
 
 
+def runs(payloads: list[dict]) -> tuple[list[dict], list[dict]]:
+    """The live run's payloads and the replay's, each step once: a lock-step re-send (the
+    policy's answer to a re-sent pose; lambda_0 and lambda_1 again, the dual updater's answer to
+    a re-sent step 0) is served as it was on the graph, and must repeat its step exactly. The
+    replay starts at the second step 0 that follows a step past 1."""
+    starts = [
+        i for i, p in enumerate(payloads) if p["step"] == 0 and i and payloads[i - 1]["step"] > 1
+    ]
+    cut = starts[0] if starts else len(payloads)
+    out = []
+    for part in (payloads[:cut], payloads[cut:]):
+        first: dict[int, dict] = {}
+        for p in part:
+            assert first.setdefault(p["step"], p) == p, f"step {p['step']}: {first[p['step']]}, {p}"
+        out.append(list(first.values()))
+    return out[0], out[1]
+
+
 def subscribed(log_path, topics):
     text = log_path.read_text()
     return all(f"subscribed to {t}" in text for t in topics)
@@ -36,15 +54,22 @@ def test_a_websocket_client_gets_every_step_as_the_monitor_recorded_it(
             bag_path = tmp_path / "bag"
             run = run_graph(random_expert, STEPS, seed=3, domain_id=domain_id, record_bag=bag_path)
 
-            def complete(n):
-                return lambda: all(len(client.json(t)) >= n for t in JSON_TOPICS)
+            rec = run.recording.arrays()  # what the monitor recorded, each step once
+            steps = {t: STEPS for t in JSON_TOPICS} | {"/acrl/lambda": len(rec["lambdas"])}
 
-            assert wait_until(complete(STEPS), 30), {t: len(client.json(t)) for t in JSON_TOPICS}
-            got = {t: client.json(t) for t in JSON_TOPICS}
+            def complete(part: int):
+                def check() -> bool:
+                    return all(len(runs(client.json(t))[part]) >= steps[t] for t in JSON_TOPICS)
+
+                return check
+
+            def counts() -> dict:
+                return {t: len(client.json(t)) for t in JSON_TOPICS}
+
+            assert wait_until(complete(0), 30), counts()  # the whole live run, then the replay
             pose_log_times = [t for t, _ in client.raw("/acrl/pose")]
             scenes = client.raw("/acrl/scene")
             # the recorded bag replayed with play: the same run again, from step 0
-            n_lam = len(got["/acrl/lambda"])
             topics = "['/acrl/pose','/acrl/action','/acrl/lambda']"
             player = NodeProcess(
                 "acrl_sim",
@@ -54,28 +79,26 @@ def test_a_websocket_client_gets_every_step_as_the_monitor_recorded_it(
                 log_path=tmp_path / "play.log",
             )
             assert player.wait(120) == 0, player.log_tail()
-            counts = {t: len(client.json(t)) for t in JSON_TOPICS}
-            assert wait_until(complete(2 * STEPS), 30), counts
-            replayed = {t: client.json(t) for t in JSON_TOPICS}
+
+            assert wait_until(complete(1), 30), counts()
+            served = {t: client.json(t) for t in JSON_TOPICS}
     finally:
         bridge.stop()
-    for t in ("/acrl/pose", "/acrl/action", "/acrl/time_fraction"):
-        assert replayed[t][STEPS:] == got[t], t  # payload for payload, step for step
-    lam_again = replayed["/acrl/lambda"][n_lam:]  # the recorded steps, played again
-    assert len(lam_again) >= STEPS and lam_again == got["/acrl/lambda"][: len(lam_again)]
-    rec = run.recording.arrays()
+    got, again = {}, {}
+    for t in JSON_TOPICS:  # the live run, then the same steps played from the bag
+        got[t], again[t] = runs(served[t])
+        assert again[t] == got[t], t  # payload for payload, step for step
     assert len(rec["poses"]) == STEPS and len(rec["lambdas"]) >= STEPS
     poses = got["/acrl/pose"]
     assert [p["step"] for p in poses] == list(range(STEPS))
     assert np.array_equal([[p["x"], p["y"]] for p in poses], rec["poses"])  # exact floats
-    assert pose_log_times == [k * 100_000_000 for k in range(STEPS)]  # on the sim's clock
+    assert pose_log_times[:STEPS] == [k * 100_000_000 for k in range(STEPS)]  # the sim's clock
     actions = got["/acrl/action"]
     assert [a["step"] for a in actions] == list(range(STEPS))
     assert np.array_equal([[a["x"], a["y"]] for a in actions], rec["actions"])
     lam = got["/acrl/lambda"]  # lambda_0 .. lambda_STEPS: the steps the messages carry
-    assert [m["step"] for m in lam] == list(range(len(lam)))
-    k = min(len(lam), len(rec["lambdas"]))
-    assert np.array_equal([[m[n] for n in TASK.region_names] for m in lam[:k]], rec["lambdas"][:k])
+    assert [m["step"] for m in lam] == list(range(len(rec["lambdas"])))
+    assert np.array_equal([[m[n] for n in TASK.region_names] for m in lam], rec["lambdas"])
     assert rec["lambdas"][1:].max() > 0  # the check sees moving multipliers, not zeros only
     frac = got["/acrl/time_fraction"]
     inside = World(TASK).constraint_rewards(rec["poses"])

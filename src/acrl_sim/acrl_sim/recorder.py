@@ -3,8 +3,9 @@
 Subscriptions are raw: each message is written as the bytes received, logged at the sim time
 of its step (see :mod:`acrl_sim.bag`), once: a message of a step already written (a lock-step
 re-send, a restarted node's answers to old steps) is counted as ``repeated_<topic>`` and not
-written again. Poses and actions are keyed by the step in their stamp, the arrays by their run and
-step; an array of another run than the current one is a new run's only at step 0. A message
+written again. Poses are keyed by the step in their stamp, the arrays by their run and step; an
+array of another run than the current one is a new run's only at step 0. Actions carry no run:
+an action is written once the pose it answers is (:class:`ActionPlacer`). A message
 that breaks the contract (the checks the nodes apply) is dropped and counted, so bad input
 injected into a run does not spoil its recording. SIGINT/SIGTERM close the bag
 completely (metadata.yaml written). With ``exit_after_steps`` N it also closes and exits by
@@ -22,7 +23,9 @@ into ``acrl_provenance.json`` beside the MCAP file as soon as it arrives (for ``
 from __future__ import annotations
 
 import sys
+from collections import deque
 from pathlib import Path
+from typing import NamedTuple
 
 from rclpy.serialization import deserialize_message
 
@@ -30,6 +33,101 @@ from acrl_sim import bag
 from acrl_sim import interfaces as itf
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
 from acrl_sim.world import ConfigError, load_task_config
+
+
+class Placed(NamedTuple):
+    """What became of an action: ``write`` at ``index`` (the global step of the pose it
+    answers), ``repeated``, ``gap`` (written, steps after ``last`` are missing) or
+    ``unanswered`` (its pose is not in the bag)."""
+
+    what: str
+    step: int
+    raw: bytes = b""
+    index: int = -1
+    last: int = -1
+
+
+class ActionPlacer:
+    """Which recorded pose each action answers (rclpy-free; the recorder feeds it).
+
+    An action carries its step, not its run, and comes on its own reader: the answer to a new
+    run's pose 0 can be taken before that pose. (In CI a restarted sim's first 1,302 answers
+    were counted as repeats of the old run's and its later ones written as the old run's.) So
+    an action is written only once the pose it answers is recorded, in the order the actions
+    came. An action of step 0 when the run's action 0 is written already is either a repeat
+    (a lock-step re-send, a restarted policy answering the sim's history) or the first answer
+    of a run whose pose 0 is not here yet. It waits, and every action after it, until the poses
+    tell which:
+
+    - a new run's pose 0: it is that run's first answer. Actions waiting before it answer poses
+      of the old run that the bag does not hold (the step the sim was killed in): unanswered.
+    - a pose of the current run two or more steps past the run's last written answer: the
+      current run goes on, and it was a repeat. (A sim sends pose k + 1 only once it has
+      answer k, and a run's answers come before the next run's, so the old run's last pose is
+      at most one step past its last answer.)
+    - no more poses (:meth:`end`): a repeat.
+    """
+
+    def __init__(self) -> None:
+        self.waiting: deque[tuple[int, bytes]] = deque()
+        self.base = 0  # global step of the current run's pose 0
+        self.first = 0  # global step of the current run's first recorded pose
+        self.poses = 0  # poses recorded, all runs
+        self.last: int | None = None  # step of the current run's last written answer
+
+    def action(self, step: int, raw: bytes) -> list[Placed]:
+        self.waiting.append((step, raw))
+        return self._drain()
+
+    def pose(self, step: int, new_run: bool) -> list[Placed]:
+        """A pose recorded (not a repeat) of ``step``; ``new_run`` when it starts a run."""
+        out: list[Placed] = []
+        if new_run and self.poses:
+            while self.waiting and self.waiting[0][0] != 0:
+                out.append(self._stale(*self.waiting.popleft()))
+            self.last = None
+        if new_run:
+            self.base, self.first = self.poses - step, self.poses
+        self.poses += 1
+        if self._held() and step >= self.last + 2:
+            out.append(Placed("repeated", *self.waiting.popleft()))
+        return out + self._drain()
+
+    def end(self) -> list[Placed]:
+        """No more poses will be recorded: what waits is placed or counted."""
+        out: list[Placed] = []
+        while self.waiting:
+            if self._held():
+                out.append(Placed("repeated", *self.waiting.popleft()))
+            out += self._drain()
+            if self.waiting and not self._held():
+                out.append(self._stale(*self.waiting.popleft()))
+        return out
+
+    def _held(self) -> bool:
+        return bool(self.waiting) and self.waiting[0][0] == 0 and self.last is not None
+
+    def _stale(self, step: int, raw: bytes) -> Placed:
+        old = self.last is not None and step <= self.last
+        return Placed("repeated" if old else "unanswered", step, raw)
+
+    def _drain(self) -> list[Placed]:
+        out: list[Placed] = []
+        while self.waiting and not self._held():
+            step, raw = self.waiting[0]
+            last = -1 if self.last is None else self.last
+            if step <= last:
+                out.append(Placed("repeated", step, raw))
+            elif self.base + step < self.first:
+                out.append(Placed("unanswered", step, raw))  # before the bag's first pose
+            elif self.base + step >= self.poses:
+                break  # its pose is not here yet
+            else:
+                what = "gap" if step > last + 1 else "write"
+                out.append(Placed(what, step, raw, self.base + step, last))
+                self.last = step
+            self.waiting.popleft()
+        return out
 
 
 class Recorder(AcrlNode):
@@ -71,6 +169,7 @@ class Recorder(AcrlNode):
             (itf.CONSTRAINT_REWARDS_TOPIC, itf.LAMBDA_TOPIC)
         )
         self.run_base = 0  # global step of the current run's step 0 (for /clock)
+        self.answers = ActionPlacer()
         for topic in bag.SCHEMA:  # a deep queue for /clock too (rclpy's own reader keeps 1)
             qos = itf.CLOCK_RECORD_QOS if topic == itf.CLOCK_TOPIC else itf.STEP_READER_QOS
             self.create_subscription(
@@ -110,6 +209,8 @@ class Recorder(AcrlNode):
             key = self._check(topic, raw)
         except itf.BadMessage as exc:
             return self.drop(name, str(exc))
+        if topic == itf.ACTION_TOPIC:
+            return self._place(self.answers.action(key[1], raw))
         if topic in self.runs and key[0] != self.runs[topic]:
             # an array of another run belongs to a new run only at its step 0 (a bag holds
             # whole runs); anything else of another run is not the graph's
@@ -121,26 +222,47 @@ class Recorder(AcrlNode):
         return self._accept(topic, key, raw)
 
     def _accept(self, topic: str, key: tuple[int, int], raw: bytes) -> None:
-        """Write a valid message of the run unless its step is written already."""
+        """Write a valid pose or array of the run unless its step is written already."""
         name = topic.rsplit("/", 1)[-1]
         last = self.last.get(topic)
         if last is None:
             new_run = True
-        elif topic not in (itf.POSE_TOPIC, itf.ACTION_TOPIC):  # arrays carry their run
+        elif topic != itf.POSE_TOPIC:  # arrays carry their run
             new_run = key[0] != last[0]
-        elif topic == itf.POSE_TOPIC:  # a pose of step 0 starts a run
+        else:  # a pose of step 0 starts a run
             new_run = key[1] == 0 and last[1] != 0
-        else:  # the action of step 0 of the run the poses started, not an old run's
-            new_run = key[1] == 0 and self.counts[topic] == self.run_base != 0
         if not new_run and key[1] <= last[1]:
             return self.count(f"repeated_{name}")
         if not new_run and key[1] > last[1] + 1:
-            self.count(f"gaps_{name}")  # the read of the bag names the step
-            self.get_logger().error(f"{topic}: step {key[1]} after step {last[1]}")
+            self._gap(topic, key[1], last[1])
         self.last[topic] = key
         if topic == itf.POSE_TOPIC and key[1] == 0:
             self.run_base = self.counts[topic]
-        return self._write(topic, self.counts[topic], raw)
+        self._write(topic, self.counts[topic], raw)
+        if topic == itf.POSE_TOPIC:
+            self._place(self.answers.pose(key[1], new_run))
+            if self.counts[topic] == self.exit_after:  # the last pose this bag will hold
+                self._place(self.answers.end())
+
+    def _gap(self, topic: str, step: int, last: int) -> None:
+        self.count(f"gaps_{topic.rsplit('/', 1)[-1]}")  # the read of the bag names the step
+        self.get_logger().error(f"{topic}: step {step} after step {last}")
+
+    def _place(self, placed: list[Placed]) -> None:
+        """Write or count the actions the placer is done with."""
+        for p in placed:
+            if p.what in ("write", "gap"):
+                if p.what == "gap":
+                    self._gap(itf.ACTION_TOPIC, p.step, p.last)
+                self._write(itf.ACTION_TOPIC, p.index, p.raw)
+            else:
+                self.count(f"{p.what}_action")
+                if p.what == "unanswered":
+                    self.get_logger().info(
+                        f"action of step {p.step}: the bag has no pose it answers (a step the sim "
+                        "was killed in)",
+                        throttle_duration_sec=1.0,
+                    )
 
     def _write(self, topic: str, step: int, raw: bytes) -> None:
         self.writer.write(topic, step, raw)
@@ -175,6 +297,7 @@ class Recorder(AcrlNode):
         return not self.expect_lambda or self.counts[itf.LAMBDA_TOPIC] >= n + 1
 
     def close(self) -> None:
+        self._place(self.answers.end())
         self.writer.close()
         self.get_logger().info(f"closed {self.output}: {self.counts}")
 

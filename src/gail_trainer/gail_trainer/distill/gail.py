@@ -85,7 +85,12 @@ from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import DualDynamics
 from gail_trainer.distill.demos import Demos, bin_directions, direction_bins, evaluation_row
 from gail_trainer.distill.tabular import tabular_imitator
-from gail_trainer.expert.train_expert import EvalLog, tensorboard_logger, torch_mlp_policy
+from gail_trainer.expert.train_expert import (
+    EvalLog,
+    quiet_logger,
+    tensorboard_logger,
+    torch_mlp_policy,
+)
 
 # -- the learner's environment ----------------------------------------------------------------
 
@@ -341,7 +346,7 @@ def make_ppo(cfg: dict[str, Any], env: VecEnv) -> PPO:
             "tilings": cfg["tilings"],
             "cells": cfg["tile_cells"],
         }
-    return PPO(
+    model = PPO(
         PositionActorPolicy if cfg["critic_sees_lambda"] else "MlpPolicy",
         env,
         learning_rate=cfg["learning_rate"],
@@ -358,6 +363,8 @@ def make_ppo(cfg: dict[str, Any], env: VecEnv) -> PPO:
         device="cpu",
         verbose=0,
     )
+    model.set_logger(quiet_logger())
+    return model
 
 
 #: behavioural cloning holds out every HOLDOUT-th demo run, to report a held-out NLL

@@ -107,7 +107,7 @@ def expert_env(cfg: dict[str, Any], task: TaskConfig) -> RegionsVecEnv:
 
 def make_sac(cfg: dict[str, Any], env) -> SAC:
     """SB3 SAC with a profile's settings (one update schedule for the expert and the baseline)."""
-    return SAC(
+    model = SAC(
         "MlpPolicy",
         env,
         learning_rate=cfg["learning_rate"],
@@ -122,6 +122,8 @@ def make_sac(cfg: dict[str, Any], env) -> SAC:
         device="cpu",
         verbose=0,
     )
+    model.set_logger(quiet_logger())
+    return model
 
 
 def tensorboard_logger(folder: str | Path | None) -> Logger | None:
@@ -130,6 +132,12 @@ def tensorboard_logger(folder: str | Path | None) -> Logger | None:
         return None
     Path(folder).mkdir(parents=True, exist_ok=True)
     return configure(str(folder), ["tensorboard"])
+
+
+def quiet_logger() -> Logger:
+    """A logger that writes nothing: the one our models start with (left to itself, SB3 makes
+    an empty ``/tmp/SB3-<time>`` folder on every ``learn()``)."""
+    return Logger(folder=None, output_formats=[])
 
 
 class EvalLog:
