@@ -21,7 +21,7 @@ def runs(payloads: list[dict]) -> tuple[list[dict], list[dict]]:
     """The live run's payloads and the replay's, each step once: a lock-step re-send (the
     policy's answer to a re-sent pose; lambda_0 and lambda_1 again, the dual updater's answer to
     a re-sent step 0) is served as it was on the graph, and must repeat its step exactly. The
-    replay starts at the second step 0 that follows a step past 1."""
+    replay starts at the first step 0 that follows a step past 1."""
     starts = [
         i for i, p in enumerate(payloads) if p["step"] == 0 and i and payloads[i - 1]["step"] > 1
     ]
