@@ -59,7 +59,8 @@ limit. From that start the adversarial stage lowered the JS in the seeds measure
 export met the memoryless criterion (mean >= c_i, JS <= 2 x the demos' split-half) within
 115k learner steps. The worst run stays at the memoryless bound, near 0: a memoryless
 policy's stays in a region have a long tail. From scratch (no warm start, no BC term) these
-small steps learn nothing in 3M learner steps.
+small steps learn nothing in 3M learner steps; with a learning rate of 1e-2 the learner reaches
+both discs within 500k steps, then swings between them (imitation JS 0.06 at best; README).
 """
 
 from __future__ import annotations
