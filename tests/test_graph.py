@@ -124,3 +124,34 @@ def test_sim_publishes_regions_agent_and_path_for_rviz(
     k = int(np.flatnonzero(np.abs(poses - xy[0]).sum(axis=1) < 1e-9)[0])
     np.testing.assert_allclose(poses[k : k + len(xy)], xy, atol=1e-12)
     assert got["agent"][-1].ns == "agent"
+
+
+def test_the_monitor_files_arrays_by_run_and_step_not_by_arrival(domain_id):
+    """CI once saw a graph complete while its monitor kept 0 of 500 rewards and lambdas (the
+    poses and actions all there). The monitor took its run from the first array and each
+    array only if it was the next step, so one array of another run first, or one step out
+    of order, rejected every later one. Now arrays are filed by run and step."""
+    from acrl_sim import interfaces as itf
+    from acrl_sim.monitor import GraphMonitor
+
+    names = ["red", "blue"]
+    ours, other = 11, 12
+    monitor = GraphMonitor(2, domain_id=domain_id)  # nothing runs in this domain
+    try:
+        # another run's transient-local history (steps 1000..), then ours out of order
+        for k in range(1000, 1010):
+            monitor._lambda(itf.make_array([1.0, 2.0], names, other, k))
+        for k in (1, 0, 2, 0):  # the second 0 is a re-send
+            monitor._rewards(itf.make_array([float(k), 0.0], names, ours, k))
+        for k in (0, 2):
+            monitor._lambda(itf.make_array([0.1 * k, 0.0], names, ours, k))
+        monitor._lambda(itf.make_array([-1.0, 0.0], names, ours, 1))  # negative: refused
+        assert monitor.counts()["rewards"] == 3 and monitor.counts()["lambdas"] == 1
+        monitor._lambda(itf.make_array([0.1, 0.0], names, ours, 1))
+        assert monitor.run == ours
+        rec = monitor.snapshot()
+        assert rec.rewards == [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]
+        assert rec.lambdas == [[0.0, 0.0], [0.1, 0.0], [0.2, 0.0]]
+        assert monitor.rejected == {"rewards_repeated": 1, "lambda": 1}
+    finally:
+        monitor.close()

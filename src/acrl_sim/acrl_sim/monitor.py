@@ -42,6 +42,31 @@ class Recording:
         }
 
 
+class _RunArrays:
+    """One run's rewards and lambdas by step, and how many steps from 0 on have arrived."""
+
+    def __init__(self) -> None:
+        self.by_step: dict[str, dict[int, list[float]]] = {"rewards": {}, "lambda": {}}
+        self.prefix = {"rewards": 0, "lambda": 0}
+
+    def add(self, what: str, step: int, values: list[float]) -> bool:
+        """Keep the first values of a step; False for a step already held."""
+        held = self.by_step[what]
+        if step in held:
+            return False
+        held[step] = values
+        while self.prefix[what] in held:
+            self.prefix[what] += 1
+        return True
+
+    def complete(self) -> int:
+        return self.prefix["rewards"] + self.prefix["lambda"]
+
+    def rows(self, what: str) -> list[list[float]]:
+        held = self.by_step[what]
+        return [list(held[k]) for k in range(self.prefix[what])]
+
+
 def _executor(context: Context):
     try:
         from rclpy.experimental import EventsExecutor
@@ -87,7 +112,8 @@ class GraphMonitor:
             )
             n.create_subscription(itf.Float64MultiArray, itf.LAMBDA_TOPIC, self._lambda, qos)
             n.create_subscription(itf.Vector3Stamped, itf.ACTION_TOPIC, self._action, qos)
-        self.run: int | None = None  # the run the arrays belong to (the first one seen)
+        # per run identity, each array topic's values by step (the first message of a step wins)
+        self.runs: dict[int, dict[str, dict[int, list[float]]]] = {}
         n.create_subscription(
             itf.DiagnosticArray, itf.DIAGNOSTICS_TOPIC, self._diagnostics, itf.DIAGNOSTICS_QOS
         )
@@ -122,25 +148,48 @@ class GraphMonitor:
             self.rec.poses.append(xy)
             self.pose_times.append(time.monotonic())
 
-    def _array(self, msg: itf.Float64MultiArray, what: str, rows: list) -> None:
-        """Keep the array of the next step of the run (re-sends and strays are rejected)."""
+    def _array(self, msg: itf.Float64MultiArray, what: str) -> None:
+        """File the array under its run and step. Nothing assumes arrival order or that the
+        first array seen is of this graph's run: the arrays of another run in the domain (a
+        writer's transient-local history) are kept apart, and the graph's run is chosen when
+        read."""
         with self.lock:
             try:
-                run, step, values = itf.read_array(msg, self.m, what)
+                if what == "lambda":
+                    run, step, values = itf.read_lambda(msg, self.m)
+                else:
+                    run, step, values = itf.read_array(msg, self.m, what)
             except itf.BadMessage:
                 return self._reject(what)
-            self.run = run if self.run is None else self.run
-            if run != self.run:
-                return self._reject(f"{what}_other_run")
-            if step != len(rows):
-                return self._reject(f"{what}_repeated" if step < len(rows) else f"{what}_gap")
-            rows.append(values)
+            if not self.runs.setdefault(run, _RunArrays()).add(what, step, values):
+                self._reject(f"{what}_repeated")  # a lock-step re-send
+
+    @property
+    def run(self) -> int | None:
+        """The graph's run: the run with the most arrays from step 0 on (the first seen on a
+        tie); None before any step 0."""
+        with self.lock:
+            return self._run()
+
+    def _run(self) -> int | None:
+        best, most = None, 0
+        for run, arrays in self.runs.items():
+            if arrays.complete() > most:
+                best, most = run, arrays.complete()
+        return best
+
+    def _arrays(self) -> tuple[list[list[float]], list[list[float]]]:
+        """The graph's run's rewards and lambdas of steps 0, 1, ... (up to a missing step)."""
+        run = self._run()
+        if run is None:
+            return [], []
+        return self.runs[run].rows("rewards"), self.runs[run].rows("lambda")
 
     def _rewards(self, msg: itf.Float64MultiArray) -> None:
-        self._array(msg, "rewards", self.rec.rewards)
+        self._array(msg, "rewards")
 
     def _lambda(self, msg: itf.Float64MultiArray) -> None:
-        self._array(msg, "lambda", self.rec.lambdas)
+        self._array(msg, "lambda")
 
     def _action(self, msg: itf.Vector3Stamped) -> None:
         with self.lock:
@@ -161,20 +210,23 @@ class GraphMonitor:
 
     def counts(self) -> dict[str, int]:
         with self.lock:
+            run = self._run()
+            prefix = self.runs[run].prefix if run is not None else {"rewards": 0, "lambda": 0}
             return {
                 "poses": len(self.rec.poses),
-                "rewards": len(self.rec.rewards),
-                "lambdas": len(self.rec.lambdas),
+                "rewards": prefix["rewards"],
+                "lambdas": prefix["lambda"],
                 "actions": len(self.rec.actions),
             }
 
     def snapshot(self) -> Recording:
         with self.lock:
+            rewards, lambdas = self._arrays()
             return Recording(
                 list(self.rec.pose_steps),
                 list(self.rec.poses),
-                [list(r) for r in self.rec.rewards],
-                [list(r) for r in self.rec.lambdas],
+                rewards,
+                lambdas,
                 list(self.rec.action_steps),
                 list(self.rec.actions),
                 {k: dict(v) for k, v in self.rec.diagnostics.items()},

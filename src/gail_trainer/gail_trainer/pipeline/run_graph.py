@@ -223,7 +223,8 @@ def run_graph(
         if not finished:
             raise LaunchError(
                 f"graph did not finish {steps} steps in {limit:.0f} s "
-                f"(got {monitor.counts()}):\n{sim.log_tail()}"
+                f"(got {monitor.counts()}, rejected {monitor.rejected or 'none'}):\n"
+                f"{sim.log_tail()}"
             )
         if sim.poll() != 0:
             raise LaunchError(f"sim_node exited with {sim.poll()}:\n{sim.log_tail()}")
@@ -241,7 +242,10 @@ def run_graph(
                 )
 
             if not wait_until(complete, 30.0):
-                raise LaunchError(f"the monitor received {monitor.counts()} of {steps} steps")
+                raise LaunchError(
+                    f"the monitor received {monitor.counts()} of {steps} steps "
+                    f"(rejected: {monitor.rejected or 'none'})"
+                )
         if record_bag is not None and not wait_until(lambda: procs[0].poll() is not None, 30.0):
             raise LaunchError(f"the recorder did not get all {steps} steps:\n{procs[0].log_tail()}")
     finally:
