@@ -122,7 +122,16 @@ def test_tiny_main_job_writes_every_output_and_resumes(installed, tmp_path):
     plan = json.loads((out / "eta.json").read_text())
     for name, st in summary["stages"].items():
         assert st["eta_s"] == plan["stages"][name]["eta_s"] >= 0 and st["budget"], name
-        assert f"| {name} | {st['budget']} | {st['wall_s']:.1f} |" in report, name
+        assert f"| {name} | {st['budget']} | {st['wall_s']:.1f} " in report, name
+    # the recurrent training ran in its own process alongside GAIL's stages: the job's total
+    # counts the time it waited for it, not its wall time
+    rec_stage = summary["stages"]["recurrent"]
+    assert rec_stage["waited_s"] >= 0 and rec_stage["wall_s"] > 0
+    assert "[recurrent] running alongside in process" in first.stdout
+    assert (out / "recurrent.log").read_text().count("[recurrent] done in") == 1
+    assert summary["total_wall_s"] == pytest.approx(
+        sum(st.get("waited_s", st["wall_s"]) for st in summary["stages"].values()), abs=0.1
+    )
     assert summary["total_eta_s"] == plan["total_eta_s"]
     assert "report" in first.stdout and str(out / "report.md") in first.stdout
     second = subprocess.run(cmd, capture_output=True, text=True, timeout=600)

@@ -112,8 +112,8 @@ class GraphMonitor:
             )
             n.create_subscription(itf.Float64MultiArray, itf.LAMBDA_TOPIC, self._lambda, qos)
             n.create_subscription(itf.Vector3Stamped, itf.ACTION_TOPIC, self._action, qos)
-        # per run identity, each array topic's values by step (the first message of a step wins)
-        self.runs: dict[int, dict[str, dict[int, list[float]]]] = {}
+        # the rewards and lambdas of each run identity seen, by step
+        self.runs: dict[int, _RunArrays] = {}
         n.create_subscription(
             itf.DiagnosticArray, itf.DIAGNOSTICS_TOPIC, self._diagnostics, itf.DIAGNOSTICS_QOS
         )

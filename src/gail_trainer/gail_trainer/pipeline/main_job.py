@@ -21,7 +21,8 @@ Stages (each skipped when its output exists and was made with the same config ha
 8. ``graph_distilled``: the same live graph with the distilled file (dual updater for
    monitoring), recorded -> ``graph_distilled.json``, ``bags/graph_distilled``
 9. ``recurrent``: sequence BC of the recurrent pi over the pose history from the same demos ->
-   ``recurrent.json`` (+ training log and report)
+   ``recurrent.json`` (+ training log and report). It runs in a child process of its own,
+   started with stage 6 (one core each; log ``recurrent.log``); the job waits for it after 8
 10. ``evaluate_recurrent``: its criterion (the expert's own), imitation JS, JS to the expert, the
     memory probe and figures -> ``eval_recurrent/``
 11. ``graph_recurrent``: the same live graph with the recurrent file, recorded ->
@@ -41,6 +42,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
+import os
 import shutil
 import sys
 import time
@@ -308,42 +311,42 @@ def run_main(argv: list[str] | None = None) -> None:
     walls["demos"] = st_d.wall()
     demos = out / "bags" / "demos"
 
-    # 6-8. GAIL into pi(s), its evaluation against the expert, the swap in the live graph --------
+    # 6-11. GAIL into pi(s) and the recurrent policy, each evaluated and swapped in. The
+    # recurrent training needs only the demos: it runs alongside stages 6-8, on the other core.
+    from gail_trainer.pipeline import main_job  # picklable by its name, also as __main__
 
-    def train_message(rep: dict[str, Any]) -> str:
-        sel = rep["selected"] or rep["history"][-1]
-        return (
-            f"{rep['env_steps']} env steps in {rep['wall_s']:.1f} s; exported the evaluation at "
-            f"{sel['env_steps']} steps"
+    rec_train = (out, "recurrent", ("recurrent", "recurrent"), rec_cfg, main_job.recurrent_message)
+    alongside = None
+    if not train_stage(*rec_train, demos, st_d, task, args.force, run=False).done():
+        alongside = Alongside("recurrent", out / "recurrent.log", (*rec_train, demos, st_d, task))
+    try:
+        distilled_stages(
+            out,
+            "memoryless",
+            ("gail", "distilled"),
+            gail_cfg,
+            "GAIL distilled",
+            gail_message,
+            demos,
+            st_d,
+            expert,
+            prof,
+            args,
+            task,
+            walls,
         )
-
-    distilled_stages(
-        out,
-        "memoryless",
-        ("gail", "distilled"),
-        gail_cfg,
-        "GAIL distilled",
-        train_message,
-        demos,
-        st_d,
-        expert,
-        prof,
-        args,
-        task,
-        walls,
-    )
-
-    # 9-11. the recurrent policy from the same demonstrations, evaluated, swapped in ------------
+        if alongside is not None:
+            alongside.join()
+    finally:
+        if alongside is not None:
+            alongside.stop()
     distilled_stages(
         out,
         "recurrent",
         ("recurrent", "recurrent"),
         rec_cfg,
         "recurrent distilled",
-        lambda rep: (
-            f"{rep['demo_runs']} demo runs in {rep['wall_s']:.1f} s; exported epoch "
-            f"{rep['selected']['epoch']}"
-        ),
+        recurrent_message,
         demos,
         st_d,
         expert,
@@ -351,6 +354,7 @@ def run_main(argv: list[str] | None = None) -> None:
         args,
         task,
         walls,
+        trained=alongside is not None,
     )
 
     # 12. the memoryless bound: the tabular occupancy imitator of the same demos ---------------
@@ -538,27 +542,119 @@ def demos_stage(
     return st_d
 
 
+def gail_message(rep: dict[str, Any]) -> str:
+    sel = rep["selected"] or rep["history"][-1]
+    return (
+        f"{rep['env_steps']} env steps in {rep['wall_s']:.1f} s; exported the evaluation at "
+        f"{sel['env_steps']} steps"
+    )
+
+
+def recurrent_message(rep: dict[str, Any]) -> str:
+    return (
+        f"{rep['demo_runs']} demo runs in {rep['wall_s']:.1f} s; exported epoch "
+        f"{rep['selected']['epoch']}"
+    )
+
+
+def train_stage(
+    out, kind, names, cfg, message, demos, st_d, task, force, run: bool = True
+) -> Stage:
+    """The stage ``names[0]`` that trains a lambda-free policy of ``kind`` from the demo bag
+    into ``names[1].json``; trained here unless done (or ``run`` is false)."""
+    from gail_trainer.distill.demos import load_demos
+    from gail_trainer.distill.train_distilled import train_to_files
+
+    train_name, file_name = names
+    path, report = out / f"{file_name}.json", out / f"{file_name}.report.json"
+    st = Stage(out, train_name, [st_d.hash, cfg, task.to_dict()], force, (path, report))
+    if run and not st.done():
+        with st:
+            tb = fresh_dir(out / "tb" / train_name)
+            rep = train_to_files(kind, cfg, task, load_demos([str(demos)], task), path, True, tb)
+            print(f"[{train_name}] {message(rep)}", flush=True)
+    return st
+
+
+def _train_in_child(log: Path, stage_args: tuple) -> None:
+    """A child process's target: :func:`train_stage` with its output in ``log``."""
+    fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
+    train_stage(*stage_args, force=True)  # started because it was not done
+
+
+class Alongside:
+    """A training stage run by a child process while the job goes on (one core each: every
+    trainer here uses one torch thread). :meth:`join` waits and fails the job, naming the log,
+    if the child did; the stage's marker, written by the child, records its own wall time,
+    and :meth:`join` adds the time the job waited for it (``waited_s``)."""
+
+    def __init__(self, name: str, log: Path, stage_args: tuple) -> None:
+        self.name, self.log = name, log
+        from gail_trainer.pipeline import main_job  # by its name, also when run as __main__
+
+        ctx = multiprocessing.get_context("spawn")  # no fork of a process that holds threads
+        self.proc = ctx.Process(
+            target=main_job._train_in_child, args=(log, stage_args), daemon=True
+        )
+        self.proc.start()
+        print(f"[{name}] running alongside in process {self.proc.pid}; log {log}", flush=True)
+
+    def join(self) -> None:
+        t0 = time.monotonic()
+        self.proc.join()
+        waited = round(time.monotonic() - t0, 2)
+        tail = self.log.read_text(errors="replace").strip().splitlines()[-15:]
+        if self.proc.exitcode != 0:
+            sys.exit(
+                f"main_job: error: the {self.name} training exited with {self.proc.exitcode}; "
+                f"{self.log} ends:\n" + "\n".join(tail)
+            )
+        marker = self.log.parent / f".{self.name}.done.json"
+        write_json(marker, {**json.loads(marker.read_text()), "waited_s": waited})
+        print("\n".join(line for line in tail if line.startswith(f"[{self.name}]")), flush=True)
+        print(f"[{self.name}] the job waited {waited:.1f} s for it", flush=True)
+
+    def stop(self) -> None:
+        """End the child if it still runs (the job failed or was interrupted)."""
+        if self.proc.is_alive():
+            self.proc.terminate()
+        self.proc.join()
+
+
 def distilled_stages(
-    out, kind, names, cfg, label, message, demos, st_d, expert, prof, args, task, walls, graph=True
+    out,
+    kind,
+    names,
+    cfg,
+    label,
+    message,
+    demos,
+    st_d,
+    expert,
+    prof,
+    args,
+    task,
+    walls,
+    graph=True,
+    trained=False,
 ) -> None:
     """Three stages of a lambda-free policy of ``kind``: train it from the demo bag
     (``names[0]``, the policy file ``names[1].json``), evaluate it against the expert
     (``evaluate_<names[1]>``) and run it in the live graph (``graph_<names[1]>``; not when
-    ``graph`` is false, as in a sweep's trials)."""
+    ``graph`` is false, as in a sweep's trials). ``trained``: the training was done in this
+    invocation (by :class:`Alongside`), so ``--force`` does not redo it."""
     from acrl_sim.bag import read_bag
-    from gail_trainer.distill.demos import Demos, load_demos
-    from gail_trainer.distill.train_distilled import KINDS, train_to_files
+    from gail_trainer.distill.demos import Demos
+    from gail_trainer.distill.train_distilled import KINDS
     from gail_trainer.report.compare import compare
 
-    train_name, file_name = names
-    path, report = out / f"{file_name}.json", out / f"{file_name}.report.json"
-    st = Stage(out, train_name, [st_d.hash, cfg, task.to_dict()], args.force, (path, report))
-    if not st.done():
-        with st:
-            tb = fresh_dir(out / "tb" / train_name)
-            rep = train_to_files(kind, cfg, task, load_demos([str(demos)], task), path, True, tb)
-            print(f"[{train_name}] {message(rep)}")
-    walls[train_name] = st.wall()
+    file_name = names[1]
+    st = train_stage(out, kind, names, cfg, message, demos, st_d, task, args.force and not trained)
+    path, report = st.outputs
+    walls[st.name] = st.wall()
     try:
         policy = load_policy(path, task=task)
     except PolicyFileError as exc:

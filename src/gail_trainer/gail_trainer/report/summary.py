@@ -87,7 +87,10 @@ def build_summary(
     base_meta = _read(out / "baseline.json")["training"]
     stages = {}
     for name in stage_names:
-        stages[name] = {"wall_s": _read(out / f".{name}.done.json")["wall_s"]}
+        marker = _read(out / f".{name}.done.json")
+        stages[name] = {"wall_s": marker["wall_s"]}
+        if "waited_s" in marker:  # it ran alongside other stages: the job waited only this
+            stages[name]["waited_s"] = marker["waited_s"]
         stages[name]["budget"] = budgets[name]
         if plan is not None:
             stages[name]["eta_s"] = plan["stages"][name]["eta_s"]
@@ -134,7 +137,8 @@ def build_summary(
             "env_steps", distilled_meta["env_steps"]
         ),
         "stages": stages,
-        "total_wall_s": round(sum(s["wall_s"] for s in stages.values()), 1),
+        # the job's own time: a stage run alongside counts the time the job waited for it
+        "total_wall_s": round(sum(s.get("waited_s", s["wall_s"]) for s in stages.values()), 1),
         "total_eta_s": None if plan is None else plan["total_eta_s"],
     }
 
@@ -177,6 +181,13 @@ def _bc_sentence(bc: dict[str, Any] | None) -> str:
         f"tabular imitator's {bc['table_heldout_nll']:.4f} on the same "
         f"{bc['heldout_transitions']} held-out demo transitions."
     )
+
+
+def _wall(stage: dict[str, Any]) -> str:
+    """A stage's wall time; for one run alongside others, also the time the job waited."""
+    if "waited_s" not in stage:
+        return f"{stage['wall_s']:.1f}"
+    return f"{stage['wall_s']:.1f} (alongside; the job waited {stage['waited_s']:.1f})"
 
 
 def _eta(seconds: float | None) -> str:
@@ -239,7 +250,7 @@ def write_markdown(out: Path, summary: dict[str, Any]) -> Path:
         "| stage | budget | wall time (s) | ETA (s) | env steps |",
         "|---|---|---|---|---|",
         *(
-            f"| {name} | {st['budget']} | {st['wall_s']:.1f} | {_eta(st.get('eta_s'))} | "
+            f"| {name} | {st['budget']} | {_wall(st)} | {_eta(st.get('eta_s'))} | "
             f"{st.get('env_steps', st.get('offline', ''))} |"
             for name, st in s["stages"].items()
         ),
@@ -310,7 +321,7 @@ def print_summary(summary: dict[str, Any], out: Path) -> None:
         )
     print(
         "  wall time: "
-        + ", ".join(f"{k} {v['wall_s']:.1f} s" for k, v in s["stages"].items())
+        + ", ".join(f"{k} {_wall(v)} s" for k, v in s["stages"].items())
         + f" (total {s['total_wall_s']:.1f} s"
         + ("" if s["total_eta_s"] is None else f"; ETA was {s['total_eta_s']:.0f} s")
         + ")"
