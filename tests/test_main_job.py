@@ -172,3 +172,27 @@ def test_interrupted_during_gail_resumes_without_redoing_finished_stages(install
         assert f"[{stage}] running" not in again.stdout  # finished stages are skipped
     assert "[gail] running" in again.stdout and "[gail] done" in again.stdout
     assert (out / "report.md").exists()
+
+
+def test_a_training_alongside_that_fails_stops_the_job_naming_its_log(tmp_path):
+    """The recurrent training runs in a child process; if it fails, the job exits with a
+    line naming the stage, its exit code and its log (with the log's last lines), and no
+    marker says the stage is done."""
+    from acrl_sim.world import load_task_config
+    from gail_trainer.pipeline import main_job as mj
+    from gail_trainer.pipeline.profiles import config_dir, load_profile
+
+    task = load_task_config(None)
+    cfg = load_profile(config_dir() / "recurrent.yaml", "default")
+    st_d = mj.Stage(tmp_path, "demos", ["no demos"], False)
+    missing = tmp_path / "bags" / "demos"  # no bag here: the child's load_demos fails
+    args = (tmp_path, "recurrent", ("recurrent", "recurrent"), cfg, mj.recurrent_message)
+    child = mj.Alongside("recurrent", tmp_path / "recurrent.log", (*args, missing, st_d, task))
+    with pytest.raises(SystemExit) as exc:
+        child.join()
+    child.stop()
+    first = str(exc.value.code).splitlines()[0]
+    assert first.startswith("main_job: error: the recurrent training exited with 1;"), first
+    assert str(tmp_path / "recurrent.log") in first
+    assert str(missing) in str(exc.value.code)  # the child's own error, from its log
+    assert not (tmp_path / ".recurrent.done.json").exists()

@@ -268,6 +268,20 @@ def plan(
     ]
 
 
+#: the main job runs the recurrent training in a child process beside these stages
+#: (``main_job.Alongside``)
+ALONGSIDE = ("recurrent", ("gail", "evaluate_distilled", "graph_distilled"))
+
+
+def total_seconds(estimates: list[Estimate]) -> float:
+    """The job's time: the stages' sum less the recurrent training's overlap with the stages it
+    runs beside (one core each, as if neither slowed the other)."""
+    sec = {x.stage: x.seconds for x in estimates}
+    name, beside = ALONGSIDE
+    overlap = min(sec.get(name, 0.0), sum(sec.get(b, 0.0) for b in beside))
+    return sum(sec.values()) - overlap
+
+
 def duration(seconds: float) -> str:
     """``1 h 05 min``, ``4 min 10 s`` or ``12 s``."""
     s = int(round(seconds))
@@ -284,8 +298,7 @@ def format_plan(profile: str, estimates: list[Estimate], probe_s: float) -> str:
     for x in estimates:
         bound = " (at most)" if x.upper_bound else ""
         lines.append(f"  {x.stage:<19} {x.budget:<{width}}  {duration(x.seconds)}{bound}")
-    total = sum(x.seconds for x in estimates)
-    lines.append(f"  {'total':<19} {'':<{width}}  {duration(total)}")
+    lines.append(f"  {'total':<19} {'':<{width}}  {duration(total_seconds(estimates))}")
     return "\n".join(lines)
 
 
@@ -305,5 +318,5 @@ def to_json(
             }
             for x in estimates
         },
-        "total_eta_s": round(sum(x.seconds for x in estimates), 1),
+        "total_eta_s": round(total_seconds(estimates), 1),
     }

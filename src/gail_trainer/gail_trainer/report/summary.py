@@ -321,7 +321,11 @@ def print_summary(summary: dict[str, Any], out: Path) -> None:
         )
     print(
         "  wall time: "
-        + ", ".join(f"{k} {_wall(v)} s" for k, v in s["stages"].items())
+        + ", ".join(
+            f"{k} {v['wall_s']:.1f} s"
+            + (f" alongside (waited {v['waited_s']:.1f} s)" if "waited_s" in v else "")
+            for k, v in s["stages"].items()
+        )
         + f" (total {s['total_wall_s']:.1f} s"
         + ("" if s["total_eta_s"] is None else f"; ETA was {s['total_eta_s']:.0f} s")
         + ")"
