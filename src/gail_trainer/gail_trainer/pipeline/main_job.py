@@ -319,43 +319,17 @@ def run_main(argv: list[str] | None = None) -> None:
     alongside = None
     if not train_stage(*rec_train, demos, st_d, task, args.force, run=False).done():
         alongside = Alongside("recurrent", out / "recurrent.log", (*rec_train, demos, st_d, task))
+    shared = (demos, st_d, expert, prof, args, task, walls)  # what both kinds' stages read
     try:
-        distilled_stages(
-            out,
-            "memoryless",
-            ("gail", "distilled"),
-            gail_cfg,
-            "GAIL distilled",
-            gail_message,
-            demos,
-            st_d,
-            expert,
-            prof,
-            args,
-            task,
-            walls,
-        )
+        gail_labels = ("GAIL distilled", gail_message)
+        distilled_stages(out, "memoryless", ("gail", "distilled"), gail_cfg, *gail_labels, *shared)
         if alongside is not None:
             alongside.join()
     finally:
         if alongside is not None:
             alongside.stop()
-    distilled_stages(
-        out,
-        "recurrent",
-        ("recurrent", "recurrent"),
-        rec_cfg,
-        "recurrent distilled",
-        recurrent_message,
-        demos,
-        st_d,
-        expert,
-        prof,
-        args,
-        task,
-        walls,
-        trained=alongside is not None,
-    )
+    rec_labels = ("recurrent distilled", recurrent_message)
+    distilled_stages(*rec_train[:4], *rec_labels, *shared, trained=alongside is not None)
 
     # 12. the memoryless bound: the tabular occupancy imitator of the same demos ---------------
     from acrl_sim.bag import read_bag

@@ -279,6 +279,7 @@ def run_stages(stages: list[str], trial: Trial, out: Path) -> None:
         return
     st_d = mj.demos_stage(out, st, expert, prof, trial.seed, task, False)
     args = Namespace(force=False, seed=trial.seed)
+    shared = (out / "bags" / "demos", st_d, expert, prof, args, task, walls)
     for kind, stage, names, cfg in (
         ("memoryless", "gail", ("gail", "distilled"), trial.gail_cfg),
         ("recurrent", "recurrent", ("recurrent", "recurrent"), trial.rec_cfg),
@@ -291,13 +292,7 @@ def run_stages(stages: list[str], trial: Trial, out: Path) -> None:
                 cfg,
                 f"{stage} distilled",
                 lambda rep: f"trained in {rep['wall_s']:.1f} s",
-                out / "bags" / "demos",
-                st_d,
-                expert,
-                prof,
-                args,
-                task,
-                walls,
+                *shared,
                 graph=False,
             )
 
