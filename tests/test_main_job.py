@@ -187,7 +187,8 @@ def test_a_training_alongside_that_fails_stops_the_job_naming_its_log(tmp_path):
     st_d = mj.Stage(tmp_path, "demos", ["no demos"], False)
     missing = tmp_path / "bags" / "demos"  # no bag here: the child's load_demos fails
     args = (tmp_path, "recurrent", ("recurrent", "recurrent"), cfg, mj.recurrent_message)
-    child = mj.Alongside("recurrent", tmp_path / "recurrent.log", (*args, missing, st_d, task))
+    stage = mj.train_stage(*args, missing, st_d, task, False, run=False)
+    child = mj.Alongside(stage, tmp_path / "recurrent.log", (*args, missing, st_d, task))
     with pytest.raises(SystemExit) as exc:
         child.join()
     child.stop()

@@ -317,8 +317,9 @@ def run_main(argv: list[str] | None = None) -> None:
 
     rec_train = (out, "recurrent", ("recurrent", "recurrent"), rec_cfg, main_job.recurrent_message)
     alongside = None
-    if not train_stage(*rec_train, demos, st_d, task, args.force, run=False).done():
-        alongside = Alongside("recurrent", out / "recurrent.log", (*rec_train, demos, st_d, task))
+    st_r = train_stage(*rec_train, demos, st_d, task, args.force, run=False)
+    if not st_r.done():
+        alongside = Alongside(st_r, out / "recurrent.log", (*rec_train, demos, st_d, task))
     shared = (demos, st_d, expert, prof, args, task, walls)  # what both kinds' stages read
     try:
         gail_labels = ("GAIL distilled", gail_message)
@@ -565,8 +566,8 @@ class Alongside:
     if the child did; the stage's marker, written by the child, records its own wall time,
     and :meth:`join` adds the time the job waited for it (``waited_s``)."""
 
-    def __init__(self, name: str, log: Path, stage_args: tuple) -> None:
-        self.name, self.log = name, log
+    def __init__(self, stage: Stage, log: Path, stage_args: tuple) -> None:
+        self.stage, self.name, self.log = stage, stage.name, log
         from gail_trainer.pipeline import main_job  # by its name, also when run as __main__
 
         ctx = multiprocessing.get_context("spawn")  # no fork of a process that holds threads
@@ -574,7 +575,7 @@ class Alongside:
             target=main_job._train_in_child, args=(log, stage_args), daemon=True
         )
         self.proc.start()
-        print(f"[{name}] running alongside in process {self.proc.pid}; log {log}", flush=True)
+        print(f"[{self.name}] running alongside in process {self.proc.pid}; log {log}", flush=True)
 
     def join(self) -> None:
         t0 = time.monotonic()
@@ -586,7 +587,7 @@ class Alongside:
                 f"main_job: error: the {self.name} training exited with {self.proc.exitcode}; "
                 f"{self.log} ends:\n" + "\n".join(tail)
             )
-        marker = self.log.parent / f".{self.name}.done.json"
+        marker = self.stage.marker
         write_json(marker, {**json.loads(marker.read_text()), "waited_s": waited})
         print("\n".join(line for line in tail if line.startswith(f"[{self.name}]")), flush=True)
         print(f"[{self.name}] the job waited {waited:.1f} s for it", flush=True)

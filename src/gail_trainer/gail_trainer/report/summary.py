@@ -183,11 +183,12 @@ def _bc_sentence(bc: dict[str, Any] | None) -> str:
     )
 
 
-def _wall(stage: dict[str, Any]) -> str:
+def _wall(stage: dict[str, Any], unit: str = "") -> str:
     """A stage's wall time; for one run alongside others, also the time the job waited."""
+    wall = f"{stage['wall_s']:.1f}{unit}"
     if "waited_s" not in stage:
-        return f"{stage['wall_s']:.1f}"
-    return f"{stage['wall_s']:.1f} (alongside; the job waited {stage['waited_s']:.1f})"
+        return wall
+    return f"{wall} (alongside; the job waited {stage['waited_s']:.1f}{unit})"
 
 
 def _eta(seconds: float | None) -> str:
@@ -321,11 +322,7 @@ def print_summary(summary: dict[str, Any], out: Path) -> None:
         )
     print(
         "  wall time: "
-        + ", ".join(
-            f"{k} {v['wall_s']:.1f} s"
-            + (f" alongside (waited {v['waited_s']:.1f} s)" if "waited_s" in v else "")
-            for k, v in s["stages"].items()
-        )
+        + ", ".join(f"{k} {_wall(v, ' s')}" for k, v in s["stages"].items())
         + f" (total {s['total_wall_s']:.1f} s"
         + ("" if s["total_eta_s"] is None else f"; ETA was {s['total_eta_s']:.0f} s")
         + ")"
