@@ -174,6 +174,7 @@ def test_recurrent_node_reproduces_evaluate_and_its_lockstep_replay(
         start=start,
         record_bag=tmp_path / "live",
         expect_kind="recurrent",
+        log_dir=tmp_path / "logs",  # a failure then quotes the nodes' logs
     )
     assert run.summary["check"]["max_lambda_error"] == 0.0
     live = bag.read_bag(tmp_path / "live", 2)
