@@ -345,7 +345,7 @@ def write_like_ros2_bag_record(path, storage, msgs, n, order, same_instant=False
     t = bag.TYPESTORE.types
     types = {k: v[0] for k, v in bag.SCHEMA.items()}
     types["/rosout"], types["/tf"] = "rcl_interfaces/msg/Log", "tf2_msgs/msg/TFMessage"
-    qos = bag._reliable_volatile(10)
+    qos = bag._reliable(10, bag.QosDurability.VOLATILE)
     with Writer(path, version=9, storage_plugin=bag.STORAGES[storage]) as w:
         conns = {
             topic: w.add_connection(

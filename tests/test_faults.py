@@ -330,3 +330,60 @@ def test_finding_5_a_run_flooded_with_bad_messages_records_as_the_same_run_unflo
     dropped = flooded.recording.diagnostics["recorder"]
     assert dropped["dropped_pose"] >= 1 and dropped["dropped_action"] >= 1, dropped
     assert clean.recording.diagnostics["recorder"].get("dropped_action", 0) == 0
+
+
+def test_a_recorder_that_matches_late_is_served_every_step_and_every_tick(
+    installed, random_expert, domain_id, tmp_path
+):
+    """A recorder started after the run ended (the sim still up) gets the whole run from the
+    writers' histories, /clock included, and closes by itself. Before, /clock was volatile: a
+    recorder whose /clock reader matched late, or whose last ticks were unacknowledged when
+    the sim exited, missed ticks and never reached its step count (CI: "the recorder did not
+    get all 400 steps", a graph otherwise complete)."""
+    steps = 300
+    env = graph_env(domain_id)
+    logs = tmp_path / "logs"
+    nodes = [
+        NodeProcess(pkg, exe, params, env=env, log_path=logs / f"{exe}.log")
+        for pkg, exe, params in (
+            ("dual_updater", "dual_updater_node", {"wait_lambda_subscribers": 1}),
+            (
+                "acrl_policy",
+                "policy_node",
+                {"policy_file": str(random_expert), "deterministic": True},
+            ),
+            (
+                "acrl_sim",
+                "sim_node",
+                {
+                    "max_steps": steps,
+                    "seed": 2,
+                    "wait_pose_subscribers": 1,  # the policy
+                    "exit_when_done": False,
+                },
+            ),
+        )
+    ]
+    rec = None
+    try:
+        sim = nodes[-1]
+        done = f"done after {steps} steps"
+        assert wait_until(lambda: done in sim.log_tail(), 120, poll=0.1), sim.log_tail()
+        rec = NodeProcess(
+            "acrl_sim",
+            "record",
+            {"output": str(tmp_path / "bag"), "exit_after_steps": steps},
+            env=env,
+            log_path=logs / "record.log",
+        )
+        assert wait_until(lambda: rec.poll() is not None, 60, poll=0.1), rec.log_tail()
+        assert rec.poll() == 0, rec.log_tail()
+    finally:
+        for p in [rec, *nodes]:
+            if p is not None:
+                p.stop()
+    check_bag_offline(tmp_path / "bag", random_expert, steps)
+    from rosbags.rosbag2 import Reader
+
+    with Reader(tmp_path / "bag") as r:
+        assert {c.topic: c.msgcount for c in r.connections}["/clock"] == steps

@@ -71,12 +71,12 @@ DEFAULT_STEP_PERIOD_NS = 100_000_000
 _INF = QosTime(0x7FFFFFFF, 0xFFFFFFFF)
 
 
-def _reliable_volatile(depth: int) -> Qos:
+def _reliable(depth: int, durability: QosDurability) -> Qos:
     return Qos(
         QosHistory.KEEP_LAST,
         depth,
         QosReliability.RELIABLE,
-        QosDurability.VOLATILE,
+        durability,
         _INF,
         _INF,
         QosLiveliness.AUTOMATIC,
@@ -85,9 +85,8 @@ def _reliable_volatile(depth: int) -> Qos:
     )
 
 
-#: the offered QoS stored with each connection (mirrors interfaces.STEP_QOS / CLOCK_QOS)
-STEP_QOS = _reliable_volatile(1000)
-CLOCK_QOS = _reliable_volatile(1000)
+#: the offered QoS stored with each connection: interfaces.STEP_QOS, which /clock shares
+STEP_QOS = _reliable(1000, QosDurability.TRANSIENT_LOCAL)
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -143,7 +142,7 @@ class BagWriter:
                 topic,
                 msgtype,
                 typestore=TYPESTORE,
-                offered_qos_profiles=[CLOCK_QOS if topic == CLOCK_TOPIC else STEP_QOS],
+                offered_qos_profiles=[STEP_QOS],
             )
             for topic, (msgtype, _) in SCHEMA.items()
         }

@@ -96,14 +96,10 @@ ACTION_READER_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
-#: /clock: volatile and reliable, as rclpy's time source reads it (a reliable writer also
-#: serves best-effort readers); a writer history as deep as the step topics', so a reader
-#: that falls behind (a recorder) is not overtaken: with depth 1 a recorder lost 14-27 ticks.
-CLOCK_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-#: a recorder's reader of /clock: volatile like the writer, keep-all
-CLOCK_RECORD_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE
-)
+#: /clock: the step topics' QoS, for the same reason (a recorder whose /clock reader matched
+#: late missed every tick; in CI: a complete graph, and a recorder waiting for ticks that never
+#: came). rclpy's time source reads it volatile, which a transient-local writer serves too.
+CLOCK_QOS = STEP_QOS
 DIAGNOSTICS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 #: latched: a viewer started later still gets the regions
 LATCHED_QOS = QoSProfile(

@@ -55,9 +55,8 @@ class Player(AcrlNode):
             raise FatalNodeError(f"{path}: topic(s) not in the bag: {', '.join(unknown)}")
         self.pubs = {}
         for c in self.conns:
-            qos = itf.CLOCK_QOS if c.topic == itf.CLOCK_TOPIC else itf.STEP_QOS
-            self.pubs[c.topic] = self.create_publisher(
-                itf.TOPIC_TYPES[c.topic], rename.get(c.topic, c.topic), qos
+            self.pubs[c.topic] = self.create_publisher(  # /clock included (CLOCK_QOS)
+                itf.TOPIC_TYPES[c.topic], rename.get(c.topic, c.topic), itf.STEP_QOS
             )
         self._ranks = dict.fromkeys(self.pubs, 0)  # the k-th message of a topic is step k
         self._waiting_for: bytes | None = None

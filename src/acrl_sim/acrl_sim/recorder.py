@@ -170,10 +170,9 @@ class Recorder(AcrlNode):
         )
         self.run_base = 0  # global step of the current run's step 0 (for /clock)
         self.answers = ActionPlacer()
-        for topic in bag.SCHEMA:  # a deep queue for /clock too (rclpy's own reader keeps 1)
-            qos = itf.CLOCK_RECORD_QOS if topic == itf.CLOCK_TOPIC else itf.STEP_READER_QOS
+        for topic in bag.SCHEMA:  # keep-all for /clock too (rclpy's own reader keeps 1)
             self.create_subscription(
-                itf.TOPIC_TYPES[topic], topic, self._callback(topic), qos, raw=True
+                itf.TOPIC_TYPES[topic], topic, self._callback(topic), itf.STEP_READER_QOS, raw=True
             )
         self.policy_info: dict[str, str] | None = None
         self.create_subscription(

@@ -183,7 +183,7 @@ class SimNode(AcrlNode):
         if self.exit_when_done:
             # a slow subscriber (a recorder, a monitor) may still be catching up: a writer that
             # exits takes its unacknowledged samples with it
-            for pub in (self.reward_pub, self.pose_pub):
+            for pub in (self.reward_pub, self.pose_pub, self.clock_pub):
                 pub.wait_for_all_acked(Duration(seconds=self.exit_ack_timeout))
         if self.exit_when_done and not self.done.done():
             self.done.set_result(0)

@@ -14,6 +14,7 @@ import argparse
 import json
 import random
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -141,6 +142,8 @@ def run_graph(
     rec_n = int(record_bag is not None)
     fox_n = int(foxglove is not None)
     procs: list[NodeProcess] = []
+    # the recorder always logs, so that its failure can quote its counts
+    scratch = tempfile.TemporaryDirectory(prefix="acrl_record_")
     t0 = time.monotonic()
     try:
         if record_bag is not None:
@@ -156,7 +159,7 @@ def run_graph(
                         "expect_lambda": with_dual,
                     },
                     env=env,
-                    log_path=logs and logs / "record.log",
+                    log_path=(logs or Path(scratch.name)) / "record.log",
                 )
             )
         if foxglove is not None:
@@ -247,6 +250,7 @@ def run_graph(
                     f"(rejected: {monitor.rejected or 'none'})"
                 )
         if record_bag is not None and not wait_until(lambda: procs[0].poll() is not None, 30.0):
+            procs[0].stop()  # a clean close logs what it holds of each topic
             raise LaunchError(f"the recorder did not get all {steps} steps:\n{procs[0].log_tail()}")
     finally:
         for p in reversed(procs):
@@ -255,6 +259,7 @@ def run_graph(
         rec = monitor.snapshot()
         times = list(monitor.pose_times)
         monitor.close()
+        scratch.cleanup()
     rate = (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else 0.0
     summary = summarize(rec, task, steps)
     if record_bag is not None:
