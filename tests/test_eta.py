@@ -91,8 +91,14 @@ def test_plan_is_the_budget_times_the_measured_costs():
     quick = {x.stage: x for x in eta.plan(*configs("quick"), UNIT)}
     assert quick["expert"].upper_bound  # the quick expert stops at its criterion
     text = eta.format_plan("thesis-scale", list(by.values()), 12.0)
-    # the total is the job's time: the recurrent training runs beside GAIL's three stages
-    beside = sum(by[k].seconds for k in ("gail", "evaluate_distilled", "graph_distilled"))
+    # the total is the job's time: the recurrent training runs beside every stage from the
+    # end of the demos to the bound
+    beside_names = list(by)[list(by).index("demos") + 1 : list(by).index("recurrent")]
+    assert beside_names == [
+        *("evaluate_expert", "baseline", "graph_expert"),
+        *("gail", "evaluate_distilled", "graph_distilled", "bound"),
+    ]
+    beside = sum(by[k].seconds for k in beside_names)
     total = sum(x.seconds for x in by.values()) - min(by["recurrent"].seconds, beside)
     assert eta.total_seconds(list(by.values())) == pytest.approx(total)
     assert total < sum(x.seconds for x in by.values())

@@ -205,19 +205,19 @@ def stage_budgets(
     return {
         "expert": f"{e['total_steps']:,} SAC steps{stop}, "
         f"{e['total_steps'] // e['eval_every']} evaluations",
+        "demos": f"{prof['demo_runs']:,} x {prof['demo_steps']:,} transitions",
         "evaluate_expert": f"{prof['eval_runs']} x {prof['eval_steps']:,} steps",
         "baseline": f"{prof['baseline_steps']:,} SAC steps, its evaluation",
         "graph_expert": graph,
-        "demos": f"{prof['demo_runs']:,} x {prof['demo_steps']:,} transitions",
         "gail": f"{g['bc_epochs']} BC passes, {g['total_steps']:,} learner steps, "
         f"{g['total_steps'] // g['eval_every'] + 1} evaluations",
         "evaluate_distilled": "expert and pi(s), JS",
         "graph_distilled": graph,
+        "bound": "tabular imitator, its evaluation",
         "recurrent": f"{r['epochs']} epochs over {_train_runs(prof, r):,} runs, "
         f"{math.ceil(r['epochs'] / r['eval_every_epochs'])} evaluations",
         "evaluate_recurrent": "expert and recurrent, JS",
         "graph_recurrent": graph,
-        "bound": "tabular imitator, its evaluation",
     }
 
 
@@ -244,22 +244,22 @@ def plan(
     seconds = {
         "expert": e["total_steps"] * cost["sac_step"]
         + e["total_steps"] // e["eval_every"] * e["eval_steps"] * cost["eval_step"],
+        "demos": transitions * (cost["demo_write"] + cost["demo_read"]),
         "evaluate_expert": evaluation,
         "baseline": prof["baseline_steps"] * cost["baseline_step"] + evaluation,
         "graph_expert": graph,
-        "demos": transitions * (cost["demo_write"] + cost["demo_read"]),
         "gail": read
         + g["bc_epochs"] * transitions * cost["bc_sample"]
         + g["total_steps"] * cost["gail_step"]
         + (g["total_steps"] // g["eval_every"] + 1) * cost["gail_eval"],
         "evaluate_distilled": read + 3 * evaluation + cost["compare_gail"],
         "graph_distilled": graph,
+        "bound": read + evaluation,
         "recurrent": read
         + r["epochs"] * _train_runs(prof, r) * cost["recurrent_run_epoch"]
         + math.ceil(r["epochs"] / r["eval_every_epochs"]) * cost["recurrent_eval"],
         "evaluate_recurrent": read + 3 * evaluation + cost["compare_recurrent"],
         "graph_recurrent": graph,
-        "bound": read + evaluation,
     }
     budgets = stage_budgets(prof, e, g, r)
     return [
@@ -268,9 +268,20 @@ def plan(
     ]
 
 
-#: the main job runs the recurrent training in a child process beside these stages
-#: (``main_job.Alongside``)
-ALONGSIDE = ("recurrent", ("gail", "evaluate_distilled", "graph_distilled"))
+#: the main job runs the recurrent training in a child process beside these stages, from the
+#: end of ``demos`` on (``main_job.Alongside``)
+ALONGSIDE = (
+    "recurrent",
+    (
+        "evaluate_expert",
+        "baseline",
+        "graph_expert",
+        "gail",
+        "evaluate_distilled",
+        "graph_distilled",
+        "bound",
+    ),
+)
 
 
 def total_seconds(estimates: list[Estimate]) -> float:

@@ -279,7 +279,7 @@ def run_main(argv: list[str] | None = None) -> None:
     t_start = time.monotonic()
     walls: dict[str, float] = {}
 
-    # 1-3. the expert, its evaluation, the primal-dual baseline ------------------------------
+    # 1. the expert ------------------------------------------------------------------------------
     st = expert_stage(out, expert_cfg, task, args.force)
     walls["expert"] = st.wall()
     expert_path = out / "expert.json"
@@ -287,32 +287,12 @@ def run_main(argv: list[str] | None = None) -> None:
         expert = load_policy(expert_path, task=task)
     except PolicyFileError as exc:
         sys.exit(f"main_job: error: {exc}")
-    st_ev = evaluate_expert_stage(out, st, expert, prof, task, args.force)
-    walls["evaluate_expert"] = st_ev.wall()
-    eval_dir = out / "eval_expert"
-    expert_eval = json.loads((eval_dir / "evaluation.json").read_text())
-    st_b = baseline_stage(out, expert_cfg, prof, task, args.force, expert_eval["criterion"])
-    walls["baseline"] = st_b.wall()
-    base_eval = json.loads((out / "eval_baseline" / "evaluation.json").read_text())
-    figures.comparison_bars(
-        {"A-CRL expert pi(s, lambda)": expert_eval, "primal-dual pi(s)": base_eval},
-        task,
-        out / "expert_vs_baseline.png",
-        f"time fraction per region, {expert_eval['runs']} runs x {expert_eval['steps']} steps",
-    )
 
-    # 4. the live graph with the expert ----------------------------------------------------------
-    walls["graph_expert"] = graph_stage(
-        out, "graph_expert", expert_path, "expert", st.hash, prof, args, task
-    )
-
-    # 5. expert demonstrations ---------------------------------------------------------------
+    # 2. expert demonstrations: all the recurrent training needs, so it starts right after them,
+    # in a child process on the other core, and runs alongside stages 3-9 -----------------------
     st_d = demos_stage(out, st, expert, prof, args.seed, task, args.force)
     walls["demos"] = st_d.wall()
     demos = out / "bags" / "demos"
-
-    # 6-11. GAIL into pi(s) and the recurrent policy, each evaluated and swapped in. The
-    # recurrent training needs only the demos: it runs alongside stages 6-8, on the other core.
     from gail_trainer.pipeline import main_job  # picklable by its name, also as __main__
 
     rec_train = (out, "recurrent", ("recurrent", "recurrent"), rec_cfg, main_job.recurrent_message)
@@ -320,45 +300,39 @@ def run_main(argv: list[str] | None = None) -> None:
     st_r = train_stage(*rec_train, demos, st_d, task, args.force, run=False)
     if not st_r.done():
         alongside = Alongside(st_r, out / "recurrent.log", (*rec_train, demos, st_d, task))
-    shared = (demos, st_d, expert, prof, args, task, walls)  # what both kinds' stages read
     try:
+        # 3-5. the expert's evaluation, the primal-dual baseline, the live graph with the expert
+        st_ev = evaluate_expert_stage(out, st, expert, prof, task, args.force)
+        walls["evaluate_expert"] = st_ev.wall()
+        eval_dir = out / "eval_expert"
+        expert_eval = json.loads((eval_dir / "evaluation.json").read_text())
+        st_b = baseline_stage(out, expert_cfg, prof, task, args.force, expert_eval["criterion"])
+        walls["baseline"] = st_b.wall()
+        base_eval = json.loads((out / "eval_baseline" / "evaluation.json").read_text())
+        figures.comparison_bars(
+            {"A-CRL expert pi(s, lambda)": expert_eval, "primal-dual pi(s)": base_eval},
+            task,
+            out / "expert_vs_baseline.png",
+            f"time fraction per region, {expert_eval['runs']} runs x {expert_eval['steps']} steps",
+        )
+        walls["graph_expert"] = graph_stage(
+            out, "graph_expert", expert_path, "expert", st.hash, prof, args, task
+        )
+
+        # 6-8. GAIL into pi(s), evaluated and swapped in; 9. the memoryless bound
+        shared = (demos, st_d, expert, prof, args, task, walls)  # what both kinds' stages read
         gail_labels = ("GAIL distilled", gail_message)
         distilled_stages(out, "memoryless", ("gail", "distilled"), gail_cfg, *gail_labels, *shared)
+        walls["bound"] = bound_stage(out, st_d, demos, prof, task, args.force).wall()
         if alongside is not None:
             alongside.join()
     finally:
         if alongside is not None:
             alongside.stop()
+
+    # 10-12. the recurrent policy (trained alongside), evaluated and swapped in
     rec_labels = ("recurrent distilled", recurrent_message)
     distilled_stages(*rec_train[:4], *rec_labels, *shared, trained=alongside is not None)
-
-    # 12. the memoryless bound: the tabular occupancy imitator of the same demos ---------------
-    from acrl_sim.bag import read_bag
-    from gail_trainer.distill.tabular import tabular_imitator
-
-    tab_dir = out / "eval_tabular"
-    st_t = Stage(
-        out,
-        "bound",
-        [st_d.hash, prof["eval_runs"], prof["eval_steps"], "tabular-50x50x16", EVAL_VERSION],
-        args.force,
-        (tab_dir / "evaluation.json",),
-    )
-    if not st_t.done():
-        with st_t:
-            demo_tr = read_bag(demos, task.num_regions)
-            table = tabular_imitator(demo_tr.states, demo_tr.actions, task)
-            summary, _ = evaluate(
-                table,
-                task,
-                prof["eval_runs"],
-                prof["eval_steps"],
-                seed=0,
-                criterion=distilled_criterion(task),
-            )
-            tab_dir.mkdir(parents=True, exist_ok=True)
-            write_json(tab_dir / "evaluation.json", {**summary, "kind": "tabular"})
-    walls["bound"] = st_t.wall()
 
     # 13. report --------------------------------------------------------------------------------
     from gail_trainer.report.summary import build_summary, print_summary, write_markdown
@@ -430,7 +404,7 @@ def expert_stage(out: Path, expert_cfg: dict, task, force: bool) -> Stage:
 
 
 def evaluate_expert_stage(out: Path, st: Stage, expert, prof: dict, task, force: bool) -> Stage:
-    """2. The expert under Algorithm 2 -> ``eval_expert/`` (JSON, figures 5-7)."""
+    """3. The expert under Algorithm 2 -> ``eval_expert/`` (JSON, figures 5-7)."""
     eval_dir = out / "eval_expert"
     st_ev = Stage(
         out,
@@ -447,7 +421,7 @@ def evaluate_expert_stage(out: Path, st: Stage, expert, prof: dict, task, force:
 
 
 def baseline_stage(out: Path, expert_cfg: dict, prof: dict, task, force: bool, criterion) -> Stage:
-    """3. The primal-dual baseline and its evaluation (under ``criterion``, the expert's) ->
+    """4. The primal-dual baseline and its evaluation (under ``criterion``, the expert's) ->
     ``baseline.json``, ``eval_baseline/``."""
     from gail_trainer.expert.primal_dual import train_primal_dual
 
@@ -489,7 +463,7 @@ def baseline_stage(out: Path, expert_cfg: dict, prof: dict, task, force: bool, c
 def demos_stage(
     out: Path, st: Stage, expert, prof: dict, seed: int, task, force: bool, workers: int = 1
 ) -> Stage:
-    """5. Expert demonstrations under Algorithm 2 -> the bag ``bags/demos``."""
+    """2. Expert demonstrations under Algorithm 2 -> the bag ``bags/demos``."""
     from acrl_sim.bag import read_bag
     from gail_trainer.expert.generate_demos import generate_demos
 
@@ -515,6 +489,37 @@ def demos_stage(
             )
             write_json(demos_json, rep)
     return st_d
+
+
+def bound_stage(out: Path, st_d: Stage, demos: Path, prof: dict, task, force: bool) -> Stage:
+    """9. The memoryless bound: the tabular occupancy imitator counted from the demos, and its
+    evaluation -> ``eval_tabular/``."""
+    from acrl_sim.bag import read_bag
+    from gail_trainer.distill.tabular import tabular_imitator
+
+    tab_dir = out / "eval_tabular"
+    st_t = Stage(
+        out,
+        "bound",
+        [st_d.hash, prof["eval_runs"], prof["eval_steps"], "tabular-50x50x16", EVAL_VERSION],
+        force,
+        (tab_dir / "evaluation.json",),
+    )
+    if not st_t.done():
+        with st_t:
+            demo_tr = read_bag(demos, task.num_regions)
+            table = tabular_imitator(demo_tr.states, demo_tr.actions, task)
+            summary, _ = evaluate(
+                table,
+                task,
+                prof["eval_runs"],
+                prof["eval_steps"],
+                seed=0,
+                criterion=distilled_criterion(task),
+            )
+            tab_dir.mkdir(parents=True, exist_ok=True)
+            write_json(tab_dir / "evaluation.json", {**summary, "kind": "tabular"})
+    return st_t
 
 
 def gail_message(rep: dict[str, Any]) -> str:
