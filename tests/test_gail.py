@@ -271,3 +271,14 @@ def test_on_a_small_budget_the_adversarial_stage_lowers_js_from_its_bc_start(dem
     during = [h["js_to_demos"] for h in rep["history"][1:]]
     # measured when written: 0.116 at the start, 0.087 at best (3 seeds: ratio 0.74-0.76)
     assert min(during) < 0.85 * start, (start, during)
+
+
+def test_ppo_steps_at_the_learning_rate_schedule(demos):
+    """``final_learning_rate``: PPO's rate decays exponentially from ``learning_rate`` to it
+    over the training; without it the rate is constant."""
+    env = gail.DirectionVecEnv(4, TASK, 16, 10, demos, 0.0, 0)
+    decayed = gail.make_ppo(cfg(learning_rate=1e-2, final_learning_rate=1e-4), env)
+    rates = [decayed.lr_schedule(p) for p in (1.0, 0.5, 0.0)]
+    np.testing.assert_allclose(rates, [1e-2, 1e-3, 1e-4], rtol=1e-9)
+    constant = gail.make_ppo(cfg(learning_rate=1e-2), env)
+    assert [constant.lr_schedule(p) for p in (1.0, 0.0)] == [1e-2, 1e-2]

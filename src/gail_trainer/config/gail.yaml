@@ -16,6 +16,7 @@ default:
   burn_in: 0                 # steps dropped at the start of every demo run
   # PPO learner
   learning_rate: 0.0001      # small: the warm-started policy is close already
+  final_learning_rate: 0.0   # > 0: decay exponentially from learning_rate to this over training
   n_steps: 256               # per learner per rollout (64 x 256 = 16,384 transitions)
   batch_size: 1024
   n_epochs: 2

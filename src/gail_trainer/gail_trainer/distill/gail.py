@@ -331,6 +331,16 @@ class PositionActorPolicy(ActorCriticPolicy):
         self.vf_features_extractor = FlattenExtractor(self.observation_space)
 
 
+def learning_rate_schedule(cfg: dict[str, Any]):
+    """PPO's learning rate: ``learning_rate`` throughout, or with ``final_learning_rate`` > 0 an
+    exponential decay to it over the training (SB3 calls it with the progress remaining, 1 -> 0):
+    large steps to learn from nothing, small ones to settle where the fine-tuning works."""
+    start, end = cfg["learning_rate"], cfg["final_learning_rate"]
+    if end <= 0 or end == start:
+        return start
+    return lambda remaining: start**remaining * end ** (1.0 - remaining)
+
+
 def make_ppo(cfg: dict[str, Any], env: VecEnv) -> PPO:
     """SB3 PPO with a profile's settings, a categorical policy over the direction bins: an MLP
     on the position (``actor_net_arch``) or, with ``tilings`` > 0, on the tile coding of the
@@ -350,7 +360,7 @@ def make_ppo(cfg: dict[str, Any], env: VecEnv) -> PPO:
     model = PPO(
         PositionActorPolicy if cfg["critic_sees_lambda"] else "MlpPolicy",
         env,
-        learning_rate=cfg["learning_rate"],
+        learning_rate=learning_rate_schedule(cfg),
         n_steps=cfg["n_steps"],
         batch_size=cfg["batch_size"],
         n_epochs=cfg["n_epochs"],
