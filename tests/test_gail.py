@@ -275,10 +275,13 @@ def test_on_a_small_budget_the_adversarial_stage_lowers_js_from_its_bc_start(dem
 
 def test_ppo_steps_at_the_learning_rate_schedule(demos):
     """``final_learning_rate``: PPO's rate decays exponentially from ``learning_rate`` to it
-    over the training; without it the rate is constant."""
+    over the training, or over its first ``lr_decay_steps``; without it the rate is constant."""
     env = gail.DirectionVecEnv(4, TASK, 16, 10, demos, 0.0, 0)
     decayed = gail.make_ppo(cfg(learning_rate=1e-2, final_learning_rate=1e-4), env)
     rates = [decayed.lr_schedule(p) for p in (1.0, 0.5, 0.0)]
     np.testing.assert_allclose(rates, [1e-2, 1e-3, 1e-4], rtol=1e-9)
+    held = cfg(learning_rate=1e-2, final_learning_rate=1e-4, lr_decay_steps=500, total_steps=1000)
+    rates = [gail.make_ppo(held, env).lr_schedule(p) for p in (1.0, 0.75, 0.5, 0.0)]
+    np.testing.assert_allclose(rates, [1e-2, 1e-3, 1e-4, 1e-4], rtol=1e-9)  # then held
     constant = gail.make_ppo(cfg(learning_rate=1e-2), env)
     assert [constant.lr_schedule(p) for p in (1.0, 0.0)] == [1e-2, 1e-2]

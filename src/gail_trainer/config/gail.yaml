@@ -16,7 +16,8 @@ default:
   burn_in: 0                 # steps dropped at the start of every demo run
   # PPO learner
   learning_rate: 0.0001      # small: the warm-started policy is close already
-  final_learning_rate: 0.0   # > 0: decay exponentially from learning_rate to this over training
+  final_learning_rate: 0.0   # > 0: decay exponentially from learning_rate to this,
+  lr_decay_steps: 0          #   over this many learner steps (0: all of them), then hold it
   n_steps: 256               # per learner per rollout (64 x 256 = 16,384 transitions)
   batch_size: 1024
   n_epochs: 2

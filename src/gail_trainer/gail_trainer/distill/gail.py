@@ -333,12 +333,19 @@ class PositionActorPolicy(ActorCriticPolicy):
 
 def learning_rate_schedule(cfg: dict[str, Any]):
     """PPO's learning rate: ``learning_rate`` throughout, or with ``final_learning_rate`` > 0 an
-    exponential decay to it over the training (SB3 calls it with the progress remaining, 1 -> 0):
-    large steps to learn from nothing, small ones to settle where the fine-tuning works."""
+    exponential decay to it over the first ``lr_decay_steps`` learner steps (0: the whole
+    training), then constant: large steps to learn from nothing, small ones to settle where the
+    fine-tuning works. (SB3 calls it with the progress remaining, 1 -> 0.)"""
     start, end = cfg["learning_rate"], cfg["final_learning_rate"]
     if end <= 0 or end == start:
         return start
-    return lambda remaining: start**remaining * end ** (1.0 - remaining)
+    span = cfg["lr_decay_steps"] / cfg["total_steps"] if cfg["lr_decay_steps"] > 0 else 1.0
+
+    def rate(remaining: float) -> float:
+        t = min(1.0, (1.0 - remaining) / span)
+        return start ** (1.0 - t) * end**t
+
+    return rate
 
 
 def make_ppo(cfg: dict[str, Any], env: VecEnv) -> PPO:
