@@ -52,7 +52,9 @@ def test_played_bag_arrives_in_order_and_equal(recorded, installed, tmp_path):
     rec = NodeProcess(
         "acrl_sim",
         "record",
-        {"output": str(tmp_path / "replay")},
+        # it closes once it holds every step: the player may finish before a recorder slowed
+        # by the load has written what it was sent (CI: 756 of 1,200 actions when stopped)
+        {"output": str(tmp_path / "replay"), "exit_after_steps": steps},
         env=env,
         log_path=tmp_path / "rec.log",
     )
@@ -63,8 +65,10 @@ def test_played_bag_arrives_in_order_and_equal(recorded, installed, tmp_path):
         ]
         p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
         assert p.returncode == 0, p.stderr
+        closed = wait_until(lambda: rec.poll() is not None, 60, poll=0.1)
     finally:
-        rec.stop()
+        rec.stop()  # a clean close logs what it holds of each topic
+    assert closed and rec.poll() == 0, rec.log_tail()
     a, b = bag.read_bag(path, 2), bag.read_bag(tmp_path / "replay", 2)
     for field in ("states", "actions", "rewards", "lambdas", "step", "run"):
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
