@@ -145,3 +145,23 @@ def replay_into_policy_node(bag_path, policy_file, domain: int, topics: str, ste
         rec = monitor.snapshot()
         monitor.close()
     return rec.arrays()
+
+
+def self_closing_recorder(output, steps: int, env, log_path):
+    """A recorder into ``output`` that closes the bag and exits by itself once it holds
+    ``steps`` steps (and lambda_0 .. lambda_steps): a test then waits for it
+    (:func:`wait_closed`), never stops it while it may still be catching up."""
+    from acrl_sim.launch import NodeProcess
+
+    params = {"output": str(output), "exit_after_steps": steps}
+    return NodeProcess("acrl_sim", "record", params, env=env, log_path=log_path)
+
+
+def wait_closed(rec, timeout: float = 60.0) -> None:
+    """Wait for a :func:`self_closing_recorder` to exit 0; if it does not, stop it cleanly (its
+    close logs what it holds of each topic) and fail with its log."""
+    from acrl_sim.launch import wait_until
+
+    closed = wait_until(lambda: rec.poll() is not None, timeout, poll=0.1)
+    rec.stop()
+    assert closed and rec.poll() == 0, rec.log_tail()

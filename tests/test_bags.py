@@ -4,11 +4,11 @@ import subprocess
 
 import numpy as np
 import pytest
-from conftest import replay_into_policy_node
+from conftest import replay_into_policy_node, self_closing_recorder, wait_closed
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim import bag, recorder
-from acrl_sim.launch import NodeProcess, find_executable, graph_env, ros_args, wait_until
+from acrl_sim.launch import find_executable, graph_env, ros_args, wait_until
 from acrl_sim.world import TaskConfig
 from dual_updater.dual import dual_trajectory
 from gail_trainer.expert.generate_demos import generate_demos
@@ -49,15 +49,9 @@ def test_recorded_bag_equals_what_the_nodes_produced(recorded):
 def test_played_bag_arrives_in_order_and_equal(recorded, installed, tmp_path):
     path, _, steps = recorded
     env = graph_env(202)
-    rec = NodeProcess(
-        "acrl_sim",
-        "record",
-        # it closes once it holds every step: the player may finish before a recorder slowed
-        # by the load has written what it was sent (CI: 756 of 1,200 actions when stopped)
-        {"output": str(tmp_path / "replay"), "exit_after_steps": steps},
-        env=env,
-        log_path=tmp_path / "rec.log",
-    )
+    # the player may end before a recorder slowed by the load has written what it was sent
+    # (CI: a recorder stopped as the player ended held 756 of 1,200 actions)
+    rec = self_closing_recorder(tmp_path / "replay", steps, env, tmp_path / "rec.log")
     try:
         cmd = [
             str(find_executable("acrl_sim", "play")),
@@ -65,10 +59,9 @@ def test_played_bag_arrives_in_order_and_equal(recorded, installed, tmp_path):
         ]
         p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
         assert p.returncode == 0, p.stderr
-        closed = wait_until(lambda: rec.poll() is not None, 60, poll=0.1)
+        wait_closed(rec)
     finally:
-        rec.stop()  # a clean close logs what it holds of each topic
-    assert closed and rec.poll() == 0, rec.log_tail()
+        rec.stop()
     a, b = bag.read_bag(path, 2), bag.read_bag(tmp_path / "replay", 2)
     for field in ("states", "actions", "rewards", "lambdas", "step", "run"):
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)

@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import self_closing_recorder, wait_closed
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim import bag
@@ -369,15 +370,8 @@ def test_a_recorder_that_matches_late_is_served_every_step_and_every_tick(
         sim = nodes[-1]
         done = f"done after {steps} steps"
         assert wait_until(lambda: done in sim.log_tail(), 120, poll=0.1), sim.log_tail()
-        rec = NodeProcess(
-            "acrl_sim",
-            "record",
-            {"output": str(tmp_path / "bag"), "exit_after_steps": steps},
-            env=env,
-            log_path=logs / "record.log",
-        )
-        assert wait_until(lambda: rec.poll() is not None, 60, poll=0.1), rec.log_tail()
-        assert rec.poll() == 0, rec.log_tail()
+        rec = self_closing_recorder(tmp_path / "bag", steps, env, logs / "record.log")
+        wait_closed(rec)
     finally:
         for p in [rec, *nodes]:
             if p is not None:

@@ -60,7 +60,10 @@ export met the memoryless criterion (mean >= c_i, JS <= 2 x the demos' split-hal
 115k learner steps. The worst run stays at the memoryless bound, near 0: a memoryless
 policy's stays in a region have a long tail. From scratch (no warm start, no BC term) these
 small steps learn nothing in 3M learner steps; with a learning rate of 1e-2 the learner reaches
-both discs within 500k steps, then swings between them (imitation JS 0.06 at best; README).
+both discs within 500k steps, then swings between them (imitation JS 0.06 at best). A rate that
+decays from 1e-2 (``final_learning_rate``, ``lr_decay_steps``) ends the swing once it is below
+about 5e-4, and the JS then falls at every evaluation, but more slowly than 3M steps allow
+(README, "Distillation").
 """
 
 from __future__ import annotations
