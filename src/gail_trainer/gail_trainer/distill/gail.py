@@ -62,8 +62,8 @@ policy's stays in a region have a long tail. From scratch (no warm start, no BC 
 small steps learn nothing in 3M learner steps; with a learning rate of 1e-2 the learner reaches
 both discs within 500k steps, then swings between them (imitation JS 0.06 at best). A rate that
 decays from 1e-2 (``final_learning_rate``, ``lr_decay_steps``) ends the swing once it is below
-about 5e-4, and the JS then falls at every evaluation, but more slowly than 3M steps allow
-(README, "Distillation").
+about 5e-4; the JS then falls to about 0.016, 8x the limit, and stays there however small the
+steps (README, "Distillation").
 """
 
 from __future__ import annotations
