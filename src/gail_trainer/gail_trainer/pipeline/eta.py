@@ -268,29 +268,21 @@ def plan(
     ]
 
 
-#: the main job runs the recurrent training in a child process beside these stages, from the
-#: end of ``demos`` on (``main_job.Alongside``)
-ALONGSIDE = (
-    "recurrent",
-    (
-        "evaluate_expert",
-        "baseline",
-        "graph_expert",
-        "gail",
-        "evaluate_distilled",
-        "graph_distilled",
-        "bound",
-    ),
-)
+#: the main job runs the recurrent training (the first name) in a child process from the end of
+#: the second on, beside every stage of the plan in between (``main_job.Alongside``)
+ALONGSIDE = ("recurrent", "demos")
 
 
 def total_seconds(estimates: list[Estimate]) -> float:
     """The job's time: the stages' sum less the recurrent training's overlap with the stages it
     runs beside (one core each, as if neither slowed the other)."""
-    sec = {x.stage: x.seconds for x in estimates}
-    name, beside = ALONGSIDE
-    overlap = min(sec.get(name, 0.0), sum(sec.get(b, 0.0) for b in beside))
-    return sum(sec.values()) - overlap
+    name, after = ALONGSIDE
+    names = [x.stage for x in estimates]
+    sec = [x.seconds for x in estimates]
+    if name not in names or after not in names:
+        return sum(sec)
+    beside = sum(sec[names.index(after) + 1 : names.index(name)])
+    return sum(sec) - min(sec[names.index(name)], beside)
 
 
 def duration(seconds: float) -> str:
