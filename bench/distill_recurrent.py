@@ -14,8 +14,11 @@ bag, then, on the exported policy:
 * the R^2 of a linear readout of the memory onto lambda.
 
 The expert is evaluated the same way for reference. The seeds run one after the other (one
-torch thread each), so each wall time is one training on this machine. The last line is
-``recurrent criterion met: K/N seeds; train wall ...``.
+torch thread each), so each wall time is one training on this machine. Before them, one
+training batch of the demos (``batch_runs`` whole runs) is timed forward and backward through
+``torch.nn.GRU`` and through the numpy scan the trainer uses (``recurrent.GRUScan``), in
+alternation in the same run, and the ratio is printed. The last line is ``recurrent criterion
+met: K/N seeds; train wall ...; scan ...x torch's GRU``.
 """
 
 from __future__ import annotations
@@ -25,16 +28,51 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
+import torch
+
 from acrl_policy.policy_file import load_policy
 from acrl_sim.world import load_task_config
 from gail_trainer.distill.demos import Demos, imitation_js, load_demos
-from gail_trainer.distill.recurrent import train_recurrent
+from gail_trainer.distill.recurrent import (
+    RecurrentDirectionNet,
+    gru_sequence,
+    net_to_policy,
+    run_sequences,
+    train_recurrent,
+)
 from gail_trainer.pipeline.profiles import config_dir, load_profile
 from gail_trainer.report.evaluation import evaluate, memory_probe, occupancy_js, rollout
 
 
 def regions_line(ev: dict) -> str:
     return ", ".join(f"{n} {r['mean']:.4f}/{r['worst']:.4f}" for n, r in ev["regions"].items())
+
+
+def scan_speed(cfg: dict, task, demos: Demos, reps: int = 5) -> tuple[float, float]:
+    """Median seconds of one training batch's forward and backward (the GRU and the NLL of the
+    head): through ``torch.nn.GRU``, and through the numpy scan, timed in alternation."""
+    torch.set_num_threads(cfg["torch_threads"])
+    torch.manual_seed(0)
+    inputs = 2 + 2 * task.num_regions if cfg["region_inputs"] else 2
+    net = RecurrentDirectionNet(cfg["hidden_size"], cfg["directions"], inputs, cfg["head_hidden"])
+    pol = net_to_policy(net, task, region_inputs=cfg["region_inputs"])
+    obs, bins, mask = run_sequences(demos, cfg["directions"], pol)
+    obs, bins, mask = obs[: cfg["batch_runs"]], bins[: cfg["batch_runs"]], mask[: cfg["batch_runs"]]
+
+    def batch(gru_forward) -> float:
+        t0 = time.perf_counter()
+        hs = gru_forward(obs)
+        logp = torch.log_softmax(net.logits(hs), -1).gather(-1, bins.unsqueeze(-1)).squeeze(-1)
+        (-(logp * mask).sum() / mask.sum()).backward()
+        net.zero_grad()
+        return time.perf_counter() - t0
+
+    times: dict[str, list[float]] = {"torch": [], "scan": []}
+    for _ in range(reps):
+        times["torch"].append(batch(lambda x: net.gru(x)[0]))
+        times["scan"].append(batch(lambda x: gru_sequence(net.gru, x)))
+    return float(np.median(times["torch"])), float(np.median(times["scan"]))
 
 
 def main() -> None:
@@ -56,6 +94,13 @@ def main() -> None:
     print(
         f"demos: {demos.runs} runs x {demos.steps_per_run} steps; expert (100 x 5000, mean/worst)"
         f": {regions_line(ev_e)}; expert split-half JS {split:.5f}"
+    )
+    profile = load_profile(config_dir() / "recurrent.yaml", "default", args.set)
+    t_torch, t_scan = scan_speed(profile, task, demos)
+    print(
+        f"one batch of {profile['batch_runs']} runs, forward + backward (median of 5): torch GRU "
+        f"{t_torch:.3f} s, numpy scan {t_scan:.3f} s ({t_torch / t_scan:.2f}x)",
+        flush=True,
     )
     results = []
     for seed in args.seeds:
@@ -96,7 +141,8 @@ def main() -> None:
     walls = [r["train_wall_s"] for r in results]
     print(
         f"recurrent criterion met: {met}/{len(results)} seeds; train wall "
-        f"{min(walls):.0f}-{max(walls):.0f} s per seed (max {max(walls) / 60:.1f} min)"
+        f"{min(walls):.0f}-{max(walls):.0f} s per seed (max {max(walls) / 60:.1f} min); "
+        f"scan {t_torch / t_scan:.2f}x torch's GRU"
     )
 
 

@@ -60,6 +60,27 @@ def test_numpy_inference_equals_the_torch_module_step_by_step(region_inputs, hea
         np.testing.assert_allclose(a, np.stack([np.cos(theta), np.sin(theta)], 1), atol=1e-9)
 
 
+def test_the_numpy_scan_is_torchs_gru_forward_and_backward():
+    torch.manual_seed(4)
+    gru = torch.nn.GRU(6, 24, batch_first=True)
+    obs = torch.randn(5, 300, 6)
+    h0 = (0.5 * torch.randn(1, 5, 24)).requires_grad_()
+    weight = torch.randn(5, 300, 24)  # a loss that weighs every step's state differently
+    grads = []
+    for forward in (lambda: gru(obs, h0)[0], lambda: recurrent.gru_sequence(gru, obs, h0)):
+        gru.zero_grad()
+        h0.grad = None
+        hs = forward()
+        (hs * weight).sum().backward()
+        grads.append(
+            [hs.detach().clone(), h0.grad.clone()] + [p.grad.clone() for p in gru.parameters()]
+        )
+    for name, ref, got in zip(["hs", "h0", "w_ih", "w_hh", "b_ih", "b_hh"], *grads, strict=True):
+        scale = float(ref.abs().max())
+        assert scale > 1e-3, name  # every gradient is exercised, none vanishes
+        np.testing.assert_allclose(got.numpy(), ref.numpy(), atol=2e-5 * scale, err_msg=name)
+
+
 @pytest.mark.parametrize("head_hidden", [0, 8])
 def test_recurrent_file_round_trips_and_is_its_own_kind(tmp_path, head_hidden):
     _, pol = random_recurrent(2, region_inputs=True, head_hidden=head_hidden)

@@ -88,6 +88,108 @@ def run_sequences(
 # -- the network --------------------------------------------------------------------------------
 
 
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    """In place: ``x <- 1 / (1 + exp(-x))``."""
+    np.negative(x, out=x)
+    np.exp(x, out=x)
+    x += 1.0
+    return np.reciprocal(x, out=x)
+
+
+class GRUScan(torch.autograd.Function):
+    """torch's GRU recurrence (gate order r, z, n; ``n = tanh(W_in x + b_in + r (W_hn h +
+    b_hn))``, ``h' = (1 - z) n + z h``) over a whole sequence, forward and backward written out
+    in numpy: the same function and the same gradients as ``torch.nn.GRU`` (to float32
+    rounding), at about half its cost here. At these sizes (32 runs x 64 units a step, 1,000
+    steps) a step is dominated by the per-operation overhead of autograd, not by arithmetic.
+
+    ``gi (T, B, 3H)`` is the input projection ``x W_ih^T + b_ih`` of every step (one matmul,
+    left to autograd), ``h0 (B, H)``; returns ``hs (T, B, H)``. The backward pass keeps the
+    per-step gate gradients and forms ``dW_hh`` and ``db_hh`` with one matmul after the loop."""
+
+    @staticmethod
+    def forward(ctx, gi, h0, w_hh, b_hh):
+        g, w, b = gi.detach().numpy(), w_hh.detach().numpy(), b_hh.detach().numpy()
+        steps, batch, h3 = g.shape
+        h = h3 // 3
+        rz = np.empty((steps, batch, 2 * h), np.float32)
+        n = np.empty((steps, batch, h), np.float32)
+        ghn = np.empty((steps, batch, h), np.float32)
+        hs = np.empty((steps + 1, batch, h), np.float32)
+        hs[0] = h0.detach().numpy()
+        wt = np.ascontiguousarray(w.T)
+        gh = np.empty((batch, h3), np.float32)
+        tmp = np.empty((batch, h), np.float32)
+        for t in range(steps):
+            np.matmul(hs[t], wt, out=gh)
+            gh += b
+            np.add(g[t, :, : 2 * h], gh[:, : 2 * h], out=rz[t])
+            _sigmoid(rz[t])
+            ghn[t] = gh[:, 2 * h :]
+            np.multiply(rz[t, :, :h], ghn[t], out=n[t])
+            n[t] += g[t, :, 2 * h :]
+            np.tanh(n[t], out=n[t])
+            np.subtract(hs[t], n[t], out=tmp)
+            tmp *= rz[t, :, h:]
+            np.add(n[t], tmp, out=hs[t + 1])
+        ctx.save_for_backward(w_hh)
+        ctx.saved = (rz, n, ghn, hs)
+        return torch.from_numpy(hs[1:])
+
+    @staticmethod
+    def backward(ctx, grad_hs):
+        (w_hh,) = ctx.saved_tensors
+        w = w_hh.detach().numpy()
+        rz, n, ghn, hs = ctx.saved
+        gout = grad_hs.contiguous().numpy()
+        steps, batch, h = n.shape
+        dgi = np.empty((steps, batch, 3 * h), np.float32)  # d/d(gi): r, z and n pre-activations
+        dgh = np.empty((steps, batch, 3 * h), np.float32)  # d/d(h W_hh^T + b_hh)
+        dh = np.zeros((batch, h), np.float32)
+        dz = np.empty((batch, h), np.float32)
+        dan = np.empty((batch, h), np.float32)
+        tmp = np.empty((batch, h), np.float32)
+        for t in range(steps - 1, -1, -1):
+            dh += gout[t]
+            r, z, nt = rz[t, :, :h], rz[t, :, h:], n[t]
+            np.subtract(hs[t], nt, out=dz)
+            dz *= dh  # dL/dz
+            np.multiply(nt, nt, out=tmp)
+            np.subtract(1.0, tmp, out=tmp)
+            np.multiply(dh, z, out=dan)
+            np.subtract(dh, dan, out=dan)
+            dan *= tmp  # dL/d(n's pre-activation)
+            np.multiply(dan, r, out=dgh[t, :, 2 * h :])
+            dgi[t, :, 2 * h :] = dan
+            np.multiply(dan, ghn[t], out=dgi[t, :, :h])  # dL/dr
+            np.subtract(1.0, r, out=tmp)
+            tmp *= r
+            dgi[t, :, :h] *= tmp
+            np.subtract(1.0, z, out=tmp)
+            tmp *= z
+            np.multiply(dz, tmp, out=dgi[t, :, h : 2 * h])
+            dgh[t, :, : 2 * h] = dgi[t, :, : 2 * h]
+            dh *= z
+            dh += dgh[t] @ w
+        flat = dgh.reshape(steps * batch, 3 * h)
+        dw = flat.T @ hs[:-1].reshape(steps * batch, h)
+        return (
+            torch.from_numpy(dgi),
+            torch.from_numpy(dh),
+            torch.from_numpy(dw),
+            torch.from_numpy(flat.sum(0)),
+        )
+
+
+def gru_sequence(gru: torch.nn.GRU, obs: torch.Tensor, h0: torch.Tensor | None = None):
+    """``gru(obs, h0)[0]`` for a one-layer, batch-first float32 GRU, through :class:`GRUScan`
+    (``h0 (1, B, H)`` as torch's)."""
+    gi = torch.nn.functional.linear(obs.transpose(0, 1), gru.weight_ih_l0, gru.bias_ih_l0)
+    h = obs.new_zeros(obs.shape[0], gru.hidden_size) if h0 is None else h0[0]
+    hs = GRUScan.apply(gi.contiguous(), h.contiguous(), gru.weight_hh_l0, gru.bias_hh_l0)
+    return hs.transpose(0, 1)
+
+
 class RecurrentDirectionNet(torch.nn.Module):
     """GRU over the scaled position (and the region-edge features), then logits over K direction
     bins from the hidden state; with ``head_hidden`` > 0, from a tanh layer over the hidden
@@ -104,7 +206,7 @@ class RecurrentDirectionNet(torch.nn.Module):
 
     def forward(self, obs: torch.Tensor, h0: torch.Tensor | None = None):
         """``obs (B, T, d)`` -> ``logits (B, T, K)``, hidden states ``(B, T, H)``."""
-        hs, _ = self.gru(obs, h0)
+        hs = gru_sequence(self.gru, obs, h0)
         feat = hs if self.head is None else torch.tanh(self.head(torch.cat([hs, obs], dim=-1)))
         return self.logits(feat), hs
 
