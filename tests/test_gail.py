@@ -90,14 +90,15 @@ def test_scripted_expert_demos_are_usable(demos):
     assert (frac > 0.3).all(), frac  # it visits both regions
 
 
-def test_discriminator_separates_expert_from_random_on_held_out_pairs(demos):
+@pytest.mark.parametrize("tiles", [None, {"tilings": 4, "cells": 25}])
+def test_discriminator_separates_expert_from_random_on_held_out_pairs(demos, tiles):
     torch.manual_seed(0)
     d = Demos(demos, TASK)
     rnd = Demos(as_transitions(RandomPolicy(), 40, 500, seed=2), TASK)
     xe = gail.disc_inputs(d.obs, d.actions, None)
     xr = gail.disc_inputs(rnd.obs, rnd.actions, None)
     half = len(xe) // 2
-    disc = gail.Discriminator(xe[:half].numpy(), [64, 64])
+    disc = gail.Discriminator(xe[:half].numpy(), [64, 64], tiles=tiles)
     opt = torch.optim.Adam(disc.parameters(), lr=1e-3)
     gail.train_discriminator(
         disc, opt, xe[:half], xr[:half], 300, 512, 0.1, torch.Generator().manual_seed(0)

@@ -34,6 +34,8 @@ default:
   # discriminator
   reward_form: logit         # gail: -log(1 - D); logit: log D - log(1 - D)
   disc_net_arch: [64, 64]
+  disc_tilings: 0            # > 0: D's first layer also reads a tile coding of the position,
+  disc_tile_cells: 25        #   this many grids of this many cells a side (as the learner's)
   disc_learning_rate: 0.001
   disc_updates: 64           # minibatch updates per rollout
   disc_batch_size: 8192      # per side (expert and learner batches are equal)

@@ -187,10 +187,18 @@ class DirectionVecEnv(BatchedVecEnv):
 
 class Discriminator(torch.nn.Module):
     """D(s, a) as a logit: positive = expert. Inputs standardised with the expert's statistics
-    when ``normalize`` (fixed buffers, saved with the module)."""
+    when ``normalize`` (fixed buffers, saved with the module). With ``tiles`` (``{"tilings",
+    "cells"}``), the first layer also reads the tile coding of the position (the learner's
+    features, :func:`tile_indices` of the scaled position in the first two input columns): a
+    sum of one learned row per active tile, added to the first layer's affine map of the
+    inputs, so D can resolve the disc edges as finely as the learner can move them."""
 
     def __init__(
-        self, expert_inputs: np.ndarray, hidden: list[int], normalize: bool = True
+        self,
+        expert_inputs: np.ndarray,
+        hidden: list[int],
+        normalize: bool = True,
+        tiles: dict[str, int] | None = None,
     ) -> None:
         super().__init__()
         dim = expert_inputs.shape[1]
@@ -198,15 +206,32 @@ class Discriminator(torch.nn.Module):
         std = expert_inputs.std(0) + 1e-6 if normalize else np.ones(dim)
         self.register_buffer("mean", torch.as_tensor(mean, dtype=torch.float32))
         self.register_buffer("std", torch.as_tensor(std, dtype=torch.float32))
-        layers: list[torch.nn.Module] = []
+        if tiles is not None and not hidden:
+            raise ValueError("a tile discriminator needs a hidden layer (disc_net_arch)")
+        self.tiles = tiles
+        self.embed = (
+            torch.nn.EmbeddingBag(tile_count(tiles), hidden[0], mode="sum")
+            if tiles is not None
+            else None
+        )
+        if self.embed is not None:
+            torch.nn.init.normal_(self.embed.weight, std=0.1)
         sizes = [dim, *hidden]
-        for a, b in zip(sizes[:-1], sizes[1:], strict=True):
-            layers += [torch.nn.Linear(a, b), torch.nn.ReLU()]
-        layers.append(torch.nn.Linear(sizes[-1], 1))
-        self.net = torch.nn.Sequential(*layers)
+        self.layers = torch.nn.ModuleList(
+            torch.nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True)
+        )
+        self.out = torch.nn.Linear(sizes[-1], 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net((x - self.mean) / self.std).squeeze(-1)
+        h = (x - self.mean) / self.std
+        for i, layer in enumerate(self.layers):
+            h = layer(h)
+            if i == 0 and self.embed is not None:
+                pos = x[:, :2].detach().numpy()  # piecewise constant in x: no gradient
+                idx = tile_indices(pos, self.tiles["tilings"], self.tiles["cells"])
+                h = h + self.embed(torch.from_numpy(idx))
+            h = torch.relu(h)
+        return self.out(h).squeeze(-1)
 
 
 def disc_inputs(
@@ -649,7 +674,12 @@ def train_gail(
     if tb is not None:
         model.set_logger(tb)
     disc = Discriminator(
-        expert_inputs(demos, cfg).numpy(), list(cfg["disc_net_arch"]), cfg["normalize_inputs"]
+        expert_inputs(demos, cfg).numpy(),
+        list(cfg["disc_net_arch"]),
+        cfg["normalize_inputs"],
+        {"tilings": cfg["disc_tilings"], "cells": cfg["disc_tile_cells"]}
+        if cfg["disc_tilings"] > 0
+        else None,
     )
     env.reward_fn = make_reward_fn(
         disc,
