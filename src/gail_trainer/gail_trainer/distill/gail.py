@@ -63,7 +63,8 @@ small steps learn nothing in 3M learner steps; with a learning rate of 1e-2 the 
 both discs within 500k steps, then swings between them (imitation JS 0.06 at best). A rate that
 decays from 1e-2 (``final_learning_rate``, ``lr_decay_steps``) ends the swing once it is below
 about 5e-4; the JS then falls to about 0.016, 8x the limit, and stays there however small the
-steps (README, "Distillation").
+steps. A discriminator that also reads the tile coding (``disc_tilings``) stopped at 0.013, so
+D's resolution at the disc edges is not what is missing (README, "Distillation").
 """
 
 from __future__ import annotations
