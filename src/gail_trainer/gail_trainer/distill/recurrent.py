@@ -37,11 +37,12 @@ exported weights are the evaluated epoch with the best :func:`demos.selection_ma
 
 **What it achieved** (quick expert, 2,000 x 1,000 demos, seed 0, 16 epochs in 239 s with
 ``torch.nn.GRU`` on this machine on 2026-12-13; with the scan, 381-465 s beside a GAIL training
-on 2026-12-17, when the machine was slower, and within 0.005 of these figures): held-out NLL 2.462 nats against the expert's own 2.456 (its bin entropy given s and
-lambda: no lambda-free policy can go below it) and the uniform 2.773; over 100 runs x 5,000
-steps, five times the demo length, red 0.508 / worst 0.469 and blue 0.465 / 0.417, the expert
-0.508 / 0.463 and 0.466 / 0.410: the expert's own per-run criterion, without lambda. Imitation
-JS 0.0020 against a limit of 0.0021; a linear readout of the hidden state gives lambda with R^2
+on 2026-12-17, when the machine was slower, and within 0.005 of these figures): held-out NLL
+2.462 nats against the expert's own 2.456 (its bin entropy given s and lambda: no lambda-free
+policy can go below it) and the uniform 2.773; over 100 runs x 5,000 steps, five times the demo
+length, red 0.508 / worst 0.469 and blue 0.465 / 0.417, the expert 0.508 / 0.463 and 0.466 /
+0.410: the expert's own per-run criterion, without lambda. Imitation JS 0.0020 against a limit
+of 0.0021; a linear readout of the hidden state gives lambda with R^2
 0.98. Seeds and wall times: ``bench/distill_recurrent.py``.
 """
 
@@ -209,7 +210,9 @@ class RecurrentDirectionNet(torch.nn.Module):
 
     def forward(self, obs: torch.Tensor, h0: torch.Tensor | None = None):
         """``obs (B, T, d)`` -> ``logits (B, T, K)``, hidden states ``(B, T, H)``."""
-        hs = gru_sequence(self.gru, obs, h0)
+        # the scan for backpropagation; without gradients torch's own GRU, which keeps no
+        # per-step gates (a held-out pass over 1,000 runs of 1,000 steps would keep 1.3 GB)
+        hs = gru_sequence(self.gru, obs, h0) if torch.is_grad_enabled() else self.gru(obs, h0)[0]
         feat = hs if self.head is None else torch.tanh(self.head(torch.cat([hs, obs], dim=-1)))
         return self.logits(feat), hs
 
