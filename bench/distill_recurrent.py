@@ -63,7 +63,8 @@ def scan_speed(cfg: dict, task, demos: Demos, reps: int = 5) -> tuple[float, flo
     def batch(gru_forward) -> float:
         t0 = time.perf_counter()
         hs = gru_forward(obs)
-        logp = torch.log_softmax(net.logits(hs), -1).gather(-1, bins.unsqueeze(-1)).squeeze(-1)
+        feat = hs if net.head is None else torch.tanh(net.head(torch.cat([hs, obs], dim=-1)))
+        logp = torch.log_softmax(net.logits(feat), -1).gather(-1, bins.unsqueeze(-1)).squeeze(-1)
         (-(logp * mask).sum() / mask.sum()).backward()
         net.zero_grad()
         return time.perf_counter() - t0
