@@ -35,8 +35,8 @@ from acrl_policy.policy_file import load_policy
 from acrl_sim.world import load_task_config
 from gail_trainer.distill.demos import Demos, imitation_js, load_demos
 from gail_trainer.distill.recurrent import (
-    RecurrentDirectionNet,
-    gru_sequence,
+    make_net,
+    masked_nll,
     net_to_policy,
     run_sequences,
     train_recurrent,
@@ -50,30 +50,27 @@ def regions_line(ev: dict) -> str:
 
 
 def scan_speed(cfg: dict, task, demos: Demos, reps: int = 5) -> tuple[float, float]:
-    """Median seconds of one training batch's forward and backward (the GRU and the NLL of the
-    head): through ``torch.nn.GRU``, and through the numpy scan, timed in alternation."""
+    """Median seconds of one training batch's forward and backward (the network's NLL, as the
+    trainer takes it): through ``torch.nn.GRU``, and through the numpy scan, in alternation."""
     torch.set_num_threads(cfg["torch_threads"])
     torch.manual_seed(0)
-    inputs = 2 + 2 * task.num_regions if cfg["region_inputs"] else 2
-    net = RecurrentDirectionNet(cfg["hidden_size"], cfg["directions"], inputs, cfg["head_hidden"])
+    net = make_net(cfg, task)
     pol = net_to_policy(net, task, region_inputs=cfg["region_inputs"])
     obs, bins, mask = run_sequences(demos, cfg["directions"], pol)
-    obs, bins, mask = obs[: cfg["batch_runs"]], bins[: cfg["batch_runs"]], mask[: cfg["batch_runs"]]
+    batch = slice(0, cfg["batch_runs"])
 
-    def batch(gru_forward) -> float:
+    def seconds(scan: bool) -> float:
+        net.scan = scan
         t0 = time.perf_counter()
-        hs = gru_forward(obs)
-        feat = hs if net.head is None else torch.tanh(net.head(torch.cat([hs, obs], dim=-1)))
-        logp = torch.log_softmax(net.logits(feat), -1).gather(-1, bins.unsqueeze(-1)).squeeze(-1)
-        (-(logp * mask).sum() / mask.sum()).backward()
+        masked_nll(net, obs[batch], bins[batch], mask[batch]).backward()
         net.zero_grad()
         return time.perf_counter() - t0
 
-    times: dict[str, list[float]] = {"torch": [], "scan": []}
+    times: dict[bool, list[float]] = {False: [], True: []}
     for _ in range(reps):
-        times["torch"].append(batch(lambda x: net.gru(x)[0]))
-        times["scan"].append(batch(lambda x: gru_sequence(net.gru, x)))
-    return float(np.median(times["torch"])), float(np.median(times["scan"]))
+        for scan in (False, True):
+            times[scan].append(seconds(scan))
+    return float(np.median(times[False])), float(np.median(times[True]))
 
 
 def main() -> None:

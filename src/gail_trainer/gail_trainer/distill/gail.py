@@ -209,13 +209,9 @@ class Discriminator(torch.nn.Module):
         self.register_buffer("std", torch.as_tensor(std, dtype=torch.float32))
         if tiles is not None and not hidden:
             raise ValueError("a tile discriminator needs a hidden layer (disc_net_arch)")
-        self.tiles = tiles
-        self.embed = (
-            torch.nn.EmbeddingBag(tile_count(tiles), hidden[0], mode="sum")
-            if tiles is not None
-            else None
-        )
-        if self.embed is not None:
+        self.tiles, self.embed = tiles, None
+        if tiles is not None:
+            self.embed = torch.nn.EmbeddingBag(tile_count(tiles), hidden[0], mode="sum")
             torch.nn.init.normal_(self.embed.weight, std=0.1)
         sizes = [dim, *hidden]
         self.layers = torch.nn.ModuleList(

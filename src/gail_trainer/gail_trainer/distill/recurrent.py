@@ -207,14 +207,25 @@ class RecurrentDirectionNet(torch.nn.Module):
         self.gru = torch.nn.GRU(inputs, hidden_size, batch_first=True)
         self.head = torch.nn.Linear(hidden_size + inputs, head_hidden) if head_hidden else None
         self.logits = torch.nn.Linear(head_hidden or hidden_size, directions)
+        self.scan = True  # backpropagate through GRUScan (False: torch's GRU, as the bench times)
 
     def forward(self, obs: torch.Tensor, h0: torch.Tensor | None = None):
         """``obs (B, T, d)`` -> ``logits (B, T, K)``, hidden states ``(B, T, H)``."""
         # the scan for backpropagation; without gradients torch's own GRU, which keeps no
         # per-step gates (a held-out pass over 1,000 runs of 1,000 steps would keep 1.3 GB)
-        hs = gru_sequence(self.gru, obs, h0) if torch.is_grad_enabled() else self.gru(obs, h0)[0]
+        if self.scan and torch.is_grad_enabled():
+            hs = gru_sequence(self.gru, obs, h0)
+        else:
+            hs = self.gru(obs, h0)[0]
         feat = hs if self.head is None else torch.tanh(self.head(torch.cat([hs, obs], dim=-1)))
         return self.logits(feat), hs
+
+
+def make_net(cfg: dict[str, Any], task: TaskConfig) -> RecurrentDirectionNet:
+    """The profile's network for ``task``: the position, and with ``region_inputs`` each
+    region's 1[inside] and edge distance."""
+    inputs = 2 + 2 * task.num_regions if cfg["region_inputs"] else 2
+    return RecurrentDirectionNet(cfg["hidden_size"], cfg["directions"], inputs, cfg["head_hidden"])
 
 
 def masked_nll(net: RecurrentDirectionNet, obs, bins, mask) -> torch.Tensor:
@@ -289,8 +300,7 @@ def train_recurrent(
     k = cfg["directions"]
     demos = Demos(tr, task)
     regions = cfg["region_inputs"]
-    inputs = 2 + 2 * task.num_regions if regions else 2
-    net = RecurrentDirectionNet(cfg["hidden_size"], k, inputs, cfg["head_hidden"])
+    net = make_net(cfg, task)
     obs, bins, mask = run_sequences(demos, k, net_to_policy(net, task, region_inputs=regions))
     gen = torch.Generator().manual_seed(cfg["seed"])
     perm = torch.randperm(len(obs), generator=gen)
