@@ -2,6 +2,7 @@
 
     python bench/distill_recurrent.py [--expert out/quick/expert.json]
         [--demos out/quick/bags/demos] [--seeds 0 1 2] [--task-config TASK.yaml]
+        [--set key=value ...]
 
 For each seed, sequence BC (``train_distilled --kind recurrent``, default profile) on the demo
 bag, then, on the exported policy:
@@ -13,8 +14,10 @@ bag, then, on the exported policy:
 * the JS to the expert under the evaluation protocol, against the expert's split-half;
 * the R^2 of a linear readout of the memory onto lambda.
 
-The expert is evaluated the same way for reference. The seeds run one after the other (one
-torch thread each), so each wall time is one training on this machine. Before them, one
+The expert is evaluated the same way for reference, and its imitation JS is measured with its
+actions put through the profile's K direction bins (``demos.BinnedActions``): the floor the
+learners' action form sets. The seeds run one after the other (one torch and one BLAS thread
+each), so each wall time is one training on this machine. Before them, one
 training batch of the demos (``batch_runs`` whole runs) is timed forward and backward through
 ``torch.nn.GRU`` and through the numpy scan the trainer uses (``recurrent.GRUScan``), in
 alternation in the same run, and the ratio is printed. The last line is ``recurrent criterion
@@ -33,7 +36,7 @@ import torch
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim.world import load_task_config
-from gail_trainer.distill.demos import Demos, imitation_js, load_demos
+from gail_trainer.distill.demos import BinnedActions, Demos, imitation_js, load_demos
 from gail_trainer.distill.recurrent import (
     make_net,
     masked_nll,
@@ -43,6 +46,7 @@ from gail_trainer.distill.recurrent import (
 )
 from gail_trainer.pipeline.profiles import config_dir, load_profile
 from gail_trainer.report.evaluation import evaluate, memory_probe, occupancy_js, rollout
+from gail_trainer.threads import set_threads
 
 
 def regions_line(ev: dict) -> str:
@@ -52,7 +56,7 @@ def regions_line(ev: dict) -> str:
 def scan_speed(cfg: dict, task, demos: Demos, reps: int = 5) -> tuple[float, float]:
     """Median seconds of one training batch's forward and backward (the network's NLL, as the
     trainer takes it): through ``torch.nn.GRU``, and through the numpy scan, in alternation."""
-    torch.set_num_threads(cfg["torch_threads"])
+    set_threads(cfg["torch_threads"])
     torch.manual_seed(0)
     net = make_net(cfg, task)
     pol = net_to_policy(net, task, region_inputs=cfg["region_inputs"])
@@ -77,7 +81,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--expert", default="out/quick/expert.json")
     ap.add_argument("--demos", nargs="+", default=["out/quick/bags/demos"])
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument(
+        "--seeds", type=int, nargs="*", default=[0, 1, 2], help="none: the reference lines only"
+    )
     ap.add_argument("--task-config", default=None)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--json", default=None, help="also write the figures here")
@@ -94,6 +100,13 @@ def main() -> None:
         f": {regions_line(ev_e)}; expert split-half JS {split:.5f}"
     )
     profile = load_profile(config_dir() / "recurrent.yaml", "default", args.set)
+    k = profile["directions"]
+    floor = imitation_js(BinnedActions(expert, k), task, demos, seed=2)
+    print(
+        f"the expert through {k} direction bins (the action form's floor): imitation JS "
+        f"{floor['imitation_js']:.5f} (limit {floor['limit']:.5f})",
+        flush=True,
+    )
     t_torch, t_scan = scan_speed(profile, task, demos)
     print(
         f"one batch of {profile['batch_runs']} runs, forward + backward (median of 5): torch GRU "
@@ -137,9 +150,13 @@ def main() -> None:
         Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
     met = sum(r["meets_criterion"] for r in results)
     walls = [r["train_wall_s"] for r in results]
+    wall = (
+        f"train wall {min(walls):.0f}-{max(walls):.0f} s per seed (max {max(walls) / 60:.1f} min)"
+        if walls
+        else "no seed trained"
+    )
     print(
-        f"recurrent criterion met: {met}/{len(results)} seeds; train wall "
-        f"{min(walls):.0f}-{max(walls):.0f} s per seed (max {max(walls) / 60:.1f} min); "
+        f"recurrent criterion met: {met}/{len(results)} seeds; {wall}; "
         f"scan {t_torch / t_scan:.2f}x torch's GRU"
     )
 

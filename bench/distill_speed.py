@@ -28,7 +28,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim.world import load_task_config
@@ -38,6 +37,7 @@ from gail_trainer.distill.tabular import tabular_imitator
 from gail_trainer.pipeline.main_job import PROFILES
 from gail_trainer.pipeline.profiles import config_dir, load_profile
 from gail_trainer.report.evaluation import distilled_criterion, evaluate, occupancy_js, rollout
+from gail_trainer.threads import set_threads
 
 
 def judge(policy, task, demos: Demos, expert_states: np.ndarray) -> dict:
@@ -109,7 +109,7 @@ def main() -> None:
             raise SystemExit(
                 f"error: {p} does not exist (run ./run.sh first, or pass --expert/--demos)"
             )
-    torch.set_num_threads(1)
+    set_threads(1)
     task = load_task_config(None)
     names = task.region_names
     expert = load_policy(args.expert, task=task)

@@ -15,7 +15,7 @@ from acrl_sim import interfaces as itf
 from acrl_sim.launch import NodeProcess, graph_env, wait_until
 from acrl_sim.world import TaskConfig
 from gail_trainer.distill import gail, recurrent
-from gail_trainer.distill.demos import Demos
+from gail_trainer.distill.demos import BinnedActions, Demos, direction_bins
 from gail_trainer.pipeline.profiles import config_dir, load_profile
 from gail_trainer.pipeline.run_graph import run_graph
 from gail_trainer.report.evaluation import evaluate, memory_probe, rollout
@@ -33,6 +33,22 @@ def random_recurrent(seed=0, hidden=16, region_inputs=False, head_hidden=0):
 def recurrent_file(tmp_path_factory):
     _, pol = random_recurrent(3, region_inputs=True)
     return save_policy(pol, tmp_path_factory.mktemp("rec") / "recurrent.json")
+
+
+@pytest.mark.parametrize("k", [16, 32])
+def test_binned_actions_keep_the_experts_bin_and_spread_uniformly_within_it(k):
+    expert = ScriptedExpert()
+    binned = BinnedActions(expert, k)
+    rng = np.random.default_rng(0)
+    states, lams = rng.uniform(0, 10, (20_000, 2)), rng.uniform(0, 5, (20_000, 2))
+    a = expert.act(states, lams, np.random.default_rng(1))
+    b = binned.act(states, lams, np.random.default_rng(1))  # the expert's draw, then the jitter
+    np.testing.assert_allclose(np.linalg.norm(b, axis=1), 1.0)
+    np.testing.assert_array_equal(direction_bins(b, k), direction_bins(a, k))
+    assert not np.allclose(a, b)
+    offset = np.mod(np.arctan2(b[:, 1], b[:, 0]), 2 * np.pi) / (2 * np.pi / k) % 1.0
+    hist = np.histogram(offset, bins=4, range=(0, 1))[0] / len(offset)
+    np.testing.assert_allclose(hist, 0.25, atol=0.02)  # uniform within the bin, not the centre
 
 
 @pytest.mark.parametrize("region_inputs, head_hidden", [(False, 0), (True, 0), (True, 12)])

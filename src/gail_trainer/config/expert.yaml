@@ -22,7 +22,7 @@ default:
   stop_margin: 0.005         # stop once mean >= 0.405 and worst >= 0.395 (fresh-seed safety)
   export_reached: true       # export the first evaluation that met it (where a stop would
                              # stop); training on past it only extends the curve. false: the last
-  torch_threads: 1           # measured here: 2 threads make SB3 SAC about 4x slower
+  torch_threads: 1           # torch's and BLAS threads; 2 threads make SB3 SAC about 4x slower here
   seed: 0
 thesis:
   total_steps: 1000000

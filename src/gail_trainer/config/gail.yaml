@@ -56,7 +56,7 @@ default:
   js_runs: 1000              # imitation JS: at most this many learner runs (of the demos' length)
                              # against as many demo runs, yardstick two such demo halves
   keep_best: true            # export the best evaluated checkpoint (the warm start included)
-  torch_threads: 1
+  torch_threads: 1           # torch's and numpy's BLAS threads per process (gail_trainer.threads)
   seed: 0
 plain:
   bc_anchor_updates: 0

@@ -12,9 +12,9 @@ default:
   ema_decay: 0.98            # exported and evaluated: this moving average of the weights (0: none)
   grad_clip: 1.0             # global gradient-norm clip
   holdout: 0.1               # fraction of the runs held out for the NLL
-  eval_every_epochs: 4       # evaluate (criterion + imitation JS) every this many epochs and last
+  eval_every_epochs: 8       # evaluate (criterion + imitation JS) every this many epochs and last
   eval_runs: 100             # evaluation protocol: runs x steps from uniform starts, lambda_0 = 0
   eval_steps: 5000
   js_max_runs: 1000          # imitation JS: at most this many runs a side (demos' own length)
-  torch_threads: 1
+  torch_threads: 1           # torch's and numpy's BLAS threads per process (gail_trainer.threads)
   seed: 0

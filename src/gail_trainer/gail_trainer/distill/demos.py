@@ -83,6 +83,26 @@ def bin_directions(bins: np.ndarray, jitter: np.ndarray, k: int) -> np.ndarray:
     return np.stack([np.cos(theta), np.sin(theta)], axis=-1)
 
 
+class BinnedActions:
+    """A policy whose every action is put into ``k`` direction bins and redrawn uniformly
+    within its bin: the action form of both lambda-free learners applied to ``policy`` (the
+    expert). Its imitation JS is the floor that action form sets: no K-bin policy imitates the
+    expert better than the expert itself does through the same bins. On the three-region task
+    (one disc on the way between the other two) the expert through 16 bins has imitation JS
+    0.0043 against a limit of 0.0019, and through 32 bins 0.0013 (``bench/distill_recurrent.py``
+    prints it); on the thesis task 16 bins cost nothing (0.00105 against the demos' split-half
+    of 0.00105)."""
+
+    def __init__(self, policy: Policy, k: int) -> None:
+        self.policy, self.k = policy, k
+        self.is_expert = policy.is_expert
+        self.is_recurrent = False
+
+    def act(self, s, lam, rng, deterministic: bool = False) -> np.ndarray:
+        a = self.policy.act(s, lam, rng, deterministic)
+        return bin_directions(direction_bins(a, self.k), rng.random(len(a)), self.k)
+
+
 class DemoError(ValueError):
     """Demonstrations that cannot be used; the message names the bag and the problem."""
 

@@ -96,6 +96,7 @@ from gail_trainer.expert.train_expert import (
     tensorboard_logger,
     torch_mlp_policy,
 )
+from gail_trainer.threads import set_threads
 
 # -- the learner's environment ----------------------------------------------------------------
 
@@ -650,7 +651,7 @@ def train_gail(
     (``return_start``: and the policy GAIL started from, BC alone when there is a warm start).
     ``tensorboard``: a folder for SB3's TensorBoard logger (PPO's scalars, ``gail/disc_loss``
     and ``gail/disc_accuracy`` per rollout, and every evaluation row as ``eval/<column>``)."""
-    torch.set_num_threads(cfg["torch_threads"])
+    set_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
     t_start = time.monotonic()
     k = cfg["directions"]

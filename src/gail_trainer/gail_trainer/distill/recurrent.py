@@ -61,6 +61,7 @@ from acrl_sim.world import TaskConfig
 from gail_trainer.distill.demos import Demos, direction_bins, evaluation_row
 from gail_trainer.expert.train_expert import EvalLog, tensorboard_logger
 from gail_trainer.report.evaluation import distilled_criterion
+from gail_trainer.threads import set_threads
 
 # -- demos as whole runs ----------------------------------------------------------------------
 
@@ -108,14 +109,19 @@ class GRUScan(torch.autograd.Function):
     steps) a step is dominated by the per-operation overhead of autograd, not by arithmetic.
 
     ``gi (T, B, 3H)`` is the input projection ``x W_ih^T + b_ih`` of every step (one matmul,
-    left to autograd), ``h0 (B, H)``; returns ``hs (T, B, H)``. The backward pass keeps the
-    per-step gate gradients and forms ``dW_hh`` and ``db_hh`` with one matmul after the loop."""
+    left to autograd), ``h0 (B, H)``; returns ``hs (T, B, H)``. Only what depends on the
+    previous step stays in the loops. The backward pass forms every local derivative that
+    depends on the forward values alone (``(1 - z)(1 - n^2)``, ``r (1 - r) W_hn h``, ``(h -
+    n) z (1 - z)``) for all steps at once before its loop, and ``dW_hh`` and ``db_hh`` with
+    one matmul after it."""
 
     @staticmethod
     def forward(ctx, gi, h0, w_hh, b_hh):
         g, w, b = gi.detach().numpy(), w_hh.detach().numpy(), b_hh.detach().numpy()
         steps, batch, h3 = g.shape
         h = h3 // 3
+        g_rz = g[:, :, : 2 * h] + b[: 2 * h]  # b_hr and b_hz add as b_ir and b_iz do
+        b_hn = b[2 * h :]
         rz = np.empty((steps, batch, 2 * h), np.float32)
         n = np.empty((steps, batch, h), np.float32)
         ghn = np.empty((steps, batch, h), np.float32)
@@ -126,10 +132,9 @@ class GRUScan(torch.autograd.Function):
         tmp = np.empty((batch, h), np.float32)
         for t in range(steps):
             np.matmul(hs[t], wt, out=gh)
-            gh += b
-            np.add(g[t, :, : 2 * h], gh[:, : 2 * h], out=rz[t])
+            np.add(g_rz[t], gh[:, : 2 * h], out=rz[t])
             _sigmoid(rz[t])
-            ghn[t] = gh[:, 2 * h :]
+            np.add(gh[:, 2 * h :], b_hn, out=ghn[t])
             np.multiply(rz[t, :, :h], ghn[t], out=n[t])
             n[t] += g[t, :, 2 * h :]
             np.tanh(n[t], out=n[t])
@@ -147,34 +152,33 @@ class GRUScan(torch.autograd.Function):
         rz, n, ghn, hs = ctx.saved
         gout = grad_hs.contiguous().numpy()
         steps, batch, h = n.shape
+        r, z = rz[:, :, :h], rz[:, :, h:]
+        # the forward buffers become the local derivatives, in place, for every step at once
+        c_z = hs[:-1] - n  # d h' / d z = h - n, times z (1 - z) below
+        c_z *= z
+        c_z *= 1.0 - z
+        np.multiply(n, n, out=n)
+        np.subtract(1.0, n, out=n)
+        n *= 1.0 - z  # c_n: d h' / d(n's pre-activation) = (1 - z)(1 - n^2)
+        c_n = n
+        ghn *= r
+        ghn *= 1.0 - r  # c_r: d(n's pre-activation) / d(r's) = r (1 - r) (W_hn h + b_hn)
+        c_r = ghn
         dgi = np.empty((steps, batch, 3 * h), np.float32)  # d/d(gi): r, z and n pre-activations
         dgh = np.empty((steps, batch, 3 * h), np.float32)  # d/d(h W_hh^T + b_hh)
         dh = np.zeros((batch, h), np.float32)
-        dz = np.empty((batch, h), np.float32)
-        dan = np.empty((batch, h), np.float32)
-        tmp = np.empty((batch, h), np.float32)
+        back = np.empty((batch, h), np.float32)
         for t in range(steps - 1, -1, -1):
             dh += gout[t]
-            r, z, nt = rz[t, :, :h], rz[t, :, h:], n[t]
-            np.subtract(hs[t], nt, out=dz)
-            dz *= dh  # dL/dz
-            np.multiply(nt, nt, out=tmp)
-            np.subtract(1.0, tmp, out=tmp)
-            np.multiply(dh, z, out=dan)
-            np.subtract(dh, dan, out=dan)
-            dan *= tmp  # dL/d(n's pre-activation)
-            np.multiply(dan, r, out=dgh[t, :, 2 * h :])
-            dgi[t, :, 2 * h :] = dan
-            np.multiply(dan, ghn[t], out=dgi[t, :, :h])  # dL/dr
-            np.subtract(1.0, r, out=tmp)
-            tmp *= r
-            dgi[t, :, :h] *= tmp
-            np.subtract(1.0, z, out=tmp)
-            tmp *= z
-            np.multiply(dz, tmp, out=dgi[t, :, h : 2 * h])
-            dgh[t, :, : 2 * h] = dgi[t, :, : 2 * h]
-            dh *= z
-            dh += dgh[t] @ w
+            dan = dgi[t, :, 2 * h :]
+            np.multiply(dh, c_n[t], out=dan)  # dL/d(n's pre-activation)
+            np.multiply(dan, r[t], out=dgh[t, :, 2 * h :])
+            np.multiply(dan, c_r[t], out=dgh[t, :, :h])  # dL/d(r's pre-activation)
+            np.multiply(dh, c_z[t], out=dgh[t, :, h : 2 * h])  # dL/d(z's pre-activation)
+            dh *= z[t]
+            np.matmul(dgh[t], w, out=back)
+            dh += back
+        dgi[:, :, : 2 * h] = dgh[:, :, : 2 * h]  # r and z enter as gi + gh
         flat = dgh.reshape(steps * batch, 3 * h)
         dw = flat.T @ hs[:-1].reshape(steps * batch, h)
         return (
@@ -294,7 +298,7 @@ def train_recurrent(
     """Sequence BC of a recurrent policy on the demo runs ``tr``; returns the policy (the best
     evaluated epoch) and a training report. ``tensorboard``: a folder for SB3's TensorBoard
     logger (each epoch's row as ``eval/<column>`` at its epoch, ``train/nll`` per update)."""
-    torch.set_num_threads(cfg["torch_threads"])
+    set_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
     t_start = time.monotonic()
     k = cfg["directions"]

@@ -23,6 +23,7 @@ from acrl_sim.world import TaskConfig
 from dual_updater.dual import DualDynamics
 from gail_trainer.expert.train_expert import make_sac, sac_to_policy, tensorboard_logger
 from gail_trainer.pipeline.profiles import content_hash
+from gail_trainer.threads import set_threads
 
 
 class PrimalDualVecEnv(VecEnvWrapper):
@@ -64,7 +65,7 @@ def train_primal_dual(
 ) -> tuple[Policy, dict[str, Any]]:
     """Train the baseline with the expert profile's SAC settings; returns policy and report.
     ``tensorboard``: a folder for SB3's TensorBoard logger (SB3's own scalars)."""
-    torch.set_num_threads(cfg["torch_threads"])
+    set_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
     env = baseline_env(cfg, task)
     model = make_sac(cfg, env)

@@ -39,6 +39,7 @@ from acrl_sim.world import ConfigError, TaskConfig, load_task_config
 from gail_trainer.expert.relabel import fill_replay_buffer, relabel
 from gail_trainer.pipeline.profiles import config_dir, content_hash, load_profile
 from gail_trainer.report.evaluation import criterion_margin, evaluate, expert_criterion, log_columns
+from gail_trainer.threads import set_threads
 
 
 def torch_mlp_policy(
@@ -260,7 +261,7 @@ def train_expert(
     the replay buffer before online training starts (see :mod:`gail_trainer.expert.relabel`).
     ``tensorboard``: a folder for SB3's TensorBoard logger (SB3's scalars and the evaluations).
     """
-    torch.set_num_threads(cfg["torch_threads"])
+    set_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
     model = make_sac(cfg, expert_env(cfg, task))
     tb = tensorboard_logger(tensorboard)

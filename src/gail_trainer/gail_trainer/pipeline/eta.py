@@ -92,8 +92,9 @@ def measure(
     from gail_trainer.pipeline.run_graph import run_graph
     from gail_trainer.report.compare import compare
     from gail_trainer.report.evaluation import evaluate
+    from gail_trainer.threads import set_threads
 
-    torch.set_num_threads(expert_cfg["torch_threads"])
+    set_threads(expert_cfg["torch_threads"])
     torch.manual_seed(expert_cfg["seed"])
     cost: dict[str, float] = {}
     work = Path(tempfile.mkdtemp(prefix="acrl-eta-"))
