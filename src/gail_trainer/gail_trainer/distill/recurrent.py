@@ -21,7 +21,7 @@ whole run (1,000 steps for the demos): the clock the policy must learn integrate
 (about 150-190 steps) would cut exactly the dependence that matters. Runs of different lengths
 (a recorded graph run beside 1,000-step demos) are padded and masked. The recurrence runs
 through :class:`GRUScan`, torch's GRU written out in numpy forward and backward: the same
-gradients, at 0.56x of ``torch.nn.GRU``'s time a batch here (``bench/distill_recurrent.py``).
+gradients, at 0.47x of ``torch.nn.GRU``'s time a batch here (``bench/distill_recurrent.py``).
 
 **Inputs and averaging.** Besides the scaled position, the GRU sees for each disc 1[inside]
 and the scaled distance to its edge (``region_inputs``): functions of the pose, stored with the
@@ -36,13 +36,13 @@ Algorithm 2 tracked for the report only) with the imitation JS under the demos' 
 exported weights are the evaluated epoch with the best :func:`demos.selection_margin`.
 
 **What it achieved** (quick expert, 2,000 x 1,000 demos, seed 0, 16 epochs in 239 s with
-``torch.nn.GRU`` on this machine on 2026-12-13; with the scan, 381-465 s beside a GAIL training
-on 2026-12-17, when the machine was slower, and within 0.005 of these figures): held-out NLL
-2.462 nats against the expert's own 2.456 (its bin entropy given s and lambda: no lambda-free
-policy can go below it) and the uniform 2.773; over 100 runs x 5,000 steps, five times the demo
-length, red 0.508 / worst 0.469 and blue 0.465 / 0.417, the expert 0.508 / 0.463 and 0.466 /
-0.410: the expert's own per-run criterion, without lambda. Imitation JS 0.0020 against a limit
-of 0.0021; a linear readout of the hidden state gives lambda with R^2
+``torch.nn.GRU`` on this machine on 2026-12-13; with the scan, 329 s alone on 2026-12-17, when
+the same ``torch.nn.GRU`` batch took 1.7x as long as the day before, and within 0.02 of these
+figures): held-out NLL 2.462 nats against the expert's own 2.456 (its bin entropy given s and
+lambda: no lambda-free policy can go below it) and the uniform 2.773; over 100 runs x 5,000
+steps, five times the demo length, red 0.508 / worst 0.469 and blue 0.465 / 0.417, the expert
+0.508 / 0.463 and 0.466 / 0.410: the expert's own per-run criterion, without lambda. Imitation
+JS 0.0020 against a limit of 0.0021; a linear readout of the hidden state gives lambda with R^2
 0.98. Seeds and wall times: ``bench/distill_recurrent.py``.
 """
 
