@@ -95,6 +95,10 @@ def test_the_numpy_scan_is_torchs_gru_forward_and_backward():
         scale = float(ref.abs().max())
         assert scale > 1e-3, name  # every gradient is exercised, none vanishes
         np.testing.assert_allclose(got.numpy(), ref.numpy(), atol=2e-5 * scale, err_msg=name)
+    loss = recurrent.gru_sequence(gru, obs, h0).sum()
+    loss.backward(retain_graph=True)
+    with pytest.raises(RuntimeError, match="one backward per forward"):
+        loss.backward()  # its buffers now hold the local derivatives: never a silent 2nd pass
 
 
 @pytest.mark.parametrize("head_hidden", [0, 8])

@@ -111,9 +111,10 @@ class GRUScan(torch.autograd.Function):
     ``gi (T, B, 3H)`` is the input projection ``x W_ih^T + b_ih`` of every step (one matmul,
     left to autograd), ``h0 (B, H)``; returns ``hs (T, B, H)``. Only what depends on the
     previous step stays in the loops. The backward pass forms every local derivative that
-    depends on the forward values alone (``(1 - z)(1 - n^2)``, ``r (1 - r) W_hn h``, ``(h -
-    n) z (1 - z)``) for all steps at once before its loop, and ``dW_hh`` and ``db_hh`` with
-    one matmul after it."""
+    depends on the forward values alone (``(1 - z)(1 - n^2)``, ``r (1 - r)(W_hn h + b_hn)``,
+    ``(h - n) z (1 - z)``) for all steps at once before its loop, in the forward's buffers,
+    and ``dW_hh`` and ``db_hh`` with one matmul after it. So it runs once per forward: a
+    second backward through the same graph raises instead of reading overwritten buffers."""
 
     @staticmethod
     def forward(ctx, gi, h0, w_hh, b_hh):
@@ -149,7 +150,10 @@ class GRUScan(torch.autograd.Function):
     def backward(ctx, grad_hs):
         (w_hh,) = ctx.saved_tensors
         w = w_hh.detach().numpy()
+        if ctx.saved is None:
+            raise RuntimeError("GRUScan: one backward per forward (its buffers are reused)")
         rz, n, ghn, hs = ctx.saved
+        ctx.saved = None
         gout = grad_hs.contiguous().numpy()
         steps, batch, h = n.shape
         r, z = rz[:, :, :h], rz[:, :, h:]
