@@ -89,9 +89,9 @@ class BinnedActions:
     expert). Its imitation JS is the floor that action form sets: no K-bin policy imitates the
     expert better than the expert itself does through the same bins. On the three-region task
     (one disc on the way between the other two) the expert through 16 bins has imitation JS
-    0.0043 against a limit of 0.0019, and through 32 bins 0.0013 (``bench/distill_recurrent.py``
-    prints it); on the thesis task 16 bins cost nothing (0.00105 against the demos' split-half
-    of 0.00105)."""
+    0.00427 against a limit of 0.00195, and through 32 bins 0.00130; on the thesis task through
+    16 bins 0.00111 against a limit of 0.00209 (``bench/distill_recurrent.py`` prints it,
+    2026-12-17)."""
 
     def __init__(self, policy: Policy, k: int) -> None:
         self.policy, self.k = policy, k
