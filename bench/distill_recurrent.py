@@ -16,12 +16,13 @@ bag, then, on the exported policy:
 
 The expert is evaluated the same way for reference, and its imitation JS is measured with its
 actions put through the profile's K direction bins (``demos.BinnedActions``): the floor the
-learners' action form sets. The seeds run one after the other (one torch and one BLAS thread
-each), so each wall time is one training on this machine. Before them, one
-training batch of the demos (``batch_runs`` whole runs) is timed forward and backward through
-``torch.nn.GRU`` and through the numpy scan the trainer uses (``recurrent.GRUScan``), in
-alternation in the same run, and the ratio is printed. The last line is ``recurrent criterion
-met: K/N seeds; train wall ...; scan ...x torch's GRU``.
+learners' action form sets. Its entropy of the K-bin direction given (s, lambda) over demo
+states is the floor of the learners' held-out NLL, printed beside each seed's. The seeds run
+one after the other (one torch and one BLAS thread each), so each wall time is one training
+on this machine. Before them, one training batch of the demos (``batch_runs`` whole runs) is
+timed forward and backward through ``torch.nn.GRU`` and through the numpy scan the trainer
+uses (``recurrent.GRUScan``), in alternation in the same run, and the ratio is printed. The
+last line is ``recurrent criterion met: K/N seeds; train wall ...; scan ...x torch's GRU``.
 """
 
 from __future__ import annotations
@@ -36,7 +37,13 @@ import torch
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim.world import load_task_config
-from gail_trainer.distill.demos import BinnedActions, Demos, imitation_js, load_demos
+from gail_trainer.distill.demos import (
+    BinnedActions,
+    Demos,
+    direction_bins,
+    imitation_js,
+    load_demos,
+)
 from gail_trainer.distill.recurrent import (
     make_net,
     masked_nll,
@@ -51,6 +58,24 @@ from gail_trainer.threads import set_threads
 
 def regions_line(ev: dict) -> str:
     return ", ".join(f"{n} {r['mean']:.4f}/{r['worst']:.4f}" for n, r in ev["regions"].items())
+
+
+def expert_bin_entropy(
+    expert, demos: Demos, k: int, states: int = 5000, draws: int = 400, seed: int = 3
+) -> float:
+    """The expert's entropy of its direction bin given (s, lambda), in nats, over ``states``
+    demo states, from ``draws`` samples of its action at each (the Miller-Madow corrected
+    plug-in estimate): the held-out NLL that no lambda-free policy can go below."""
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(demos), size=min(states, len(demos)), replace=False)
+    obs = expert.observe(demos.states[idx], demos.lambdas[idx])
+    counts = np.zeros((len(idx), k))
+    rows = np.arange(len(idx))
+    for _ in range(draws):
+        np.add.at(counts, (rows, direction_bins(expert.raw_action(obs, rng), k)), 1.0)
+    p = counts / draws
+    plug_in = -np.sum(p * np.log(np.where(p > 0, p, 1.0)), axis=1)
+    return float(np.mean(plug_in + ((counts > 0).sum(axis=1) - 1) / (2 * draws)))
 
 
 def scan_speed(cfg: dict, task, demos: Demos, reps: int = 5) -> tuple[float, float]:
@@ -107,6 +132,12 @@ def main() -> None:
         f"{floor['imitation_js']:.5f} (limit {floor['limit']:.5f})",
         flush=True,
     )
+    entropy = expert_bin_entropy(expert, demos, k)
+    print(
+        f"the expert's own entropy of its {k}-bin direction given (s, lambda): {entropy:.4f} "
+        "nats (the held-out NLL no lambda-free policy can go below)",
+        flush=True,
+    )
     t_torch, t_scan = scan_speed(profile, task, demos)
     print(
         f"one batch of {profile['batch_runs']} runs, forward + backward (median of 5): torch GRU "
@@ -126,7 +157,8 @@ def main() -> None:
         ok = ev["meets_criterion"] and im["meets_js"]
         r2 = ", ".join(f"{n} {r['r2']:.3f}" for n, r in probe["regions"].items())
         print(
-            f"seed {seed}: trained in {wall:.1f} s (epoch {rep['selected']['epoch']} exported); "
+            f"seed {seed}: trained in {wall:.1f} s (epoch {rep['selected']['epoch']} exported, "
+            f"held-out NLL {rep['selected']['heldout_nll']:.4f}); "
             f"{regions_line(ev)}; imitation JS {im['imitation_js']:.5f} (limit "
             f"{im['limit']:.5f}); JS to expert {js:.5f} ({js / split:.1f}x split-half); "
             f"memory R^2 {r2}; criterion {'met' if ok else 'NOT met'}",

@@ -79,23 +79,29 @@ def test_numpy_inference_equals_the_torch_module_step_by_step(region_inputs, hea
 def test_the_numpy_scan_is_torchs_gru_forward_and_backward():
     torch.manual_seed(4)
     gru = torch.nn.GRU(6, 24, batch_first=True)
-    obs = torch.randn(5, 300, 6)
+    obs = torch.randn(5, 300, 6).requires_grad_()
     h0 = (0.5 * torch.randn(1, 5, 24)).requires_grad_()
     weight = torch.randn(5, 300, 24)  # a loss that weighs every step's state differently
     grads = []
-    for forward in (lambda: gru(obs, h0)[0], lambda: recurrent.gru_sequence(gru, obs, h0)):
+
+    def scan():  # batch-last in and out
+        return recurrent.gru_sequence(gru, obs.permute(1, 2, 0).contiguous(), h0).permute(2, 0, 1)
+
+    for forward in (lambda: gru(obs, h0)[0], scan):
         gru.zero_grad()
-        h0.grad = None
+        h0.grad = obs.grad = None
         hs = forward()
         (hs * weight).sum().backward()
         grads.append(
-            [hs.detach().clone(), h0.grad.clone()] + [p.grad.clone() for p in gru.parameters()]
+            [hs.detach().clone(), h0.grad.clone(), obs.grad.clone()]
+            + [p.grad.clone() for p in gru.parameters()]
         )
-    for name, ref, got in zip(["hs", "h0", "w_ih", "w_hh", "b_ih", "b_hh"], *grads, strict=True):
+    names = ["hs", "h0", "x", "w_ih", "w_hh", "b_ih", "b_hh"]
+    for name, ref, got in zip(names, *grads, strict=True):
         scale = float(ref.abs().max())
         assert scale > 1e-3, name  # every gradient is exercised, none vanishes
         np.testing.assert_allclose(got.numpy(), ref.numpy(), atol=2e-5 * scale, err_msg=name)
-    loss = recurrent.gru_sequence(gru, obs, h0).sum()
+    loss = scan().sum()
     loss.backward(retain_graph=True)
     with pytest.raises(RuntimeError, match="one backward per forward"):
         loss.backward()  # its buffers now hold the local derivatives: never a silent 2nd pass
@@ -199,6 +205,40 @@ def test_sequence_bc_beats_memoryless_bc_of_the_same_budget_on_the_worst_run(scr
 
 
 @pytest.mark.graph
+@pytest.mark.parametrize("stop", [True, False])
+def test_stop_on_criterion_ends_at_the_first_evaluation_that_met_it_and_exports_it(
+    scripted_demos, monkeypatch, stop
+):
+    """The real evaluations run; the criterion is declared met from epoch 4 on, so that the
+    stop is tested apart from how long a training takes to meet it."""
+    real = recurrent.evaluation_row
+
+    def met_from_epoch_4(policy, task, demos, runs, steps, js_runs, seed):
+        row = real(policy, task, demos, runs, steps, js_runs, seed)
+        met = seed - 10_000 >= 4
+        return {**row, "meets_criterion": met, "margin": (1.0 if met else -1.0) + 1e-3 * seed}
+
+    monkeypatch.setattr(recurrent, "evaluation_row", met_from_epoch_4)
+    cfg = load_profile(config_dir() / "recurrent.yaml", "default")
+    cfg.update(
+        epochs=8,
+        hidden_size=8,
+        batch_runs=30,
+        eval_every_epochs=2,
+        eval_runs=4,
+        eval_steps=200,
+        js_max_runs=10,
+        stop_on_criterion=stop,
+    )
+    pol, report = recurrent.train_recurrent(cfg, TASK, scripted_demos, progress=False)
+    epochs = [row["epoch"] for row in report["history"]]
+    assert report["reached_criterion_at"]["epoch"] == 4
+    assert epochs == list(range(1, 5 if stop else 9))
+    assert pol.metadata["training"]["epochs"] == epochs[-1]
+    # exported: the met evaluation at 4 when stopped there, else the best margin (epoch 8)
+    assert report["selected"]["epoch"] == (4 if stop else 8)
+
+
 def test_recurrent_node_reproduces_evaluate_and_its_lockstep_replay(
     installed, recurrent_file, tmp_path
 ):

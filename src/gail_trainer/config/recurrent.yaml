@@ -13,6 +13,8 @@ default:
   grad_clip: 1.0             # global gradient-norm clip
   holdout: 0.1               # fraction of the runs held out for the NLL
   eval_every_epochs: 8       # evaluate (criterion + imitation JS) every this many epochs and last
+  stop_on_criterion: false   # true: end at the first evaluation that meets the criterion
+                             # (and export it); epochs is then a budget
   eval_runs: 100             # evaluation protocol: runs x steps from uniform starts, lambda_0 = 0
   eval_steps: 5000
   js_max_runs: 1000          # imitation JS: at most this many runs a side (demos' own length)

@@ -21,7 +21,7 @@ whole run (1,000 steps for the demos): the clock the policy must learn integrate
 (about 150-190 steps) would cut exactly the dependence that matters. Runs of different lengths
 (a recorded graph run beside 1,000-step demos) are padded and masked. The recurrence runs
 through :class:`GRUScan`, torch's GRU written out in numpy forward and backward: the same
-gradients, at 0.47x of ``torch.nn.GRU``'s time a batch here (``bench/distill_recurrent.py``).
+gradients, at 0.46x of ``torch.nn.GRU``'s time a batch here (``bench/distill_recurrent.py``).
 
 **Inputs and averaging.** Besides the scaled position, the GRU sees for each disc 1[inside]
 and the scaled distance to its edge (``region_inputs``): functions of the pose, stored with the
@@ -35,15 +35,17 @@ and every ``eval_every_epochs`` the policy is evaluated (``eval_runs`` x ``eval_
 Algorithm 2 tracked for the report only) with the imitation JS under the demos' protocol. The
 exported weights are the evaluated epoch with the best :func:`demos.selection_margin`.
 
-**What it achieved** (quick expert, 2,000 x 1,000 demos, seed 0, 16 epochs in 239 s with
-``torch.nn.GRU`` on this machine on 2026-12-13; with the scan, 329 s alone on 2026-12-17, when
-the same ``torch.nn.GRU`` batch took 1.7x as long as the day before, and within 0.02 of these
-figures): held-out NLL 2.462 nats against the expert's own 2.456 (its bin entropy given s and
-lambda: no lambda-free policy can go below it) and the uniform 2.773; over 100 runs x 5,000
-steps, five times the demo length, red 0.508 / worst 0.469 and blue 0.465 / 0.417, the expert
-0.508 / 0.463 and 0.466 / 0.410: the expert's own per-run criterion, without lambda. Imitation
-JS 0.0020 against a limit of 0.0021; a linear readout of the hidden state gives lambda with R^2
-0.98. Seeds and wall times: ``bench/distill_recurrent.py``.
+With ``stop_on_criterion`` training ends at the first evaluation that meets the criterion, the
+one exported (``epochs`` is then a budget).
+
+**What it achieved** (quick expert, 2,000 x 1,000 demos, ``bench/distill_recurrent.py`` on
+2026-12-17 beside another training: 3 seeds of 16 epochs in 194-214 s each): held-out NLL
+2.574-2.575 nats, against the expert's own 2.571 (its bin entropy given s and lambda: no
+lambda-free policy can go below it) and the uniform 2.773; over 100 runs x 5,000 steps, five
+times the demo length, red 0.495-0.499 / worst 0.439-0.446 and blue 0.462-0.465 / 0.404-0.421,
+the expert 0.496 / 0.438 and 0.465 / 0.420: the expert's own per-run criterion, without lambda.
+Imitation JS 0.0016-0.0017 against a limit of 0.0022; a linear readout of the hidden state
+gives lambda with R^2 0.98.
 """
 
 from __future__ import annotations
@@ -105,60 +107,74 @@ class GRUScan(torch.autograd.Function):
     """torch's GRU recurrence (gate order r, z, n; ``n = tanh(W_in x + b_in + r (W_hn h +
     b_hn))``, ``h' = (1 - z) n + z h``) over a whole sequence, forward and backward written out
     in numpy: the same function and the same gradients as ``torch.nn.GRU`` (to float32
-    rounding), at about half its cost here. At these sizes (32 runs x 64 units a step, 1,000
-    steps) a step is dominated by the per-operation overhead of autograd, not by arithmetic.
+    rounding), at a fraction of its cost here. At these sizes (32 runs x 64 units a step, 1,000
+    steps) a step costs the per-operation overhead, not arithmetic, so a step is as few numpy
+    operations on contiguous blocks as the equations allow:
 
-    ``gi (T, B, 3H)`` is the input projection ``x W_ih^T + b_ih`` of every step (one matmul,
-    left to autograd), ``h0 (B, H)``; returns ``hs (T, B, H)``. Only what depends on the
-    previous step stays in the loops. The backward pass forms every local derivative that
-    depends on the forward values alone (``(1 - z)(1 - n^2)``, ``r (1 - r)(W_hn h + b_hn)``,
-    ``(h - n) z (1 - z)``) for all steps at once before its loop, in the forward's buffers,
-    and ``dW_hh`` and ``db_hh`` with one matmul after it. So it runs once per forward: a
-    second backward through the same graph raises instead of reading overwritten buffers."""
+    * **Batch last**: inputs ``x (T, d, B)``, states ``(H, B)``, so that every gate is a
+      contiguous block of rows (batch-first, the same operations ran on strided column slices,
+      1.5x as long).
+    * **One matrix product a step**, the input projection and the biases included: ``[h; x; 1]``
+      is kept per step in one buffer, and ``W (4H, H + d + 1)`` gives the r and z
+      pre-activations, ``W_hn h + b_hn`` and ``W_in x + b_in`` at once. The backward is one
+      product a step as well, and every weight and bias gradient is a block of one product of
+      all steps after its loop.
+    * The local derivatives that depend on the forward values alone (``(1 - z)(1 - n^2)``,
+      ``r (1 - r)(W_hn h + b_hn)``, ``(h - n) z (1 - z)``) are formed for all steps at once,
+      before the backward's loop, in the forward's buffers. So it runs once per forward: a
+      second backward through the same graph raises instead of reading overwritten buffers.
+
+    ``x (T, d, B)``, ``h0 (H, B)`` and torch's four GRU parameters; returns ``hs (T, H, B)``."""
 
     @staticmethod
-    def forward(ctx, gi, h0, w_hh, b_hh):
-        g, w, b = gi.detach().numpy(), w_hh.detach().numpy(), b_hh.detach().numpy()
-        steps, batch, h3 = g.shape
-        h = h3 // 3
-        g_rz = g[:, :, : 2 * h] + b[: 2 * h]  # b_hr and b_hz add as b_ir and b_iz do
-        b_hn = b[2 * h :]
-        rz = np.empty((steps, batch, 2 * h), np.float32)
-        n = np.empty((steps, batch, h), np.float32)
-        ghn = np.empty((steps, batch, h), np.float32)
-        hs = np.empty((steps + 1, batch, h), np.float32)
-        hs[0] = h0.detach().numpy()
-        wt = np.ascontiguousarray(w.T)
-        gh = np.empty((batch, h3), np.float32)
-        tmp = np.empty((batch, h), np.float32)
+    def forward(ctx, x, h0, w_ih, w_hh, b_ih, b_hh):
+        xs = x.detach().numpy()
+        steps, d, batch = xs.shape
+        h = h0.shape[0]
+        w_i, w_h = w_ih.detach().numpy(), w_hh.detach().numpy()
+        b_i, b_h = b_ih.detach().numpy(), b_hh.detach().numpy()
+        # rows: r and z pre-activations | W_hn h + b_hn | W_in x + b_in; columns: h | x | 1
+        w = np.zeros((4 * h, h + d + 1), np.float32)
+        w[: 2 * h, :h], w[: 2 * h, h:-1] = w_h[: 2 * h], w_i[: 2 * h]
+        w[: 2 * h, -1] = b_i[: 2 * h] + b_h[: 2 * h]
+        w[2 * h : 3 * h, :h], w[2 * h : 3 * h, -1] = w_h[2 * h :], b_h[2 * h :]
+        w[3 * h :, h:-1], w[3 * h :, -1] = w_i[2 * h :], b_i[2 * h :]
+        hx = np.empty((steps + 1, h + d + 1, batch), np.float32)  # [h_t; x_t; 1] per step
+        hx[0, :h] = h0.detach().numpy()
+        hx[:-1, h:-1] = xs
+        hx[:, -1] = 1.0
+        pre = np.empty((steps, 4 * h, batch), np.float32)  # then r, z (sigmoid) | ghn | n
+        tmp = np.empty((h, batch), np.float32)
         for t in range(steps):
-            np.matmul(hs[t], wt, out=gh)
-            np.add(g_rz[t], gh[:, : 2 * h], out=rz[t])
-            _sigmoid(rz[t])
-            np.add(gh[:, 2 * h :], b_hn, out=ghn[t])
-            np.multiply(rz[t, :, :h], ghn[t], out=n[t])
-            n[t] += g[t, :, 2 * h :]
-            np.tanh(n[t], out=n[t])
-            np.subtract(hs[t], n[t], out=tmp)
-            tmp *= rz[t, :, h:]
-            np.add(n[t], tmp, out=hs[t + 1])
-        ctx.save_for_backward(w_hh)
-        ctx.saved = (rz, n, ghn, hs)
-        return torch.from_numpy(hs[1:])
+            p = pre[t]
+            np.matmul(w, hx[t], out=p)
+            rz, ghn, n = p[: 2 * h], p[2 * h : 3 * h], p[3 * h :]
+            _sigmoid(rz)
+            np.multiply(rz[:h], ghn, out=tmp)
+            n += tmp
+            np.tanh(n, out=n)
+            h_new = hx[t + 1, :h]
+            np.subtract(hx[t, :h], n, out=tmp)
+            tmp *= rz[h:]
+            np.add(n, tmp, out=h_new)
+        ctx.w = w
+        ctx.saved = (pre, hx)
+        ctx.dims = (h, d)
+        return torch.from_numpy(hx[1:, :h])
 
     @staticmethod
     def backward(ctx, grad_hs):
-        (w_hh,) = ctx.saved_tensors
-        w = w_hh.detach().numpy()
         if ctx.saved is None:
             raise RuntimeError("GRUScan: one backward per forward (its buffers are reused)")
-        rz, n, ghn, hs = ctx.saved
+        pre, hx = ctx.saved
         ctx.saved = None
+        h, d = ctx.dims
         gout = grad_hs.contiguous().numpy()
-        steps, batch, h = n.shape
-        r, z = rz[:, :, :h], rz[:, :, h:]
+        steps, _, batch = pre.shape
+        r, z = pre[:, :h], pre[:, h : 2 * h]
+        ghn, n = pre[:, 2 * h : 3 * h], pre[:, 3 * h :]
         # the forward buffers become the local derivatives, in place, for every step at once
-        c_z = hs[:-1] - n  # d h' / d z = h - n, times z (1 - z) below
+        c_z = hx[:-1, :h] - n  # d h' / d z = h - n, times z (1 - z) below
         c_z *= z
         c_z *= 1.0 - z
         np.multiply(n, n, out=n)
@@ -168,38 +184,49 @@ class GRUScan(torch.autograd.Function):
         ghn *= r
         ghn *= 1.0 - r  # c_r: d(n's pre-activation) / d(r's) = r (1 - r) (W_hn h + b_hn)
         c_r = ghn
-        dgi = np.empty((steps, batch, 3 * h), np.float32)  # d/d(gi): r, z and n pre-activations
-        dgh = np.empty((steps, batch, 3 * h), np.float32)  # d/d(h W_hh^T + b_hh)
-        dh = np.zeros((batch, h), np.float32)
-        back = np.empty((batch, h), np.float32)
+        # dL/d(each row block of W [h; x; 1]) per step, in the order of pre's rows
+        dpre = np.empty_like(pre)
+        w_h = np.ascontiguousarray(ctx.w[:, :h].T)  # (H, 4H): d/dh of every row block
+        dh = np.zeros((h, batch), np.float32)
+        back = np.empty((h, batch), np.float32)
         for t in range(steps - 1, -1, -1):
             dh += gout[t]
-            dan = dgi[t, :, 2 * h :]
+            dp = dpre[t]
+            dan = dp[3 * h :]
             np.multiply(dh, c_n[t], out=dan)  # dL/d(n's pre-activation)
-            np.multiply(dan, r[t], out=dgh[t, :, 2 * h :])
-            np.multiply(dan, c_r[t], out=dgh[t, :, :h])  # dL/d(r's pre-activation)
-            np.multiply(dh, c_z[t], out=dgh[t, :, h : 2 * h])  # dL/d(z's pre-activation)
+            np.multiply(dan, r[t], out=dp[2 * h : 3 * h])  # dL/d(W_hn h + b_hn)
+            np.multiply(dan, c_r[t], out=dp[:h])  # dL/d(r's pre-activation)
+            np.multiply(dh, c_z[t], out=dp[h : 2 * h])  # dL/d(z's pre-activation)
             dh *= z[t]
-            np.matmul(dgh[t], w, out=back)
+            np.matmul(w_h, dp, out=back)
             dh += back
-        dgi[:, :, : 2 * h] = dgh[:, :, : 2 * h]  # r and z enter as gi + gh
-        flat = dgh.reshape(steps * batch, 3 * h)
-        dw = flat.T @ hs[:-1].reshape(steps * batch, h)
+        dw = np.tensordot(dpre, hx[:-1], axes=([0, 2], [0, 2]))  # (4H, H + d + 1)
+        d_wih = np.concatenate([dw[: 2 * h, h:-1], dw[3 * h :, h:-1]])
+        d_whh = dw[: 3 * h, :h]
+        d_bih = np.concatenate([dw[: 2 * h, -1], dw[3 * h :, -1]])
+        d_bhh = dw[: 3 * h, -1]
+        dx = None
+        if ctx.needs_input_grad[0]:
+            dx = torch.from_numpy(np.matmul(np.ascontiguousarray(ctx.w[:, h:-1].T), dpre))
         return (
-            torch.from_numpy(dgi),
+            dx,
             torch.from_numpy(dh),
-            torch.from_numpy(dw),
-            torch.from_numpy(flat.sum(0)),
+            *(torch.from_numpy(np.ascontiguousarray(a)) for a in (d_wih, d_whh, d_bih, d_bhh)),
         )
 
 
-def gru_sequence(gru: torch.nn.GRU, obs: torch.Tensor, h0: torch.Tensor | None = None):
-    """``gru(obs, h0)[0]`` for a one-layer, batch-first float32 GRU, through :class:`GRUScan`
-    (``h0 (1, B, H)`` as torch's)."""
-    gi = torch.nn.functional.linear(obs.transpose(0, 1), gru.weight_ih_l0, gru.bias_ih_l0)
-    h = obs.new_zeros(obs.shape[0], gru.hidden_size) if h0 is None else h0[0]
-    hs = GRUScan.apply(gi.contiguous(), h.contiguous(), gru.weight_hh_l0, gru.bias_hh_l0)
-    return hs.transpose(0, 1)
+def gru_sequence(gru: torch.nn.GRU, x: torch.Tensor, h0: torch.Tensor | None = None):
+    """The hidden states ``(T, H, B)`` of a one-layer float32 GRU over the time-major,
+    batch-last inputs ``x (T, d, B)``, through :class:`GRUScan`; ``h0 (1, B, H)`` as torch's."""
+    h = x.new_zeros(gru.hidden_size, x.shape[2]) if h0 is None else h0[0].T.contiguous()
+    params = (gru.weight_ih_l0, gru.weight_hh_l0, gru.bias_ih_l0, gru.bias_hh_l0)
+    return GRUScan.apply(x, h, *params)
+
+
+def _batch_last_linear(layer: torch.nn.Linear, v: torch.Tensor) -> torch.Tensor:
+    """``layer`` applied to ``v (T, in, B)`` -> ``(T, out, B)``."""
+    weight = layer.weight.expand(v.shape[0], -1, -1)
+    return torch.baddbmm(layer.bias[None, :, None], weight, v)
 
 
 class RecurrentDirectionNet(torch.nn.Module):
@@ -218,15 +245,22 @@ class RecurrentDirectionNet(torch.nn.Module):
         self.scan = True  # backpropagate through GRUScan (False: torch's GRU, as the bench times)
 
     def forward(self, obs: torch.Tensor, h0: torch.Tensor | None = None):
-        """``obs (B, T, d)`` -> ``logits (B, T, K)``, hidden states ``(B, T, H)``."""
-        # the scan for backpropagation; without gradients torch's own GRU, which keeps no
-        # per-step gates (a held-out pass over 1,000 runs of 1,000 steps would keep 1.3 GB)
-        if self.scan and torch.is_grad_enabled():
-            hs = gru_sequence(self.gru, obs, h0)
-        else:
+        """``obs (B, T, d)`` -> ``logits (B, T, K)``, hidden states ``(B, T, H)`` (views of
+        the scan's batch-last tensors when training)."""
+        # the scan for backpropagation, batch-last throughout (its layout); without gradients
+        # torch's own GRU, which keeps no per-step gates (a held-out pass over 1,000 runs of
+        # 1,000 steps would keep 1.3 GB)
+        if not (self.scan and torch.is_grad_enabled()):
             hs = self.gru(obs, h0)[0]
-        feat = hs if self.head is None else torch.tanh(self.head(torch.cat([hs, obs], dim=-1)))
-        return self.logits(feat), hs
+            feat = hs if self.head is None else torch.tanh(self.head(torch.cat([hs, obs], -1)))
+            return self.logits(feat), hs
+        x = obs.permute(1, 2, 0).contiguous()  # (T, d, B)
+        hs = gru_sequence(self.gru, x, h0)
+        feat = hs
+        if self.head is not None:
+            feat = torch.tanh(_batch_last_linear(self.head, torch.cat([hs, x], dim=1)))
+        logits = _batch_last_linear(self.logits, feat)
+        return logits.permute(2, 0, 1).contiguous(), hs.permute(2, 0, 1)
 
 
 def make_net(cfg: dict[str, Any], task: TaskConfig) -> RecurrentDirectionNet:
@@ -391,6 +425,7 @@ def train_recurrent(
             if row["meets_criterion"] and reached_at is None:
                 reached_at = {"epoch": epoch, "wall_s": row["wall_s"]}
         log.append(row)
+        stop = reached_at is not None and cfg["stop_on_criterion"]
         if bar is not None:
             bar.update(1)
             fr = " ".join(
@@ -399,6 +434,8 @@ def train_recurrent(
                 if not np.isnan(row[f"{n}_mean"])
             )
             bar.set_postfix_str(f"held-out NLL {held:.4f} {fr}")
+        if stop:  # the evaluation that met it has the best margin (>= 0): it is exported
+            break
     log.close()
     if bar is not None:
         bar.close()
@@ -407,7 +444,7 @@ def train_recurrent(
     train_info = {
         "algorithm": "sequence behavioural cloning (torch GRU, whole runs)",
         "config": cfg,
-        "epochs": cfg["epochs"],
+        "epochs": epoch,
         "demo_transitions": len(demos),
         "demo_runs": demos.runs,
         "demo_sha256": tr.custom_data.get("acrl.policy_sha256", ""),
