@@ -112,8 +112,8 @@ class GRUScan(torch.autograd.Function):
     operations on contiguous blocks as the equations allow:
 
     * **Batch last**: inputs ``x (T, d, B)``, states ``(H, B)``, so that every gate is a
-      contiguous block of rows (batch-first, the same operations ran on strided column slices,
-      1.5x as long).
+      contiguous block of rows (batch first, they were strided column slices; a training
+      batch with the earlier batch-first scan took 1.3x as long, timed in alternation).
     * **One matrix product a step**, the input projection and the biases included: ``[h; x; 1]``
       is kept per step in one buffer, and ``W (4H, H + d + 1)`` gives the r and z
       pre-activations, ``W_hn h + b_hn`` and ``W_in x + b_in`` at once. The backward is one
