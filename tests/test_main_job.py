@@ -197,3 +197,16 @@ def test_a_training_alongside_that_fails_stops_the_job_naming_its_log(tmp_path):
     assert str(tmp_path / "recurrent.log") in first
     assert str(missing) in str(exc.value.code)  # the child's own error, from its log
     assert not (tmp_path / ".recurrent.done.json").exists()
+
+
+def test_an_unknown_recurrent_profile_is_one_line_and_writes_nothing(tmp_path):
+    run = subprocess.run(
+        main_job_cmd(tmp_path, "--recurrent-profile", "nope"),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode != 0
+    assert run.stderr.strip().count("\n") == 0, run.stderr
+    assert "no profile 'nope'" in run.stderr and "recurrent.yaml" in run.stderr
+    assert not any((tmp_path / "tiny").iterdir())

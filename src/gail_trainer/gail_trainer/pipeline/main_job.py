@@ -239,6 +239,12 @@ def run_main(argv: list[str] | None = None) -> None:
         help="override a GAIL setting of the profile (train_gail --set)",
     )
     ap.add_argument(
+        "--recurrent-profile",
+        default=None,
+        metavar="NAME",
+        help="the recurrent-BC profile (config/recurrent.yaml) instead of the job profile's",
+    )
+    ap.add_argument(
         "--recurrent-set",
         action="append",
         default=[],
@@ -254,6 +260,8 @@ def run_main(argv: list[str] | None = None) -> None:
     )
     args = ap.parse_args(argv)
     prof = PROFILES[args.profile]
+    if args.recurrent_profile:
+        prof = {**prof, "recurrent": args.recurrent_profile}
     out = Path(args.out) / args.profile
     out.mkdir(parents=True, exist_ok=True)
     try:
