@@ -20,3 +20,11 @@ default:
   js_max_runs: 1000          # imitation JS: at most this many runs a side (demos' own length)
   torch_threads: 1           # torch's and numpy's BLAS threads per process (gail_trainer.threads)
   seed: 0
+# task_three_regions.yaml: the expert's own actions through 16 bins already miss that task's
+# imitation JS limit (bench/distill_recurrent.py prints that floor), so 32 bins, and a tanh
+# layer before the logits, which learnt that task's finer actions in half the epochs
+three_regions:
+  directions: 32
+  head_hidden: 64
+  epochs: 128
+  eval_every_epochs: 16
