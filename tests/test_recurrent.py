@@ -63,6 +63,11 @@ def test_numpy_inference_equals_the_torch_module_step_by_step(region_inputs, hea
         x = np.concatenate([x, (d <= 2.0).astype(float), np.clip((d - 2.0) / 2.0, -1, 1)], -1)
     with torch.no_grad():
         logits, hs = net(torch.as_tensor(x, dtype=torch.float32))
+    # the training path (the numpy scan, batch last, the head included) is the same function
+    scan_logits, scan_hs = net(torch.as_tensor(x, dtype=torch.float32))
+    assert scan_logits.requires_grad
+    np.testing.assert_allclose(scan_logits.detach().numpy(), logits.numpy(), atol=1e-5)
+    np.testing.assert_allclose(scan_hs.detach().numpy(), hs.numpy(), atol=1e-5)
     memory = pol.initial_memory(3)
     for t in range(50):
         h = pol.gru_step(pol.observe(states[:, t]), memory)
