@@ -72,7 +72,7 @@ def expert_bin_entropy(
     counts = np.zeros((len(idx), k))
     rows = np.arange(len(idx))
     for _ in range(draws):
-        np.add.at(counts, (rows, direction_bins(expert.raw_action(obs, rng), k)), 1.0)
+        counts[rows, direction_bins(expert.raw_action(obs, rng), k)] += 1.0  # one per row
     p = counts / draws
     plug_in = -np.sum(p * np.log(np.where(p > 0, p, 1.0)), axis=1)
     return float(np.mean(plug_in + ((counts > 0).sum(axis=1) - 1) / (2 * draws)))

@@ -142,6 +142,7 @@ class GRUScan(torch.autograd.Function):
         hx = np.empty((steps + 1, h + d + 1, batch), np.float32)  # [h_t; x_t; 1] per step
         hx[0, :h] = h0.detach().numpy()
         hx[:-1, h:-1] = xs
+        hx[-1, h:-1] = 0.0  # no input after the last step: never read, but never garbage
         hx[:, -1] = 1.0
         pre = np.empty((steps, 4 * h, batch), np.float32)  # then r, z (sigmoid) | ghn | n
         tmp = np.empty((h, batch), np.float32)
