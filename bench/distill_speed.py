@@ -1,7 +1,8 @@
 """Distillation into a memoryless pi(s): what BC alone, BC + GAIL and GAIL from scratch reach.
 
     python bench/distill_speed.py [--expert out/quick/expert.json] [--demos out/quick/bags/demos]
-        [--budget 600000] [--scratch-budget 3000000] [--seeds 0 1 2] [--json F]
+        [--budget 600000] [--scratch-budget 3000000] [--scratch-profile scratch]
+        [--seeds 0 1 2] [--json F]
 
 With no arguments it uses the quick main job's expert and demos (``./run.sh`` writes them). For
 each seed, in the same run:
@@ -9,8 +10,10 @@ each seed, in the same run:
 * **default** (the quick main job's GAIL settings): the BC warm start, then GAIL for ``--budget``
   learner env steps, the best evaluated checkpoint exported. Its start row *is* BC alone, so
   GAIL's contribution is the difference between the two.
-* **from scratch**: the same profile with no warm start (``bc_epochs=0``, the thesis's
-  Algorithm 3 as written) for ``--scratch-budget`` steps.
+* **from scratch**: GAIL with no warm start and no BC term (the thesis's Algorithm 3 as
+  written), the ``--scratch-profile`` of ``gail.yaml`` (``scratch``: the default learner and
+  discriminator with large, decaying steps), for ``--scratch-budget`` steps (the thesis's
+  budget is 15M).
 
 Every exported policy, BC alone included, is evaluated the same way: the memoryless criterion of
 the task (mean >= c_i over 100 runs x 5,000 steps; imitation JS to the demos under their own
@@ -35,7 +38,7 @@ from gail_trainer.distill.demos import Demos, imitation_js, load_demos
 from gail_trainer.distill.gail import train_gail
 from gail_trainer.distill.tabular import tabular_imitator
 from gail_trainer.pipeline.main_job import PROFILES
-from gail_trainer.pipeline.profiles import config_dir, load_profile
+from gail_trainer.pipeline.profiles import ConfigError, config_dir, load_profile
 from gail_trainer.report.evaluation import distilled_criterion, evaluate, occupancy_js, rollout
 from gail_trainer.threads import set_threads
 
@@ -56,11 +59,14 @@ def judge(policy, task, demos: Demos, expert_states: np.ndarray) -> dict:
     }
 
 
-def train(overrides: list[str], task, tr, demos, expert_states) -> tuple[dict, dict | None]:
-    """Train with the default profile, the quick main job's settings and ``overrides``; judge
-    the export (and the start)."""
+def train(
+    overrides: list[str], task, tr, demos, expert_states, profile: str | None = None
+) -> tuple[dict, dict | None]:
+    """Train with the quick main job's profile and settings (or the gail.yaml ``profile``) and
+    ``overrides``; judge the export (and the start)."""
     quick = PROFILES["quick"]
-    cfg = load_profile(config_dir() / "gail.yaml", quick["gail"], [*quick["gail_set"], *overrides])
+    name, settings = (quick["gail"], quick["gail_set"]) if profile is None else (profile, [])
+    cfg = load_profile(config_dir() / "gail.yaml", name, [*settings, *overrides])
     t0 = time.monotonic()
     policy, rep, start_policy = train_gail(cfg, task, tr, progress=False, return_start=True)
     wall = time.monotonic() - t0
@@ -101,6 +107,7 @@ def main() -> None:
     ap.add_argument("--demos", nargs="+", default=["out/quick/bags/demos"])
     ap.add_argument("--budget", type=int, default=600_000)
     ap.add_argument("--scratch-budget", type=int, default=3_000_000)
+    ap.add_argument("--scratch-profile", default="scratch", help="gail.yaml profile, no BC")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
@@ -109,6 +116,10 @@ def main() -> None:
             raise SystemExit(
                 f"error: {p} does not exist (run ./run.sh first, or pass --expert/--demos)"
             )
+    try:
+        load_profile(config_dir() / "gail.yaml", args.scratch_profile, [])
+    except ConfigError as exc:
+        raise SystemExit(f"error: --scratch-profile: {exc}") from None
     set_threads(1)
     task = load_task_config(None)
     names = task.region_names
@@ -141,6 +152,7 @@ def main() -> None:
             tr,
             demos,
             ex_a.states,
+            args.scratch_profile,
         )
         results.append({"seed": seed, "bc_alone": bc, "default": default, "scratch": scratch})
         print(f"seed {seed}: (mean/worst per region)")

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from acrl_sim.bag import Transitions
-from acrl_sim.world import TaskConfig
+from acrl_sim.world import TaskConfig, World
 from gail_trainer.distill import gail
 from gail_trainer.distill.demos import Demos
 from gail_trainer.pipeline.profiles import config_dir, load_profile
@@ -286,3 +286,29 @@ def test_ppo_steps_at_the_learning_rate_schedule(demos):
     np.testing.assert_allclose(rates, [1e-2, 1e-3, 1e-4, 1e-4], rtol=1e-9)  # then held
     constant = gail.make_ppo(cfg(learning_rate=1e-2), env)
     assert [constant.lr_schedule(p) for p in (1.0, 0.0)] == [1e-2, 1e-2]
+
+
+def test_rollout_stats_count_the_learners_time_and_reward_in_each_region(demos):
+    """``rollout_stats``: the fraction of the rollout's steps in each region and the mean
+    reward there and outside, as counted from the states the rewards were given at."""
+    env = gail.DirectionVecEnv(8, TASK, 16, 50, Demos(demos, TASK), 0.0, 3)
+    env.reward_fn = lambda obs, act, lam: obs[:, 0] - obs[:, 1]  # depends on where it is
+    env.seed(3)
+    env.reset()
+    rng, world = np.random.default_rng(3), World(TASK)
+    inside, rewards = [], []
+    for _ in range(120):  # past an episode's end: the counts continue over resets
+        before = env.states.copy()
+        _, r, _, _ = env.step(rng.integers(16, size=8))
+        inside.append(world.constraint_rewards(before))
+        rewards.append(r)
+    inside, rewards = np.concatenate(inside), np.concatenate(rewards).astype(np.float64)
+    stats = env.rollout_stats()
+    out = ~inside.any(axis=1)
+    assert 0 < out.sum() < len(out)
+    for i, name in enumerate(TASK.region_names):
+        assert inside[:, i].any(), name
+        assert stats[f"rollout_fraction_{name}"] == pytest.approx(inside[:, i].mean())
+        assert stats[f"rollout_reward_{name}"] == pytest.approx(rewards[inside[:, i] > 0].mean())
+    assert stats["rollout_reward_outside"] == pytest.approx(rewards[out].mean())
+    assert env.rollout_stats()["rollout_fraction_red"] == 0.0  # reset by the call

@@ -68,10 +68,16 @@ def test_gail_events_hold_the_discriminator_and_the_evaluation_rows(tmp_path):
     rows = assert_csv_in_events(tmp_path / "d.train.csv", scalars, "env_steps")
     assert rows >= 3 * 6  # the start and two evaluations
     rollouts = 4096 // (64 * cfg["num_envs"])
-    for key in ("gail/disc_loss", "gail/disc_accuracy"):
+    per_rollout = ["gail/disc_loss", "gail/disc_accuracy", "gail/rollout_reward_outside"]
+    per_rollout += [
+        f"gail/rollout_{q}_{n}" for q in ("fraction", "reward") for n in TASK.region_names
+    ]
+    for key in per_rollout:
         assert len(scalars[key]) == rollouts, scalars.get(key)
         assert all(math.isfinite(v) for v in scalars[key].values())
     assert 0.0 <= min(scalars["gail/disc_accuracy"].values()) <= 1.0
+    fractions = [scalars[f"gail/rollout_fraction_{n}"] for n in TASK.region_names]
+    assert all(0.0 <= sum(f[k] for f in fractions) <= 1.0 for k in fractions[0])
     assert "train/policy_gradient_loss" in scalars  # PPO's own
 
 

@@ -7,6 +7,9 @@
 # plain:   GAIL as in the thesis / imitation's tutorial: an MLP learner, no warm start, no
 #          gradient penalty, no input normalisation, no demo resets, one learner per few hundred
 #          steps of PPO.
+# scratch: the default learner and discriminator from scratch (Algorithm 3 as written): a
+#          learning rate decaying from 1e-2 to 1e-4 over 3M steps, then held, for the
+#          thesis's 15M learner steps.
 default:
   total_steps: 600000        # learner env transitions (all learners together)
   directions: 16             # K direction bins of the categorical policy
@@ -106,4 +109,15 @@ thesis:                      # the thesis's scale: plain GAIL for 15M learner st
   disc_sees_lambda: false
   bc_epochs: 0
   keep_best: false
+  eval_every: 500000
+scratch:                     # GAIL from scratch: Algorithm 3 as written (no warm start, no BC term)
+  bc_epochs: 0
+  bc_anchor_updates: 0
+  total_steps: 15000000      # the thesis's learner budget
+  learning_rate: 0.01        # large steps to learn from nothing: the learner swings between
+  final_learning_rate: 0.0001  # the discs until the rate has decayed to about 1e-4,
+  lr_decay_steps: 3000000    #   here by 3M steps, then held there
+  n_epochs: 4
+  target_kl: 0.05
+  gamma: 0.99
   eval_every: 500000

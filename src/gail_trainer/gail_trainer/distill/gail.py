@@ -138,6 +138,9 @@ class DirectionVecEnv(BatchedVecEnv):
         self._obs_log: list[np.ndarray] = []
         self._act_log: list[np.ndarray] = []
         self._lam_log: list[np.ndarray] = []
+        self._in_steps = np.zeros(task.num_regions)  # rollout statistics, see rollout_stats
+        self._in_reward = np.zeros(task.num_regions)
+        self._steps_outside = np.zeros(3)  # steps; outside every region: steps, reward
 
     def _reset_agents(self, idx: np.ndarray) -> None:
         n = len(idx)
@@ -169,13 +172,31 @@ class DirectionVecEnv(BatchedVecEnv):
         self._obs_log.append(obs)
         self._act_log.append(applied)
         self._lam_log.append(lam)
-        self.dual.step(self.world.constraint_rewards(self.states))
+        inside = self.world.constraint_rewards(self.states)
+        self._in_steps += inside.sum(0)
+        self._in_reward += rewards @ inside
+        out = ~inside.any(axis=1)
+        self._steps_outside += (self.num_envs, out.sum(), float(rewards[out].sum()))
+        self.dual.step(inside)
         self.states = self.world.step(self.states, applied)
         self.t += 1
         dones = self.t >= self.episode_steps
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         obs = self._end_episodes(dones, infos)
         return obs, rewards, dones, infos
+
+    def rollout_stats(self) -> dict[str, float]:
+        """Since the last call: the learner's time fraction in each region and its mean reward
+        there and outside every region (the discriminator's view of where it is over- or
+        under-represented), for the training curves."""
+        steps, outside, reward = self._steps_outside
+        out: dict[str, float] = {}
+        for i, name in enumerate(self.task.region_names):
+            out[f"rollout_fraction_{name}"] = self._in_steps[i] / max(steps, 1.0)
+            out[f"rollout_reward_{name}"] = self._in_reward[i] / max(self._in_steps[i], 1.0)
+        out["rollout_reward_outside"] = reward / max(outside, 1.0)
+        self._in_steps[:], self._in_reward[:], self._steps_outside[:] = 0.0, 0.0, 0.0
+        return out
 
     def take_samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The (observation, applied action, lambda) triples since the last call."""
@@ -568,7 +589,8 @@ class GailCallback(BaseCallback):
             self.cfg["grad_penalty"],
             self.gen,
         )
-        for key, value in self.last_disc.items():  # dumped by PPO after this rollout
+        stats = self.training_env.rollout_stats()
+        for key, value in {**self.last_disc, **stats}.items():  # dumped by PPO after this rollout
             self.logger.record(f"gail/{key}", value)
         if self.anchor is not None:
             self.logger.record("gail/bc_anchor_nll", self.anchor_step())
