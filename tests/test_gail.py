@@ -312,3 +312,28 @@ def test_rollout_stats_count_the_learners_time_and_reward_in_each_region(demos):
         assert stats[f"rollout_reward_{name}"] == pytest.approx(rewards[inside[:, i] > 0].mean())
     assert stats["rollout_reward_outside"] == pytest.approx(rewards[out].mean())
     assert env.rollout_stats()["rollout_fraction_red"] == 0.0  # reset by the call
+
+
+def test_the_export_can_be_a_moving_average_of_the_actors_weights(demos):
+    """``average_from``: evaluations and the export use the exponential moving average of the
+    actor's weights (``average_decay`` per rollout), not the last learner; before the first
+    average they use the learner."""
+    c = cfg(average_from=1, average_decay=0.75)
+    d = Demos(demos, TASK)
+    model = gail.make_ppo(c, gail.DirectionVecEnv(4, TASK, 16, 10, d, 0.0, 0))
+    disc = gail.Discriminator(gail.expert_inputs(d, c).numpy(), [8])
+    cb = gail.GailCallback(c, TASK, d, disc, None, 0.0, None)
+    cb.init_callback(model)
+    learner = gail.ppo_to_policy(model, TASK, 16).weights
+    assert all(np.array_equal(cb.policy(model).weights[k], v) for k, v in learner.items())
+    net = model.policy.action_net
+    for value in (1.0, -3.0, 5.0):  # the learner's logit weights after three rollouts
+        with torch.no_grad():
+            net.weight.fill_(value)
+            net.bias.fill_(value)
+        cb.update_average()
+    averaged = cb.policy(model).weights
+    assert set(averaged) == set(learner) == {"logits.weight", "logits.bias"}
+    for k in averaged:
+        np.testing.assert_allclose(averaged[k], 0.75 * (0.75 * 1.0 + 0.25 * -3.0) + 0.25 * 5.0)
+    assert float(net.weight.detach()[0, 0]) == 5.0  # the learner itself is not changed

@@ -563,6 +563,7 @@ class GailCallback(BaseCallback):
         self.reached_at: dict[str, Any] | None = None
         self.last_disc = {"disc_loss": float("nan"), "disc_accuracy": float("nan")}
         self.best: tuple[float, dict[str, Any], dict[str, np.ndarray]] | None = None
+        self.average: dict[str, np.ndarray] | None = None  # the actor's averaged weights
         self.log = EvalLog(log_path, tb)
         self.history = self.log.history
 
@@ -594,6 +595,8 @@ class GailCallback(BaseCallback):
             self.logger.record(f"gail/{key}", value)
         if self.anchor is not None:
             self.logger.record("gail/bc_anchor_nll", self.anchor_step())
+        if 0 < self.cfg["average_from"] <= self.num_timesteps:
+            self.update_average()
         if self.num_timesteps >= self.next_eval:
             self.next_eval += self.cfg["eval_every"]
             self.evaluate_now()
@@ -621,10 +624,27 @@ class GailCallback(BaseCallback):
             losses.append(float(loss.detach()))
         return float(np.mean(losses))
 
+    def update_average(self) -> None:
+        """One step of the exponential moving average of the actor's weights (``average_decay``
+        per rollout), from ``average_from`` learner steps on."""
+        w = ppo_to_policy(self.model, self.task, self.cfg["directions"]).weights
+        if self.average is None:
+            self.average = {k: v.copy() for k, v in w.items()}
+            return
+        beta = self.cfg["average_decay"]
+        for k, v in w.items():
+            self.average[k] = beta * self.average[k] + (1.0 - beta) * v
+
+    def policy(self, model: PPO) -> Policy:
+        """What is evaluated and exported: the learner, or the average of its weights once
+        there is one."""
+        policy = ppo_to_policy(model, self.task, self.cfg["directions"])
+        return policy if self.average is None else Policy(policy.metadata, dict(self.average))
+
     def evaluate_now(self, model: PPO | None = None, env_steps: int | None = None):
         """Evaluate the current learner (or ``model`` before training); keep the best."""
         model = model or self.model
-        policy = ppo_to_policy(model, self.task, self.cfg["directions"])
+        policy = self.policy(model)
         c = self.cfg
         row = evaluation_row(
             policy,
@@ -735,7 +755,7 @@ def train_gail(
     model.learn(cfg["total_steps"], callback=cb)
     if bar is not None:
         bar.close()
-    final = ppo_to_policy(model, task, k).weights
+    final = cb.policy(model).weights  # the average, if there is one
     chosen = cb.best[2] if cfg["keep_best"] and cb.best is not None else final
     policy = ppo_to_policy(
         model,
