@@ -61,10 +61,13 @@ export met the memoryless criterion (mean >= c_i, JS <= 2 x the demos' split-hal
 policy's stays in a region have a long tail. From scratch (no warm start, no BC term) these
 small steps learn nothing in 3M learner steps; with a learning rate of 1e-2 the learner reaches
 both discs within 500k steps, then swings between them (imitation JS 0.06 at best). A rate that
-decays from 1e-2 (``final_learning_rate``, ``lr_decay_steps``) ends the swing once it is below
-about 5e-4; the JS then falls to about 0.016, 8x the limit, and stays there however small the
-steps. A discriminator that also reads the tile coding (``disc_tilings``) stopped at 0.013, so
-D's resolution at the disc edges is not what is missing (README, "Distillation").
+decays from 1e-2 to 1e-4 over 3M steps and is then held (profile ``scratch``) ends the swing;
+the JS then falls to 0.0036-0.0053 (3 seeds), above the limit, and does not settle. From any
+start, BC's included, these updates without the BC term make the two discs' shares oscillate
+around the expert's (JS 0.0017 to 0.020 within 2M steps): the adversarial fixed point is not
+stable under them (README, "Distillation"). ``rollout_stats`` logs the learner's time and D's
+reward per region per rollout to TensorBoard, where the flips show; ``average_from`` evaluates
+and exports a moving average of the actor's weights instead of the last learner.
 """
 
 from __future__ import annotations
