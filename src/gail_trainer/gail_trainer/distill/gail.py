@@ -143,7 +143,7 @@ class DirectionVecEnv(BatchedVecEnv):
         self._lam_log: list[np.ndarray] = []
         self._in_steps = np.zeros(task.num_regions)  # rollout statistics, see rollout_stats
         self._in_reward = np.zeros(task.num_regions)
-        self._steps_outside = np.zeros(3)  # steps; outside every region: steps, reward
+        self._counts = np.zeros(3)  # steps; outside every region: steps, reward sum
 
     def _reset_agents(self, idx: np.ndarray) -> None:
         n = len(idx)
@@ -179,7 +179,7 @@ class DirectionVecEnv(BatchedVecEnv):
         self._in_steps += inside.sum(0)
         self._in_reward += rewards @ inside
         out = ~inside.any(axis=1)
-        self._steps_outside += (self.num_envs, out.sum(), float(rewards[out].sum()))
+        self._counts += (self.num_envs, out.sum(), float(rewards[out].sum()))
         self.dual.step(inside)
         self.states = self.world.step(self.states, applied)
         self.t += 1
@@ -192,13 +192,13 @@ class DirectionVecEnv(BatchedVecEnv):
         """Since the last call: the learner's time fraction in each region and its mean reward
         there and outside every region (the discriminator's view of where it is over- or
         under-represented), for the training curves."""
-        steps, outside, reward = self._steps_outside
+        steps, outside, reward = self._counts
         out: dict[str, float] = {}
         for i, name in enumerate(self.task.region_names):
             out[f"rollout_fraction_{name}"] = self._in_steps[i] / max(steps, 1.0)
             out[f"rollout_reward_{name}"] = self._in_reward[i] / max(self._in_steps[i], 1.0)
         out["rollout_reward_outside"] = reward / max(outside, 1.0)
-        self._in_steps[:], self._in_reward[:], self._steps_outside[:] = 0.0, 0.0, 0.0
+        self._in_steps[:], self._in_reward[:], self._counts[:] = 0.0, 0.0, 0.0
         return out
 
     def take_samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
