@@ -62,8 +62,8 @@ policy's stays in a region have a long tail. From scratch (no warm start, no BC 
 small steps learn nothing in 3M learner steps; with a learning rate of 1e-2 the learner reaches
 both discs within 500k steps, then swings between them (imitation JS 0.06 at best). A rate that
 decays from 1e-2 to 1e-4 over 3M steps and is then held (profile ``scratch``) ends the swing;
-the JS then falls to 0.0036-0.0053 (3 seeds), above the limit, and does not settle. From any
-start, BC's included, these updates without the BC term make the two discs' shares oscillate
+the JS then falls to 0.0036-0.0053 (3 seeds), above the limit, and does not settle. From BC's
+start as from scratch, these updates without the BC term make the two discs' shares oscillate
 around the expert's (JS 0.0017 to 0.020 within 2M steps): the adversarial fixed point is not
 stable under them (README, "Distillation"). ``rollout_stats`` logs the learner's time and D's
 reward per region per rollout to TensorBoard, where the flips show; ``average_from`` evaluates
