@@ -184,6 +184,34 @@ def test_train_gail_refuses_an_empty_bag_and_a_missing_one(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.parametrize(
+    "setting, message",
+    [
+        (
+            "lr_knots=[[500, 1.0e-3], [300, 1.0e-4]]",
+            "lr_knots [[500, 0.001], [300, 0.0001]]: steps",
+        ),
+        ("disc_sees_time=true", "disc_sees_time: the learner's episodes must be the demos' runs"),
+    ],
+)
+def test_train_gail_refuses_settings_its_types_cannot_catch(
+    small_demos, tmp_path, setting, message
+):
+    # a schedule that goes back; a time-aware D with episodes (1000) unlike the demos' runs (50)
+    out = tmp_path / "pi.json"
+    proc = _cli(
+        "gail_trainer.distill.train_distilled",
+        "--demos",
+        small_demos,
+        "--out",
+        out,
+        "--set",
+        setting,
+    )
+    _one_line_error(proc, message)
+    assert not out.exists()
+
+
 def test_train_gail_refuses_a_bag_recorded_from_a_distilled_policy(random_distilled, tmp_path):
     from acrl_policy.policy_file import load_policy
     from acrl_sim import bag

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from acrl_sim.bag import Transitions
-from acrl_sim.world import TaskConfig, World
+from acrl_sim.world import ConfigError, TaskConfig, World
 from gail_trainer.distill import gail
 from gail_trainer.distill.demos import Demos
 from gail_trainer.pipeline.profiles import config_dir, load_profile
@@ -106,6 +106,47 @@ def test_discriminator_separates_expert_from_random_on_held_out_pairs(demos, til
     with torch.no_grad():
         acc = 0.5 * ((disc(xe[half:]) > 0).float().mean() + (disc(xr[half:]) < 0).float().mean())
     assert acc > 0.65, float(acc)  # chance is 0.5 (+- 0.005 on 20,000 held-out pairs)
+
+
+def test_a_discriminator_that_sees_the_step_tells_runs_played_backwards(demos):
+    """``disc_sees_time``: runs that spend their first half in red and their second in blue,
+    against the same runs played backwards, are the same occupancy: D(s, a) cannot tell them
+    apart, D(s, a, t) can. Trained on 20 runs of each, judged on 20 others."""
+    d = Demos(demos, TASK)
+    x = gail.expert_inputs(d, cfg(disc_sees_time=True))
+    np.testing.assert_allclose(x[:, 4].numpy(), d.step / d.steps_per_run, rtol=1e-6)
+    rng = np.random.default_rng(0)
+    runs, steps = 40, 500
+    t = np.tile(np.arange(steps), runs)
+    first = t < steps // 2
+    centers = np.array([r.center for r in TASK.regions])
+    where = np.where(first[:, None], centers[0], centers[1]) + rng.normal(0, 0.7, (len(t), 2))
+    obs = where / TASK.size
+    th = rng.uniform(0, 2 * np.pi, len(t))
+    act = np.stack([np.cos(th), np.sin(th)], axis=1)
+    train, test = np.arange(len(t)) < len(t) // 2, np.arange(len(t)) >= len(t) // 2
+    accuracy = {}
+    for sees_time in (False, True):
+        torch.manual_seed(0)
+        xe = gail.disc_inputs(obs, act, None, steps=t if sees_time else None, run_steps=steps)
+        back = steps - 1 - t if sees_time else None
+        xl = gail.disc_inputs(obs, act, None, steps=back, run_steps=steps)
+        disc = gail.Discriminator(xe[train].numpy(), [64, 64])
+        opt = torch.optim.Adam(disc.parameters(), lr=1e-3)
+        gen = torch.Generator().manual_seed(0)
+        gail.train_discriminator(disc, opt, xe[train], xl[train], 200, 512, 0.0, gen)
+        with torch.no_grad():
+            le, ll = disc(xe[test]), disc(xl[test])
+        accuracy[sees_time] = float(0.5 * ((le > 0).float().mean() + (ll < 0).float().mean()))
+    assert accuracy[False] < 0.51 and accuracy[True] > 0.9, accuracy
+    # the learner's side: the steps logged with its pairs are those of its episodes
+    env = gail.DirectionVecEnv(4, TASK, 16, 50, d, 0.0, 0)
+    env.seed(0)
+    env.reset()
+    for _ in range(120):
+        env.step(np.zeros(4, dtype=np.int64))
+    steps = env.take_samples()[3]
+    np.testing.assert_array_equal(steps, np.repeat(np.arange(120) % 50, 4))
 
 
 def test_bc_warm_start_lowers_js_to_the_demos(demos):
@@ -275,24 +316,27 @@ def test_on_a_small_budget_the_adversarial_stage_lowers_js_from_its_bc_start(dem
 
 
 def test_ppo_steps_at_the_learning_rate_schedule(demos):
-    """``final_learning_rate``: PPO's rate decays exponentially from ``learning_rate`` to it
-    over the training, or over its first ``lr_decay_steps``; without it the rate is constant."""
+    """``lr_knots``: PPO's rate goes log-linearly from ``learning_rate`` at step 0 through each
+    knot and is held after the last; without knots it is constant; a malformed list is one
+    ConfigError, before PPO is built."""
     env = gail.DirectionVecEnv(4, TASK, 16, 10, demos, 0.0, 0)
-    decayed = gail.make_ppo(cfg(learning_rate=1e-2, final_learning_rate=1e-4), env)
-    rates = [decayed.lr_schedule(p) for p in (1.0, 0.5, 0.0)]
-    np.testing.assert_allclose(rates, [1e-2, 1e-3, 1e-4], rtol=1e-9)
-    held = cfg(learning_rate=1e-2, final_learning_rate=1e-4, lr_decay_steps=500, total_steps=1000)
-    rates = [gail.make_ppo(held, env).lr_schedule(p) for p in (1.0, 0.75, 0.5, 0.0)]
-    np.testing.assert_allclose(rates, [1e-2, 1e-3, 1e-4, 1e-4], rtol=1e-9)  # then held
+    knots = [[200, 1e-4], [400, 1e-4], [600, 1e-5]]
+    model = gail.make_ppo(cfg(learning_rate=1e-2, lr_knots=knots, total_steps=1000), env)
+    steps = [0, 100, 200, 300, 400, 500, 600, 1000]
+    rates = [model.lr_schedule(1.0 - s / 1000) for s in steps]
+    np.testing.assert_allclose(rates, [1e-2, 1e-3, 1e-4, 1e-4, 1e-4, 10**-4.5, 1e-5, 1e-5])
     constant = gail.make_ppo(cfg(learning_rate=1e-2), env)
     assert [constant.lr_schedule(p) for p in (1.0, 0.0)] == [1e-2, 1e-2]
+    for bad in ([[0, 1e-3]], [[500, 1e-3], [300, 1e-4]], [[100, 0.0]], [[100]], [5]):
+        with pytest.raises(ConfigError, match="lr_knots"):
+            gail.learning_rate_schedule(cfg(lr_knots=bad))
 
 
 def test_rollout_stats_count_the_learners_time_and_reward_in_each_region(demos):
     """``rollout_stats``: the fraction of the rollout's steps in each region and the mean
     reward there and outside, as counted from the states the rewards were given at."""
     env = gail.DirectionVecEnv(8, TASK, 16, 50, Demos(demos, TASK), 0.0, 3)
-    env.reward_fn = lambda obs, act, lam: obs[:, 0] - obs[:, 1]  # depends on where it is
+    env.reward_fn = lambda obs, act, lam, t: obs[:, 0] - obs[:, 1]  # depends on where it is
     env.seed(3)
     env.reset()
     rng, world = np.random.default_rng(3), World(TASK)

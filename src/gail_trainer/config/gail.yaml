@@ -19,8 +19,8 @@ default:
   burn_in: 0                 # steps dropped at the start of every demo run
   # PPO learner
   learning_rate: 0.0001      # small: the warm-started policy is close already
-  final_learning_rate: 0.0   # > 0: decay exponentially from learning_rate to this,
-  lr_decay_steps: 0          #   over this many learner steps (0: all of them), then hold it
+  lr_knots: []               # [[step, rate], ...]: the rate goes log-linearly from learning_rate
+                             #   at step 0 through each, then is held at the last ([]: constant)
   n_steps: 256               # per learner per rollout (64 x 256 = 16,384 transitions)
   batch_size: 1024
   n_epochs: 2
@@ -47,6 +47,7 @@ default:
   normalize_inputs: true
   disc_sees_lambda: false    # D(s, a, lambda): lambda from the dual dynamics of the run (see gail.py)
   disc_sees_action: true     # false: a state-only discriminator D(s[, lambda])
+  disc_sees_time: false      # D also sees the step of the run (learner episodes = demo runs)
   # behavioural-cloning warm start (0 epochs: none)
   bc_epochs: 30
   bc_batch_size: 1024
@@ -117,8 +118,10 @@ scratch:                     # GAIL from scratch: Algorithm 3 as written (no war
   bc_anchor_updates: 0
   total_steps: 15000000      # the thesis's learner budget
   learning_rate: 0.01        # large steps to learn from nothing: the learner swings between
-  final_learning_rate: 0.0001  # the discs until the rate has decayed to about 1e-4,
-  lr_decay_steps: 3000000    #   here by 3M steps, then held there
+  lr_knots:                  #   the discs until the rate has decayed to about 1e-4 (3M steps);
+    - [3000000, 1.0e-4]      #   held there, the JS falls but the shares oscillate about the
+    - [5000000, 1.0e-4]      #   expert's; at 3e-5 that fixed point is stable
+    - [6000000, 3.0e-5]
   n_epochs: 4
   target_kl: 0.05
   gamma: 0.99

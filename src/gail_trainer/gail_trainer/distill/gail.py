@@ -89,7 +89,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from acrl_policy.policy_file import Policy, position_tiles, tile_count, tile_indices
 from acrl_sim.bag import Transitions
 from acrl_sim.envs import BatchedVecEnv, make_observation, observation_space
-from acrl_sim.world import TaskConfig, World
+from acrl_sim.world import ConfigError, TaskConfig, World
 from dual_updater.dual import DualDynamics
 from gail_trainer.distill.demos import Demos, bin_directions, direction_bins, evaluation_row
 from gail_trainer.distill.tabular import tabular_imitator
@@ -107,11 +107,12 @@ from gail_trainer.threads import set_threads
 class DirectionVecEnv(BatchedVecEnv):
     """The plain task for N learners, batched: action ``Discrete(K)`` (a direction bin), the
     applied direction jittered within the bin, reward ``reward_fn(position obs, applied,
-    lambda)``. Each learner's lambda follows Algorithm 2 on its own constraint rewards (for the
-    discriminator and, with ``observe_lambda``, the critic's observation).
+    lambda, step of the episode)``. Each learner's lambda follows Algorithm 2 on its own
+    constraint rewards (for the discriminator and, with ``observe_lambda``, the critic's
+    observation).
 
-    The (position obs, applied action, lambda) triples of the current rollout are kept for the
-    discriminator (``take_samples``)."""
+    The (position obs, applied action, lambda, episode step) of the current rollout are kept for
+    the discriminator (``take_samples``)."""
 
     def __init__(
         self,
@@ -141,6 +142,7 @@ class DirectionVecEnv(BatchedVecEnv):
         self._obs_log: list[np.ndarray] = []
         self._act_log: list[np.ndarray] = []
         self._lam_log: list[np.ndarray] = []
+        self._t_log: list[np.ndarray] = []
         self._in_steps = np.zeros(task.num_regions)  # rollout statistics, see rollout_stats
         self._in_reward = np.zeros(task.num_regions)
         self._counts = np.zeros(3)  # steps; outside every region: steps, reward sum
@@ -170,11 +172,12 @@ class DirectionVecEnv(BatchedVecEnv):
         applied = bin_directions(self._actions, self.rng.random(self.num_envs), self.k)
         lam = self.dual.lambdas.copy()  # in force at this step, as recorded in the demos
         rewards = (
-            self.reward_fn(obs, applied, lam) if self.reward_fn else np.zeros(self.num_envs)
+            self.reward_fn(obs, applied, lam, self.t) if self.reward_fn else np.zeros(self.num_envs)
         ).astype(np.float32)
         self._obs_log.append(obs)
         self._act_log.append(applied)
         self._lam_log.append(lam)
+        self._t_log.append(self.t.copy())
         inside = self.world.constraint_rewards(self.states)
         self._in_steps += inside.sum(0)
         self._in_reward += rewards @ inside
@@ -201,10 +204,11 @@ class DirectionVecEnv(BatchedVecEnv):
         self._in_steps[:], self._in_reward[:], self._counts[:] = 0.0, 0.0, 0.0
         return out
 
-    def take_samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The (observation, applied action, lambda) triples since the last call."""
-        out = tuple(np.concatenate(x) for x in (self._obs_log, self._act_log, self._lam_log))
-        self._obs_log, self._act_log, self._lam_log = [], [], []
+    def take_samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The (observation, applied action, lambda, episode step) since the last call."""
+        logs = (self._obs_log, self._act_log, self._lam_log, self._t_log)
+        out = tuple(np.concatenate(x) for x in logs)
+        self._obs_log, self._act_log, self._lam_log, self._t_log = [], [], [], []
         return out
 
 
@@ -261,11 +265,15 @@ def disc_inputs(
     actions: np.ndarray | None,
     lambdas: np.ndarray | None,
     lambda_scale: float = 10.0,
+    steps: np.ndarray | None = None,
+    run_steps: int = 1,
 ) -> torch.Tensor:
     """The discriminator input ``[x / size, y / size]``, then ``a_x, a_y`` unless ``actions``
-    is None (a state-only discriminator), then ``lambda_i / lambda_scale`` if given."""
+    is None (a state-only discriminator), then ``lambda_i / lambda_scale`` if given, then the
+    step of the run ``t / run_steps`` if ``steps`` is given."""
     cols = [obs] + ([actions] if actions is not None else [])
     cols += [np.asarray(lambdas) / lambda_scale] if lambdas is not None else []
+    cols += [np.asarray(steps, dtype=np.float64)[:, None] / run_steps] if steps is not None else []
     return torch.as_tensor(np.concatenate(cols, axis=1), dtype=torch.float32)
 
 
@@ -314,22 +322,28 @@ def expert_inputs(demos: Demos, cfg: dict[str, Any]) -> torch.Tensor:
     """The discriminator inputs of the demonstrations."""
     lam = demos.lambdas if cfg["disc_sees_lambda"] else None
     act = demos.actions if cfg["disc_sees_action"] else None
-    return disc_inputs(demos.obs, act, lam, demos.lambda_scale)
+    steps = demos.step if cfg["disc_sees_time"] else None
+    return disc_inputs(demos.obs, act, lam, demos.lambda_scale, steps, demos.steps_per_run)
 
 
 def make_reward_fn(
-    disc: Discriminator, form: str, lambda_scale: float | None, sees_action: bool = True
+    disc: Discriminator,
+    form: str,
+    lambda_scale: float | None,
+    sees_action: bool = True,
+    run_steps: int | None = None,
 ):
     """The learner's reward from D's logit: ``gail`` -log(1 - D) = softplus(logit), or ``logit``;
-    ``lambda_scale`` None: D does not see lambda."""
+    ``lambda_scale`` None: D does not see lambda; ``run_steps`` None: nor the episode step."""
     if form not in ("gail", "logit"):
         raise ValueError(f"reward_form {form!r}: expected gail or logit")
 
-    def reward(obs: np.ndarray, actions: np.ndarray, lambdas: np.ndarray) -> np.ndarray:
+    def reward(obs: np.ndarray, actions, lambdas, steps: np.ndarray) -> np.ndarray:
         lam = None if lambda_scale is None else lambdas
+        t = None if run_steps is None else steps
         with torch.no_grad():
             act = actions if sees_action else None
-            logit = disc(disc_inputs(obs, act, lam, lambda_scale or 1.0))
+            logit = disc(disc_inputs(obs, act, lam, lambda_scale or 1.0, t, run_steps or 1))
             r = torch.nn.functional.softplus(logit) if form == "gail" else logit
         return r.numpy()
 
@@ -382,20 +396,44 @@ class PositionActorPolicy(ActorCriticPolicy):
 
 
 def learning_rate_schedule(cfg: dict[str, Any]):
-    """PPO's learning rate: ``learning_rate`` throughout, or with ``final_learning_rate`` > 0 an
-    exponential decay to it over the first ``lr_decay_steps`` learner steps (0: the whole
-    training), then constant: large steps to learn from nothing, small ones to settle where the
-    fine-tuning works. (SB3 calls it with the progress remaining, 1 -> 0.)"""
-    start, end = cfg["learning_rate"], cfg["final_learning_rate"]
-    if end <= 0 or end == start:
+    """PPO's learning rate: ``learning_rate`` throughout, or with ``lr_knots`` (``[[step, rate],
+    ...]``, steps increasing) log-linear from ``learning_rate`` at step 0 through each knot's
+    rate at its learner step, then held at the last: large steps to learn from nothing, then
+    smaller ones where the adversarial fixed point is stable. (SB3 calls it with the progress
+    remaining, 1 -> 0, of ``total_steps``.) A malformed knot list is a :class:`ConfigError`."""
+    start, knots = cfg["learning_rate"], cfg["lr_knots"]
+    if not knots:
         return start
-    span = cfg["lr_decay_steps"] / cfg["total_steps"] if cfg["lr_decay_steps"] > 0 else 1.0
+    try:
+        steps = np.array([0.0, *(float(s) for s, _ in knots)])
+        rates = np.array([start, *(float(r) for _, r in knots)])
+    except (TypeError, ValueError):
+        raise ConfigError(f"lr_knots {knots!r}: expected a list of [step, rate] pairs") from None
+    if np.any(np.diff(steps) <= 0) or np.any(rates <= 0) or not np.all(np.isfinite(rates)):
+        raise ConfigError(f"lr_knots {knots!r}: steps must increase from 0 and rates be > 0")
+    log_rates, total = np.log(rates), float(cfg["total_steps"])
 
     def rate(remaining: float) -> float:
-        t = min(1.0, (1.0 - remaining) / span)
-        return start ** (1.0 - t) * end**t
+        return float(np.exp(np.interp((1.0 - remaining) * total, steps, log_rates)))
 
     return rate
+
+
+def check_config(cfg: dict[str, Any], tr: Transitions | None = None) -> None:
+    """What a profile cannot say by its types alone, as a :class:`ConfigError`: the rate
+    schedule, and a discriminator that sees the step of the run only where the learner's
+    episodes and the demos' runs are the same steps (from step 0, no demo resets, no burn-in,
+    ``episode_steps`` = the demos' run length)."""
+    learning_rate_schedule(cfg)
+    if not cfg["disc_sees_time"]:
+        return
+    run = None if tr is None or len(tr.step) == 0 else int(tr.step.max()) + 1
+    if cfg["burn_in"] or cfg["reset_from_demos"] or run not in (None, cfg["episode_steps"]):
+        raise ConfigError(
+            f"disc_sees_time: the learner's episodes must be the demos' runs (episode_steps "
+            f"{cfg['episode_steps']} against runs of {run}, reset_from_demos "
+            f"{cfg['reset_from_demos']}, burn_in {cfg['burn_in']}; need equal, 0, 0)"
+        )
 
 
 def make_ppo(cfg: dict[str, Any], env: VecEnv) -> PPO:
@@ -576,12 +614,12 @@ class GailCallback(BaseCallback):
         return True
 
     def _on_rollout_end(self) -> None:
-        obs, act, lam = self.training_env.take_samples()
+        obs, act, lam, steps = self.training_env.take_samples()
         lam = lam if self.lambda_scale else None
+        act = act if self.cfg["disc_sees_action"] else None
+        steps = steps if self.cfg["disc_sees_time"] else None
         self.replay.append(
-            disc_inputs(
-                obs, act if self.cfg["disc_sees_action"] else None, lam, self.lambda_scale or 1.0
-            )
+            disc_inputs(obs, act, lam, self.lambda_scale or 1.0, steps, self.demos.steps_per_run)
         )
         self.last_disc = train_discriminator(
             self.disc,
@@ -696,6 +734,7 @@ def train_gail(
     (``return_start``: and the policy GAIL started from, BC alone when there is a warm start).
     ``tensorboard``: a folder for SB3's TensorBoard logger (PPO's scalars, ``gail/disc_loss``
     and ``gail/disc_accuracy`` per rollout, and every evaluation row as ``eval/<column>``)."""
+    check_config(cfg, tr)
     set_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
     t_start = time.monotonic()
@@ -729,6 +768,7 @@ def train_gail(
         cfg["reward_form"],
         demos.lambda_scale if cfg["disc_sees_lambda"] else None,
         cfg["disc_sees_action"],
+        demos.steps_per_run if cfg["disc_sees_time"] else None,
     )
     bar = None
     if progress:

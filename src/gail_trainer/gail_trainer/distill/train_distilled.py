@@ -88,6 +88,10 @@ def main(argv: list[str] | None = None, kind: str | None = None) -> None:
         profiles = args.config or config_dir() / KINDS[kind][0]
         cfg = load_profile(profiles, args.profile, args.set)
         tr = load_demos(args.demos, task)
+        if kind == "memoryless":
+            from gail_trainer.distill.gail import check_config
+
+            check_config(cfg, tr)  # what the types cannot say, before any work
     except (ConfigError, BagError, DemoError) as exc:
         sys.exit(f"{prog}: error: {exc}")
     report = train_to_files(kind, cfg, task, tr, out, not args.no_progress, args.tensorboard)
