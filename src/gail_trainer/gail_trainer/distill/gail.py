@@ -48,8 +48,10 @@ the way in from anywhere, as evaluation starts uniformly).
 dynamics of the learner's own run (Algorithm 2 on its r_i; the demos record the expert's).
 Matching the occupancy of (s, a, lambda) asks for the expert's *timing*: a learner that
 lingers in one region drives the other lambda beyond anything the expert shows.
-``critic_sees_lambda``: the value network also sees lambda (the actor still sees s only:
-:class:`PositionActorPolicy`), since the reward depends on it.
+``disc_sees_time``: D(s, a, t / run length), the step of the run (the demos' and the learner's
+episode's, which must then be the same steps): the learner must match each phase of a run, not
+only their sum. ``critic_sees_lambda``: the value network also sees lambda (the actor still
+sees s only: :class:`PositionActorPolicy`), since the reward depends on it.
 
 **What it achieves here** (README, "Distillation"; ``bench/distill_speed.py``,
 ``bench/occupancy_bound.py``). On the quick expert's 2,000 x 1,000 demos, BC of the tile
@@ -61,12 +63,17 @@ export met the memoryless criterion (mean >= c_i, JS <= 2 x the demos' split-hal
 policy's stays in a region have a long tail. From scratch (no warm start, no BC term) these
 small steps learn nothing in 3M learner steps; with a learning rate of 1e-2 the learner reaches
 both discs within 500k steps, then swings between them (imitation JS 0.06 at best). A rate that
-decays from 1e-2 to 1e-4 over 3M steps and is then held (profile ``scratch``) ends the swing;
-the JS then falls to 0.0036-0.0053 (3 seeds), above the limit, and does not settle. From BC's
-start as from scratch, these updates without the BC term make the two discs' shares oscillate
-around the expert's (JS 0.0017 to 0.020 within 2M steps): the adversarial fixed point is not
-stable under them (README, "Distillation"). ``rollout_stats`` logs the learner's time and D's
-reward per region per rollout to TensorBoard, where the flips show; ``average_from`` evaluates
+decays from 1e-2 to 1e-4 over 3M steps and is then held ends the swing; the JS then falls to
+0.0036-0.0053 (3 seeds), above the limit, and does not settle. From BC's start as from scratch,
+these updates without the BC term make the two discs' shares oscillate around the expert's (JS
+0.0017 to 0.020 within 2M steps); at a rate of 3e-5 they do not (JS 0.0012-0.0017, criterion
+met with no BC term), so profile ``scratch`` goes on to 3e-5 after 5M steps (``lr_knots``):
+no swing, but the JS falls slowly (0.0043-0.0054 at 7.5-8M, 2 seeds). The learner from scratch
+mixes slowly between the discs: over the demos' 1,000 steps it matches them, beyond them its
+red share grows to about 0.6, which D, judging 1,000-step episodes, cannot see;
+``disc_sees_time`` (D also reads the step of the run) reduced that drift, not the JS (README,
+"Distillation"). ``rollout_stats`` logs the learner's time and D's reward per region per
+rollout to TensorBoard, where the flips show; ``average_from`` evaluates
 and exports a moving average of the actor's weights instead of the last learner.
 """
 
