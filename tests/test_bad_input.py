@@ -146,6 +146,10 @@ def _one_line_error(proc, message):
     assert len(lines) == 1 and "error:" in lines[0] and message in lines[0], proc.stderr
 
 
+def _train_gail(demos, out, *args):
+    return _cli("gail_trainer.distill.train_distilled", "--demos", demos, "--out", out, *args)
+
+
 def test_train_gail_refuses_demos_of_a_different_task(small_demos, tmp_path):
     cfg = tmp_path / "task.yaml"
     from acrl_sim.world import load_task_config
@@ -154,16 +158,7 @@ def test_train_gail_refuses_demos_of_a_different_task(small_demos, tmp_path):
     cfg.write_text(text.replace("[2.5, 7.5]", "[3.0, 7.0]"))
     assert cfg.read_text() != text
     out = tmp_path / "pi.json"
-    proc = _cli(
-        "gail_trainer.distill.train_distilled",
-        "--demos",
-        small_demos,
-        "--out",
-        out,
-        "--task-config",
-        cfg,
-    )
-    _one_line_error(proc, "different task config")
+    _one_line_error(_train_gail(small_demos, out, "--task-config", cfg), "different task config")
     assert not out.exists()
 
 
@@ -199,16 +194,7 @@ def test_train_gail_refuses_settings_its_types_cannot_catch(
 ):
     # a schedule that goes back; a time-aware D with episodes (1000) unlike the demos' runs (50)
     out = tmp_path / "pi.json"
-    proc = _cli(
-        "gail_trainer.distill.train_distilled",
-        "--demos",
-        small_demos,
-        "--out",
-        out,
-        "--set",
-        setting,
-    )
-    _one_line_error(proc, message)
+    _one_line_error(_train_gail(small_demos, out, "--set", setting), message)
     assert not out.exists()
 
 
