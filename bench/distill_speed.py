@@ -8,8 +8,9 @@ With no arguments it uses the quick main job's expert and demos (``./run.sh`` wr
 each seed, in the same run:
 
 * **default** (the quick main job's GAIL settings): the BC warm start, then GAIL for ``--budget``
-  learner env steps, the best evaluated checkpoint exported. Its start row *is* BC alone, so
-  GAIL's contribution is the difference between the two.
+  learner env steps, the checkpoint that ``select_checkpoint`` confirms exported (the start,
+  BC alone, is always a candidate). Its start row *is* BC alone, so GAIL's contribution is the
+  difference between the two.
 * **from scratch**: GAIL with no warm start and no BC term (the thesis's Algorithm 3 as
   written), the ``--scratch-profile`` of ``gail.yaml`` (``scratch``: the default learner and
   discriminator with large, decaying steps), for ``--scratch-budget`` steps (the thesis's
@@ -98,6 +99,7 @@ def row(label: str, r: dict, names: list[str]) -> str:
         f"  {label:<14} {fr}  imitation JS {r['imitation_js']:.5f} (limit {r['js_limit']:.5f})"
         f"  JS to expert {r['js_to_expert']:.5f}  {'met' if r['met'] else 'NOT met'}"
         + ("" if "reached" not in r else f"  to criterion: {to}")
+        + ("" if "exported_at" not in r else f"  exported step {r['exported_at']:,}")
     )
 
 
@@ -175,10 +177,12 @@ def main() -> None:
     d_met = sum(r["default"]["met"] for r in results)
     s_met = sum(r["scratch"]["met"] for r in results)
     gain = sum(r["default"]["imitation_js"] < r["bc_alone"]["imitation_js"] for r in results)
+    kept = sum(r["default"]["exported_at"] == 0 for r in results)
     print(
         f"memoryless criterion met: {d_met}/{n} seeds (default), {s_met}/{n} (from scratch), "
         f"{sum(r['bc_alone']['met'] for r in results)}/{n} (BC alone); GAIL lowered the imitation "
-        f"JS of its start in {gain}/{n}; steps to criterion {to('default', 'env_steps')} "
+        f"JS of its start in {gain}/{n} (exported the start in {kept}/{n}); steps to criterion "
+        f"{to('default', 'env_steps')} "
         f"(default), {to('scratch', 'env_steps')} (from scratch); wall "
         f"{'/'.join(str(round(r['default']['wall_s'])) for r in results)} s (default), "
         f"{'/'.join(str(round(r['scratch']['wall_s'])) for r in results)} s (from scratch)"

@@ -44,7 +44,9 @@ def test_thesis_scale_has_the_thesis_budgets_on_the_batched_trainers():
     assert budgets["expert"] == "1,000,000 SAC steps, 40 evaluations"
     assert budgets["baseline"].startswith("1,000,000 SAC steps")
     assert budgets["demos"] == "10,000 x 1,000 transitions"
-    assert budgets["gail"] == "1 BC passes, 15,000,000 learner steps, 31 evaluations"
+    assert budgets["gail"] == (
+        "1 BC passes, 15,000,000 learner steps, 31 evaluations, 4 checkpoints confirmed on 4 seeds"
+    )
     assert budgets["recurrent"] == "4 epochs over 9,000 runs, 4 evaluations"
 
 
@@ -83,7 +85,10 @@ def test_plan_is_the_budget_times_the_measured_costs():
     assert not by["expert"].upper_bound  # it trains its whole budget
     assert by["baseline"].seconds == pytest.approx(1e6 * 2e-3 + 5000 * 1e-2)
     assert by["demos"].seconds == pytest.approx(1e7 * (1e-5 + 1e-6))
-    assert by["gail"].seconds == pytest.approx(1e7 * 1e-6 + 1e7 * 1e-6 + 1.5e7 * 1e-4 + 31 * 3.0)
+    # 31 evaluations, and 4 checkpoints evaluated again on 4 seeds each (select_checkpoint)
+    assert by["gail"].seconds == pytest.approx(
+        1e7 * 1e-6 + 1e7 * 1e-6 + 1.5e7 * 1e-4 + (31 + 4 * 4) * 3.0
+    )
     assert by["recurrent"].seconds == pytest.approx(1e7 * 1e-6 + 4 * 9000 * 0.05 + 4 * 4.0)
     assert by["graph_expert"].seconds == pytest.approx(7.0 + 5000 * 2e-3 + 5000 * 1e-2 * 2)
     doubled = eta.plan(*cfgs, {k: 2 * v for k, v in UNIT.items()})

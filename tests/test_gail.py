@@ -7,7 +7,7 @@ import torch
 from acrl_sim.bag import Transitions
 from acrl_sim.world import ConfigError, TaskConfig, World
 from gail_trainer.distill import gail
-from gail_trainer.distill.demos import Demos
+from gail_trainer.distill.demos import Demos, imitation_js
 from gail_trainer.pipeline.profiles import config_dir, load_profile
 from gail_trainer.report.evaluation import occupancy_js, rollout
 
@@ -313,6 +313,44 @@ def test_on_a_small_budget_the_adversarial_stage_lowers_js_from_its_bc_start(dem
     during = [h["js_to_demos"] for h in rep["history"][1:]]
     # measured when written: 0.116 at the start, 0.087 at best (3 seeds: ratio 0.74-0.76)
     assert min(during) < 0.85 * start, (start, during)
+
+
+def test_a_lucky_evaluation_does_not_export_a_checkpoint_worse_than_the_start(demos):
+    """``keep_best``: the start and the ``confirm_top`` best single evaluations are evaluated
+    again on the same fresh seeds, and the best there is exported."""
+    from acrl_policy.policy_file import Policy
+
+    c = cfg(tile_cells=10, confirm_top=1, confirm_repeats=2)
+    d = Demos(demos, TASK)
+    model = gail.make_ppo(c, gail.DirectionVecEnv(4, TASK, 16, 10, d, 0.0, 0))
+    gail.bc_warm_start(model, d, 16, 2, 1024, c["bc_learning_rate"], 0, TASK)
+    start = gail.ppo_to_policy(model, TASK, 16)
+    # uniform directions: a random walk, far from the demos' occupancy
+    uniform = {k: 0.0 * v if k.startswith("logits") else v for k, v in start.weights.items()}
+    checkpoints = [  # single evaluations that got it backwards
+        ({"env_steps": 0, "margin": -0.3}, start.weights),
+        ({"env_steps": 100, "margin": 0.2}, uniform),
+        ({"env_steps": 200, "margin": 0.1}, uniform),
+    ]
+    chosen, rows = gail.select_checkpoint(c, TASK, d, checkpoints, start.metadata)
+    assert chosen == 0 and [r["checkpoint"] for r in rows] == [0, 1]  # the start, the top 1
+    assert [r["evaluated_margin"] for r in rows] == [-0.3, 0.2]
+    assert rows[0]["margin"] > rows[1]["margin"] + 0.1, rows
+    assert rows[0]["js_to_demos"] < 0.5 * rows[1]["js_to_demos"], rows
+    # the confirmation is the same seeds for each: the same rows again, and its imitation JS
+    # is the mean of confirm_repeats rollouts against the demos, each of the yardstick's size
+    assert gail.select_checkpoint(c, TASK, d, checkpoints, start.metadata) == (chosen, rows)
+    im = [
+        imitation_js(Policy(start.metadata, start.weights), TASK, d, s, c["js_runs"])
+        for s in (gail.CONFIRM_SEED + 1, gail.CONFIRM_SEED + 2)
+    ]
+    assert rows[0]["js_to_demos"] == round(np.mean([x["imitation_js"] for x in im]), 5)
+    assert rows[0]["js_to_demos_max"] == round(max(x["imitation_js"] for x in im), 5)
+    # without the confirmation, the best single evaluation is exported
+    assert gail.select_checkpoint({**c, "confirm_repeats": 0}, TASK, d, checkpoints, {}) == (1, [])
+    # a wider confirmation takes the next best too
+    _, rows = gail.select_checkpoint({**c, "confirm_top": 2}, TASK, d, checkpoints, start.metadata)
+    assert [r["checkpoint"] for r in rows] == [0, 1, 2]
 
 
 def test_ppo_steps_at_the_learning_rate_schedule(demos):

@@ -60,6 +60,9 @@ default:
   js_runs: 1000              # imitation JS: at most this many learner runs (of the demos' length)
                              # against as many demo runs, yardstick two such demo halves
   keep_best: true            # export the best evaluated checkpoint (the warm start included)
+  confirm_top: 3             # keep_best: the best this many evaluations, and the start, are
+  confirm_repeats: 4         #   evaluated again on this many seeds; the best there is exported
+                             #   (0: the best single evaluation)
   average_from: 0            # > 0: from this learner step on, evaluations and the export use
   average_decay: 0.99        #   a moving average of the actor's weights (this decay per rollout)
   torch_threads: 1           # torch's and numpy's BLAS threads per process (gail_trainer.threads)

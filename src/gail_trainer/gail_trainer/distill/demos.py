@@ -261,14 +261,28 @@ def evaluation_row(
     steps: int,
     js_runs: int,
     seed: int,
+    repeats: int = 1,
 ) -> dict[str, Any]:
     """A training log's evaluation of a lambda-free policy: its kind's criterion under
     Algorithm 2 (``runs`` x ``steps``) with the mean final lambda, the imitation JS (at most
-    ``js_runs`` a side), whether both hold, and the :func:`selection_margin`; one flat row."""
-    summary, _ = evaluate(policy, task, runs, steps, seed=seed)
-    im = imitation_js(policy, task, demos, seed=seed + 1, max_runs=max(1, js_runs))
+    ``js_runs`` a side), whether both hold, and the :func:`selection_margin`; one flat row.
+
+    ``repeats`` > 1 estimates the same quantities more precisely, for choosing a checkpoint:
+    the fractions over ``repeats`` x ``runs`` runs, and the imitation JS as the mean of
+    ``repeats`` rollouts of ``js_runs`` runs, each against the same demo half (every term has
+    the yardstick's sample size; ``js_to_demos_max`` is the largest)."""
+    summary, _ = evaluate(policy, task, runs * repeats, steps, seed=seed)
+    ims = [
+        imitation_js(policy, task, demos, seed=seed + 1 + r, max_runs=max(1, js_runs))
+        for r in range(repeats)
+    ]
+    js = [im["imitation_js"] for im in ims]
+    im = {**ims[0], "imitation_js": float(np.mean(js))}
+    im["meets_js"] = bool(im["imitation_js"] <= im["limit"])
     row: dict[str, Any] = log_columns(summary)
     row["js_to_demos"] = round(im["imitation_js"], 5)
+    if repeats > 1:
+        row["js_to_demos_max"] = round(max(js), 5)
     row["demo_split_half_js"] = round(im["demo_split_half_js"], 5)
     row["meets_criterion"] = bool(summary["meets_criterion"] and im["meets_js"])
     row["margin"] = round(selection_margin(summary, im), 4)

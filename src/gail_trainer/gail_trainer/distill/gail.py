@@ -428,10 +428,13 @@ def learning_rate_schedule(cfg: dict[str, Any]):
 
 def check_config(cfg: dict[str, Any], tr: Transitions | None = None) -> None:
     """What a profile cannot say by its types alone, as a :class:`ConfigError`: the rate
-    schedule, and a discriminator that sees the step of the run only where the learner's
+    schedule, a discriminator that sees the step of the run only where the learner's
     episodes and the demos' runs are the same steps (from step 0, no demo resets, no burn-in,
-    ``episode_steps`` = the demos' run length)."""
+    ``episode_steps`` = the demos' run length), and the confirmation's counts."""
     learning_rate_schedule(cfg)
+    for key in ("confirm_top", "confirm_repeats"):
+        if cfg[key] < 0:
+            raise ConfigError(f"{key}: {cfg[key]} is negative (0 turns the confirmation off)")
     if not cfg["disc_sees_time"]:
         return
     run = None if tr is None or len(tr.step) == 0 else int(tr.step.max()) + 1
@@ -610,7 +613,8 @@ class GailCallback(BaseCallback):
         self.next_eval = cfg["eval_every"]
         self.reached_at: dict[str, Any] | None = None
         self.last_disc = {"disc_loss": float("nan"), "disc_accuracy": float("nan")}
-        self.best: tuple[float, dict[str, Any], dict[str, np.ndarray]] | None = None
+        # every evaluated checkpoint (the start first): (row, the exported weights)
+        self.checkpoints: list[tuple[dict[str, Any], dict[str, np.ndarray]]] = []
         self.average: dict[str, np.ndarray] | None = None  # the actor's averaged weights
         self.log = EvalLog(log_path, tb)
         self.history = self.log.history
@@ -690,7 +694,7 @@ class GailCallback(BaseCallback):
         return policy if self.average is None else Policy(policy.metadata, dict(self.average))
 
     def evaluate_now(self, model: PPO | None = None, env_steps: int | None = None):
-        """Evaluate the current learner (or ``model`` before training); keep the best."""
+        """Evaluate the current learner (or ``model`` before training); keep its weights."""
         model = model or self.model
         policy = self.policy(model)
         c = self.cfg
@@ -719,13 +723,57 @@ class GailCallback(BaseCallback):
             self.progress.set_postfix_str(f"{fr} JS {row['js_to_demos']:.4f}")
         if row["meets_criterion"] and self.reached_at is None:
             self.reached_at = {"env_steps": row["env_steps"], "wall_s": row["wall_s"]}
-        score = row["margin"]
-        if self.best is None or score > self.best[0]:
-            self.best = (score, row, policy.weights)
+        self.checkpoints.append((row, policy.weights))
         return row
 
     def _on_training_end(self) -> None:
         self.log.close()
+
+
+#: the seed of the confirming evaluations (the periodic ones use 10,000 + their index)
+CONFIRM_SEED = 20_000
+
+
+def select_checkpoint(
+    cfg: dict[str, Any],
+    task: TaskConfig,
+    demos: Demos,
+    checkpoints: list[tuple[dict[str, Any], dict[str, np.ndarray]]],
+    metadata: dict[str, Any],
+) -> tuple[int, list[dict[str, Any]]]:
+    """Which evaluated checkpoint to export (``keep_best``), and the rows that chose it.
+
+    One evaluation's margin is noisy: between seeds, one policy's 100-run mean fraction moves
+    by a few hundredths and its imitation JS by a fifth of the limit, so the best of several
+    single evaluations is biased upward, and was judged worse than its start in one seed of
+    three. So the ``confirm_top`` best by their own evaluation, and the start (checkpoint 0)
+    always, are evaluated again, all on the same fresh seeds (paired): ``confirm_repeats`` x
+    ``eval_runs`` runs for the fractions, the mean of ``confirm_repeats`` imitation JS
+    rollouts. The best margin there is exported; a tie keeps the earlier, the start first.
+    ``confirm_repeats`` 0: the best single evaluation, no confirmation rows."""
+    best = max(range(len(checkpoints)), key=lambda i: checkpoints[i][0]["margin"])
+    if cfg["confirm_repeats"] <= 0:
+        return best, []
+    by_margin = sorted(range(len(checkpoints)), key=lambda i: -checkpoints[i][0]["margin"])
+    rows = []
+    for i in sorted({0, *by_margin[: cfg["confirm_top"]]}):
+        row, weights = checkpoints[i]
+        confirmed = evaluation_row(
+            Policy(metadata, weights),
+            task,
+            demos,
+            cfg["eval_runs"],
+            cfg["eval_steps"],
+            cfg["js_runs"],
+            CONFIRM_SEED,
+            repeats=cfg["confirm_repeats"],
+        )
+        rows.append(
+            {"checkpoint": i, "env_steps": row["env_steps"], "evaluated_margin": row["margin"]}
+            | confirmed
+        )
+    pick = max(range(len(rows)), key=lambda j: rows[j]["margin"])  # the first of equals
+    return rows[pick]["checkpoint"], rows
 
 
 def train_gail(
@@ -805,8 +853,12 @@ def train_gail(
     model.learn(cfg["total_steps"], callback=cb)
     if bar is not None:
         bar.close()
-    final = cb.policy(model).weights  # the average, if there is one
-    chosen = cb.best[2] if cfg["keep_best"] and cb.best is not None else final
+    last = cb.policy(model)  # the average, if there is one
+    chosen, selected, confirmation = last.weights, None, []
+    if cfg["keep_best"] and cb.checkpoints:
+        i, confirmation = select_checkpoint(cfg, task, demos, cb.checkpoints, last.metadata)
+        selected = next((r for r in confirmation if r["checkpoint"] == i), cb.checkpoints[i][0])
+        chosen = cb.checkpoints[i][1]
     policy = ppo_to_policy(
         model,
         task,
@@ -818,7 +870,7 @@ def train_gail(
                 "env_steps": int(model.num_timesteps),
                 "demo_transitions": len(demos),
                 "demo_sha256": tr.custom_data.get("acrl.policy_sha256", ""),
-                "selected": cb.best[1] if cfg["keep_best"] and cb.best else None,
+                "selected": selected,
                 "bc": report.get("bc"),
             }
         },
@@ -830,7 +882,8 @@ def train_gail(
             "wall_s": round(time.monotonic() - t_start, 2),
             "demo_split_half_js": cb.split_half_js,
             "reached_criterion_at": cb.reached_at,
-            "selected": cb.best[1] if cfg["keep_best"] and cb.best else None,
+            "selected": selected,
+            "confirmation": confirmation,
             "history": cb.history,
         }
     )

@@ -211,7 +211,12 @@ def stage_budgets(
         "baseline": f"{prof['baseline_steps']:,} SAC steps, its evaluation",
         "graph_expert": graph,
         "gail": f"{g['bc_epochs']} BC passes, {g['total_steps']:,} learner steps, "
-        f"{g['total_steps'] // g['eval_every'] + 1} evaluations",
+        f"{_gail_evaluations(g)} evaluations"
+        + (
+            f", {_confirmed(g)} checkpoints confirmed on {g['confirm_repeats']} seeds"
+            if _confirmed(g)
+            else ""
+        ),
         "evaluate_distilled": "expert and pi(s), JS",
         "graph_distilled": graph,
         "bound": "tabular imitator, its evaluation",
@@ -220,6 +225,17 @@ def stage_budgets(
         "evaluate_recurrent": "expert and recurrent, JS",
         "graph_recurrent": graph,
     }
+
+
+def _gail_evaluations(g: dict[str, Any]) -> int:
+    return g["total_steps"] // g["eval_every"] + 1  # the start included
+
+
+def _confirmed(g: dict[str, Any]) -> int:
+    """How many checkpoints GAIL evaluates again to choose its export (``select_checkpoint``)."""
+    if not g["keep_best"] or g["confirm_repeats"] <= 0:
+        return 0
+    return min(_gail_evaluations(g), 1 + g["confirm_top"])
 
 
 def _train_runs(prof: dict[str, Any], rec_cfg: dict[str, Any]) -> int:
@@ -252,7 +268,7 @@ def plan(
         "gail": read
         + g["bc_epochs"] * transitions * cost["bc_sample"]
         + g["total_steps"] * cost["gail_step"]
-        + (g["total_steps"] // g["eval_every"] + 1) * cost["gail_eval"],
+        + (_gail_evaluations(g) + _confirmed(g) * g["confirm_repeats"]) * cost["gail_eval"],
         "evaluate_distilled": read + 3 * evaluation + cost["compare_gail"],
         "graph_distilled": graph,
         "bound": read + evaluation,
