@@ -54,27 +54,29 @@ only their sum. ``critic_sees_lambda``: the value network also sees lambda (the 
 sees s only: :class:`PositionActorPolicy`), since the reward depends on it.
 
 **What it achieves here** (README, "Distillation"; ``bench/distill_speed.py``,
-``bench/occupancy_bound.py``). On the quick expert's 2,000 x 1,000 demos, BC of the tile
-learner has a better held-out NLL than the tabular imitator (2.5548 against 2.5574 nats). Its
-occupancy is still a sensitive fit's: over seeds its imitation JS lands on either side of the
-limit. From that start the adversarial stage lowered the JS in the seeds measured, and the
-export met the memoryless criterion (mean >= c_i, JS <= 2 x the demos' split-half) within
-115k learner steps. The worst run stays at the memoryless bound, near 0: a memoryless
+``bench/occupancy_bound.py``). On the quick expert's 2,000 x 1,000 demos, BC of the tile learner
+has a better held-out NLL than the tabular imitator (2.5548 against 2.5574 nats). Its occupancy
+is still a sensitive fit's: over seeds its imitation JS lands on either side of the limit. From
+that start the adversarial stage lowered the JS in the seeds measured, and the export met the
+memoryless criterion (mean >= c_i, JS <= 2 x the demos' split-half) within 115k learner steps.
+The export is the checkpoint that :func:`select_checkpoint` confirms on fresh seeds, the start
+always among them: chosen by one noisy evaluation each, one seed of three exported a checkpoint
+judged worse than its start. The worst run stays at the memoryless bound, near 0: a memoryless
 policy's stays in a region have a long tail. From scratch (no warm start, no BC term) these
 small steps learn nothing in 3M learner steps; with a learning rate of 1e-2 the learner reaches
 both discs within 500k steps, then swings between them (imitation JS 0.06 at best). A rate that
 decays from 1e-2 to 1e-4 over 3M steps and is then held ends the swing; the JS then falls to
 0.0036-0.0053 (3 seeds), above the limit, and does not settle. From BC's start as from scratch,
 these updates without the BC term make the two discs' shares oscillate around the expert's (JS
-0.0017 to 0.020 within 2M steps); at a rate of 3e-5 they do not (JS 0.0012-0.0017, criterion
-met with no BC term), so profile ``scratch`` goes on to 3e-5 after 5M steps (``lr_knots``):
-no swing, but the JS falls slowly (0.0043-0.0054 at 7.5-8M, 2 seeds). The learner from scratch
-mixes slowly between the discs: over the demos' 1,000 steps it matches them, beyond them its
-red share grows to about 0.6, which D, judging 1,000-step episodes, cannot see;
-``disc_sees_time`` (D also reads the step of the run) reduced that drift, not the JS (README,
-"Distillation"). ``rollout_stats`` logs the learner's time and D's reward per region per
-rollout to TensorBoard, where the flips show; ``average_from`` evaluates
-and exports a moving average of the actor's weights instead of the last learner.
+0.0017 to 0.020 within 2M steps); at a rate of 3e-5 they do not (JS 0.0012-0.0017, criterion met
+with no BC term), so profile ``scratch`` goes on to 3e-5 after 5M steps (``lr_knots``): no
+swing, but the JS falls slowly (0.0043-0.0054 at 7.5-8M, 2 seeds). The learner from scratch
+mixes slowly between the discs: over the demos' 1,000 steps it matches them, beyond them its red
+share grows to about 0.6, which D, judging 1,000-step episodes, cannot see; ``disc_sees_time``
+(D also reads the step of the run) reduced that drift, not the JS (README, "Distillation").
+``rollout_stats`` logs the learner's time and D's reward per region per rollout to TensorBoard,
+where the flips show; ``average_from`` evaluates and exports a moving average of the actor's
+weights instead of the last learner.
 """
 
 from __future__ import annotations
