@@ -70,13 +70,14 @@ decays from 1e-2 to 1e-4 over 3M steps and is then held ends the swing; the JS t
 these updates without the BC term make the two discs' shares oscillate around the expert's (JS
 0.0017 to 0.020 within 2M steps); at a rate of 3e-5 they do not (JS 0.0012-0.0017, criterion met
 with no BC term), so profile ``scratch`` goes on to 3e-5 after 5M steps (``lr_knots``): no
-swing, but the JS falls slowly (0.0043-0.0054 at 7.5-8M, 2 seeds). The learner from scratch
-mixes slowly between the discs: over the demos' 1,000 steps it matches them, beyond them its red
-share grows to about 0.6, which D, judging 1,000-step episodes, cannot see; ``disc_sees_time``
-(D also reads the step of the run) reduced that drift, not the JS (README, "Distillation").
-``rollout_stats`` logs the learner's time and D's reward per region per rollout to TensorBoard,
-where the flips show; ``average_from`` evaluates and exports a moving average of the actor's
-weights instead of the last learner.
+swing, but the JS falls slowly (0.0043-0.0054 at 7.5-8M, 2 seeds), then stays at 0.0037-0.0050
+from 8.5M to the thesis's 15M (seed 0). The learner from scratch mixes slowly between the discs:
+over the demos' 1,000 steps it matches them, beyond them its red share grows to about 0.6, which
+D, judging 1,000-step episodes, cannot see; ``disc_sees_time`` (D also reads the step of the
+run) reduced that drift, not the JS (README, "Distillation"). ``rollout_stats`` logs the
+learner's time and D's reward per region per rollout to TensorBoard, where the flips show;
+``average_from`` evaluates and exports a moving average of the actor's weights instead of the
+last learner.
 """
 
 from __future__ import annotations
