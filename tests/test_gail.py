@@ -198,10 +198,14 @@ def test_short_gail_run_lowers_js_from_its_start(demos):
 
 def test_same_seed_same_policy(demos):
     c = cfg(bc_epochs=1, total_steps=4096, n_steps=64)
-    p1, _ = gail.train_gail(c, TASK, demos, progress=False)
+    p1, rep = gail.train_gail(c, TASK, demos, progress=False)
     p2, _ = gail.train_gail(c, TASK, demos, progress=False)
     for k in p1.weights:
         np.testing.assert_array_equal(p1.weights[k], p2.weights[k])
+    # keep_best: the start is always among the confirmed, and the export is one of them
+    assert [r["env_steps"] for r in rep["confirmation"]][0] == 0
+    assert rep["selected"] in rep["confirmation"]
+    assert p1.metadata["training"]["selected"] == rep["selected"]
 
 
 def test_occupancy_js_bounds():
