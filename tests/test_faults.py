@@ -102,7 +102,9 @@ def test_finding_11_a_flood_of_bad_lambdas_at_full_speed_is_counted_and_lambda_t
         monitor_hook=flood_lambda,
         timeout=600,
     )
-    assert sent["from_step"] < steps // 2, sent  # the flood hit the run under way
+    # the whole flood hit the run under way, with steps left after it (how far the run had got
+    # when it began depends on the machine's speed: 1,711 of 3,000 steps on an idle one)
+    assert 0 < sent["from_step"] <= sent["to_step"] < steps - 100, sent
     diag = run.recording.diagnostics["policy_node"]
     assert diag["dropped_lambda"] == flood, diag
     assert diag["actions"] >= steps
@@ -330,7 +332,8 @@ def test_finding_5_a_run_flooded_with_bad_messages_records_as_the_same_run_unflo
             assert {c.topic: c.msgcount for c in r.connections}["/clock"] == steps
     dropped = flooded.recording.diagnostics["recorder"]
     assert dropped["dropped_pose"] >= 1 and dropped["dropped_action"] >= 1, dropped
-    assert clean.recording.diagnostics["recorder"].get("dropped_action", 0) == 0
+    # a node publishes its counters only once they change: no entry, nothing dropped
+    assert clean.recording.diagnostics.get("recorder", {}).get("dropped_action", 0) == 0
 
 
 def test_a_recorder_that_matches_late_is_served_every_step_and_every_tick(
