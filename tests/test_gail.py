@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from acrl_policy.policy_file import tile_indices
 from acrl_sim.bag import Transitions
 from acrl_sim.world import ConfigError, TaskConfig, World
 from gail_trainer.distill import gail
@@ -372,6 +373,57 @@ def test_ppo_steps_at_the_learning_rate_schedule(demos):
     for bad in ([[0, 1e-3]], [[500, 1e-3], [300, 1e-4]], [[100, 0.0]], [[100]], [5]):
         with pytest.raises(ConfigError, match="lr_knots"):
             gail.learning_rate_schedule(cfg(lr_knots=bad))
+
+
+def test_the_natural_actor_step_moves_a_rarely_visited_tile_as_far_as_a_frequent_one():
+    """The same gradient per sample in two tiles: tile 0 is in every sample of every minibatch,
+    tile 1 in one sample of one minibatch in 16 (its visits say so). Over 4 epochs of 16
+    minibatches Adam moves tile 1's weights a quarter as far as tile 0's; the natural step,
+    which divides each column by its expected count in a minibatch, about as far."""
+    batch, g = 64, torch.tensor([1.0, -1.0])
+
+    def moved(natural: bool) -> torch.Tensor:
+        w, other = torch.nn.Parameter(torch.zeros(2, 2)), torch.nn.Parameter(torch.zeros(1))
+        opt = (gail.TileNaturalStep if natural else torch.optim.Adam)([w, other], lr=1e-3)
+        if natural:
+            opt.attach(w, batch)
+            opt.set_visits(np.array([1.0, 1.0 / (16 * batch)]))
+        for _epoch in range(4):
+            for minibatch in range(16):
+                grad = torch.zeros(2, 2)
+                grad[:, 0] = g  # batch samples of g / batch each
+                if minibatch == 5:
+                    grad[:, 1] = g / batch  # one sample
+                w.grad, other.grad = grad, torch.ones(1)
+                opt.step()
+        assert other.detach().item() < 0  # the other parameters still take Adam's step
+        return w.detach().abs()[0]
+
+    adam, natural = moved(False), moved(True)
+    assert adam[1] / adam[0] < 0.3, adam
+    assert 0.7 < natural[1] / natural[0] < 1.3, natural
+
+
+def test_a_natural_step_learner_takes_its_visits_from_the_rollout(demos):
+    """``actor_step: natural``: PPO's optimizer steps the actor's tile weights per state, with
+    the tiles' visits counted from the rollout it trains on; an actor not linear in tiles is
+    refused before PPO is built."""
+    env = gail.DirectionVecEnv(4, TASK, 16, 100, demos, 0.0, 0)
+    c = cfg(actor_step="natural", n_steps=64, batch_size=64, n_epochs=2, total_steps=256)
+    model = gail.make_ppo(c, env)
+    opt, weight = model.policy.optimizer, model.policy.action_net.weight
+    assert isinstance(opt, gail.TileNaturalStep) and opt.natural is weight
+    before = weight.detach().clone()
+    model.learn(256)
+    visits = gail.tile_visits(model)
+    assert visits.sum() == pytest.approx(c["tilings"])  # T active tiles per sample
+    obs = model.rollout_buffer.observations.reshape(-1, 2)
+    seen = np.unique(tile_indices(obs, c["tilings"], c["tile_cells"]))
+    assert set(np.flatnonzero(visits)) == set(seen)
+    assert not torch.equal(before, weight.detach())
+    for bad in ({"tilings": 0}, {"actor_net_arch": [64]}):
+        with pytest.raises(ConfigError, match="actor_step natural"):
+            gail.make_ppo(cfg(actor_step="natural", **bad), env)
 
 
 def test_rollout_stats_count_the_learners_time_and_reward_in_each_region(demos):

@@ -8,8 +8,8 @@
 #          gradient penalty, no input normalisation, no demo resets, one learner per few hundred
 #          steps of PPO.
 # scratch: the default learner and discriminator from scratch (Algorithm 3 as written): a
-#          learning rate decaying from 1e-2 to 1e-4 over 3M steps, then held, for the
-#          thesis's 15M learner steps.
+#          learning rate decaying from 1e-2 to 1e-4 over 3M steps, held to 5M, then 3e-5; the
+#          actor's tiles stepped per state (actor_step: natural); the thesis's 15M learner steps.
 default:
   total_steps: 600000        # learner env transitions (all learners together)
   directions: 16             # K direction bins of the categorical policy
@@ -33,6 +33,7 @@ default:
   actor_net_arch: []         # the actor's hidden layers ([] with tiles: logits linear in them)
   tilings: 4                 # > 0: the networks read a tile coding of the position, this many grids
   tile_cells: 25             # cells a side of each tile grid (0.4 wide on the thesis square)
+  actor_step: adam           # natural: the tile actor's step per state (TileNaturalStep)
   critic_sees_lambda: false  # asymmetric actor-critic: the value net also sees the run's lambda
   # discriminator
   reward_form: logit         # gail: -log(1 - D); logit: log D - log(1 - D)
@@ -128,4 +129,5 @@ scratch:                     # GAIL from scratch: Algorithm 3 as written (no war
   n_epochs: 4
   target_kl: 0.05
   gamma: 0.99
+  actor_step: natural        # rare states move as far per rollout as frequent ones
   eval_every: 500000

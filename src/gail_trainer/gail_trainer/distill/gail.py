@@ -405,6 +405,55 @@ class PositionActorPolicy(ActorCriticPolicy):
         self.vf_features_extractor = FlattenExtractor(self.observation_space)
 
 
+class TileNaturalStep(torch.optim.Adam):
+    """Adam for every parameter but the tile-linear actor's weights (``attach``), which take a
+    per-state natural-gradient step instead (``actor_step: natural``).
+
+    A minibatch's gradient of the column of tile f is the sum of its samples' gradients over the
+    batch size. Adam normalises each weight by its own gradient's size, so a tile seen in every
+    minibatch moves by about the rate a step, but one seen in one minibatch in N by about the
+    rate over sqrt(N) (its mean gradient is 1/N of its size when seen, its root mean square
+    1/sqrt(N)): the rare transit between the discs learns slowest. Here column f's gradient is
+    divided by its expected count in a minibatch (from the visits of the rollout being trained
+    on, ``set_visits``): the mean gradient of the samples in f, the natural gradient of a
+    tabular softmax, so that every state moves as far per rollout whatever its visits. The size
+    is normalised as Adam's is, by a second moment shared by the columns a minibatch sees, so
+    that the rate keeps Adam's scale."""
+
+    def attach(self, weight: torch.nn.Parameter, batch_size: int) -> None:
+        self.natural, self.batch_size = weight, batch_size
+        self.per_column = torch.ones(weight.shape[1])
+        self.moment = torch.zeros_like(weight)
+        self.second, self.steps = 0.0, 0
+
+    def set_visits(self, visits: np.ndarray) -> None:
+        """``visits``: the fraction of the last rollout's samples in which each tile is active."""
+        expected = np.maximum(np.asarray(visits, dtype=np.float64) * self.batch_size, 1e-9)
+        self.per_column = torch.as_tensor(1.0 / expected, dtype=torch.float32)
+
+    @torch.no_grad()
+    def step(self, closure=None):
+        weight = getattr(self, "natural", None)
+        grad = None if weight is None else weight.grad
+        if weight is not None:
+            weight.grad = None  # Adam skips it
+        loss = super().step(closure)
+        if grad is None:
+            return loss
+        beta1, beta2 = self.param_groups[0]["betas"]
+        u = grad * self.batch_size * self.per_column  # the mean gradient of each tile's samples
+        seen = u.abs().sum(0) > 0
+        self.steps += 1
+        self.moment.mul_(beta1).add_(u, alpha=1.0 - beta1)
+        if seen.any():
+            self.second = beta2 * self.second + (1.0 - beta2) * float(u[:, seen].pow(2).mean())
+        m_hat = self.moment / (1.0 - beta1**self.steps)
+        v_hat = self.second / (1.0 - beta2**self.steps)
+        weight.add_(m_hat / (np.sqrt(v_hat) + 1e-8), alpha=-self.param_groups[0]["lr"])
+        weight.grad = grad
+        return loss
+
+
 def learning_rate_schedule(cfg: dict[str, Any]):
     """PPO's learning rate: ``learning_rate`` throughout, or with ``lr_knots`` (``[[step, rate],
     ...]``, steps increasing) log-linear from ``learning_rate`` at step 0 through each knot's
@@ -431,10 +480,18 @@ def learning_rate_schedule(cfg: dict[str, Any]):
 
 def check_config(cfg: dict[str, Any], tr: Transitions | None = None) -> None:
     """What a profile cannot say by its types alone, as a :class:`ConfigError`: the rate
-    schedule, a discriminator that sees the step of the run only where the learner's
+    schedule, the natural actor step only for an actor linear in its tiles, a
+    discriminator that sees the step of the run only where the learner's
     episodes and the demos' runs are the same steps (from step 0, no demo resets, no burn-in,
     ``episode_steps`` = the demos' run length), and the confirmation's counts."""
     learning_rate_schedule(cfg)
+    if cfg["actor_step"] not in ("adam", "natural"):
+        raise ConfigError(f"actor_step {cfg['actor_step']!r}: expected adam or natural")
+    if cfg["actor_step"] == "natural" and (cfg["tilings"] <= 0 or cfg["actor_net_arch"]):
+        raise ConfigError(
+            "actor_step natural: the actor must be linear in its tiles (tilings > 0, "
+            f"actor_net_arch []), not tilings {cfg['tilings']}, {cfg['actor_net_arch']}"
+        )
     for key in ("confirm_top", "confirm_repeats"):
         if cfg[key] < 0:
             raise ConfigError(f"{key}: {cfg[key]} is negative (0 turns the confirmation off)")
@@ -465,6 +522,10 @@ def make_ppo(cfg: dict[str, Any], env: VecEnv) -> PPO:
             "tilings": cfg["tilings"],
             "cells": cfg["tile_cells"],
         }
+    check_config(cfg)
+    natural = cfg["actor_step"] == "natural"
+    if natural:  # SB3's eps for its default Adam
+        kwargs.update(optimizer_class=TileNaturalStep, optimizer_kwargs={"eps": 1e-5})
     model = PPO(
         PositionActorPolicy if cfg["critic_sees_lambda"] else "MlpPolicy",
         env,
@@ -483,7 +544,18 @@ def make_ppo(cfg: dict[str, Any], env: VecEnv) -> PPO:
         verbose=0,
     )
     model.set_logger(quiet_logger())
+    if natural:
+        model.policy.optimizer.attach(model.policy.action_net.weight, cfg["batch_size"])
     return model
+
+
+def tile_visits(model: PPO) -> np.ndarray:
+    """The fraction of the last rollout's samples in which each of the actor's tiles is
+    active (:meth:`TileNaturalStep.set_visits`)."""
+    fx = model.policy.pi_features_extractor
+    obs = model.rollout_buffer.observations.reshape(-1, model.observation_space.shape[0])
+    idx = tile_indices(obs[:, :2], fx.tilings, fx.cells)
+    return np.bincount(idx.ravel(), minlength=fx.features_dim) / len(obs)
 
 
 #: behavioural cloning holds out every HOLDOUT-th demo run, to report a held-out NLL
@@ -645,6 +717,8 @@ class GailCallback(BaseCallback):
             self.cfg["grad_penalty"],
             self.gen,
         )
+        if isinstance(self.model.policy.optimizer, TileNaturalStep):
+            self.model.policy.optimizer.set_visits(tile_visits(self.model))
         stats = self.training_env.rollout_stats()
         for key, value in {**self.last_disc, **stats}.items():  # dumped by PPO after this rollout
             self.logger.record(f"gail/{key}", value)
