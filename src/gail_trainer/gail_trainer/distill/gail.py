@@ -71,7 +71,12 @@ these updates without the BC term make the two discs' shares oscillate around th
 0.0017 to 0.020 within 2M steps); at a rate of 3e-5 they do not (JS 0.0012-0.0017, criterion met
 with no BC term), so profile ``scratch`` goes on to 3e-5 after 5M steps (``lr_knots``): no
 swing, but the JS falls slowly (0.0043-0.0054 at 7.5-8M, 2 seeds), then stays at 0.0037-0.0050
-from 8.5M to the thesis's 15M (seed 0). The learner from scratch mixes slowly between the discs:
+from 8.5M to the thesis's 15M (seed 0). ``actor_step: natural`` (:class:`TileNaturalStep`, now
+in ``scratch``) gets there about 2.5M steps sooner (JS 0.0074 at 3M against 0.015 with Adam,
+0.0040-0.0048 from 5.3M, 2 seeds), and no lower: D pays little for crossing between the discs
+(+0.04 a step outside them, where the log of the demos' time there over the learner's is
++0.26), so the learner crosses less often than the expert (3.0 % of its steps outside the discs
+against 3.9 %) and its long-run share drifts. The learner from scratch mixes slowly between the discs:
 over the demos' 1,000 steps it matches them, beyond them its red share grows to about 0.6, which
 D, judging 1,000-step episodes, cannot see; ``disc_sees_time`` (D also reads the step of the
 run) reduced that drift, not the JS (README, "Distillation"). ``rollout_stats`` logs the
