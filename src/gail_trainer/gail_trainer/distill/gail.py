@@ -78,8 +78,8 @@ in ``scratch``) gets there about 2.5M steps sooner (JS 0.0074 at 3M against 0.01
 +0.26), so the learner crosses less often than the expert (3.0 % of its steps outside the discs
 against 3.9 %) and its long-run share drifts. The learner from scratch mixes slowly between
 the discs: over the demos' 1,000 steps it matches them, beyond them its red share grows to about
-0.6, which D, judging 1,000-step episodes, cannot see; ``disc_sees_time`` (D also reads the step of the
-run) reduced that drift, not the JS (README, "Distillation"). ``rollout_stats`` logs the
+0.6, which D, judging 1,000-step episodes, cannot see; ``disc_sees_time`` (D also reads the
+step of the run) reduced that drift, not the JS (README, "Distillation"). ``rollout_stats`` logs the
 learner's time and D's reward per region per rollout to TensorBoard, where the flips show;
 ``average_from`` evaluates and exports a moving average of the actor's weights instead of the
 last learner.
