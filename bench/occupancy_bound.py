@@ -1,6 +1,7 @@
 """What exact occupancy matching buys: the tabular imitator pi(a|s) = rho_E(s, a) / rho_E(s).
 
     python bench/occupancy_bound.py --expert out/quick/expert.json [--grid 50] [--bins 16]
+        [--policy out/quick/distilled.json ...]
 
 GAIL's optimum is a memoryless policy whose state-action occupancy equals the expert's. This
 builds that policy directly (``gail_trainer.distill.tabular``), counted over R x T expert steps
@@ -8,19 +9,33 @@ under Algorithm 2 (as in evaluation). It then evaluates the table with the disti
 (100 runs x 5,000 steps, seed 0) and its occupancy JS to the expert against the expert's
 split-half JS. The figures are what no function approximator and no adversarial training
 can beat by matching occupancy alone. They are measured, not hard-coded.
+
+How the runs move between the regions explains the rest: the expert's lambda sends it across
+at regular intervals, a memoryless chain only as often as its rare leave-a-region choices add
+up to. The last line gives the passages from one region to another per 1,000 steps, and the
+steps outside the regions each took, for the expert, the table and each ``--policy`` (pi(s)
+exports, evaluated the same way): a fit whose passages fall short of the table's mixes more
+slowly than the memoryless bound allows.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import numpy as np
 
-from acrl_policy.policy_file import load_policy
+from acrl_policy.policy_file import PolicyFileError, load_policy
 from acrl_sim.world import load_task_config
 from gail_trainer.distill.tabular import tabular_imitator
-from gail_trainer.report.evaluation import distilled_criterion, evaluate, occupancy_js, rollout
+from gail_trainer.report.evaluation import (
+    distilled_criterion,
+    evaluate,
+    occupancy_js,
+    passages,
+    rollout,
+)
 
 
 def main() -> None:
@@ -30,9 +45,18 @@ def main() -> None:
     ap.add_argument("--bins", type=int, default=16)
     ap.add_argument("--runs", type=int, default=400, help="expert runs counted into the table")
     ap.add_argument("--steps", type=int, default=5000)
+    ap.add_argument(
+        "--policy", nargs="*", default=[], help="pi(s) exports to compare the passages of"
+    )
     args = ap.parse_args()
     task = load_task_config(None)
-    expert = load_policy(args.expert, task.num_regions)
+    try:
+        expert = load_policy(args.expert, task.num_regions)
+        students = [(p, load_policy(p, task.num_regions)) for p in args.policy]
+    except (OSError, PolicyFileError) as e:
+        sys.exit(f"occupancy_bound: {e}")
+    if not expert.is_expert or any(pol.is_expert for _, pol in students):
+        sys.exit("occupancy_bound: --expert takes the A-CRL expert, --policy lambda-free policies")
     t0 = time.monotonic()
     ro = rollout(expert, task, args.runs, args.steps, seed=5, keep_actions=True)
     s, a = ro.states.reshape(-1, 2), ro.actions.reshape(-1, 2)
@@ -67,6 +91,18 @@ def main() -> None:
             f"5,000-step run, {d.mean():.0f} steps on average, sd {d.std():.0f}, "
             f"longest {d.max()}"
         )
+    rows = [("expert", ro_e.rewards), ("table", ro_t.rewards)]
+    for path, pol in students:
+        ev_p, ro_p = evaluate(pol, task, 100, 5000, seed=0, criterion=distilled_criterion(task))
+        means = ", ".join(f"{n} {r['mean']:.4f}" for n, r in ev_p["regions"].items())
+        print(f"  {path}: mean {means}")
+        rows.append((path, ro_p.rewards))
+    cells = []
+    for label, r in rows:
+        transit = passages(r)
+        mean = f"{transit.mean():.1f}" if len(transit) else "-"
+        cells.append(f"{label} {1000 * len(transit) / r[..., 0].size:.2f} ({mean} steps)")
+    print("passages between regions per 1,000 steps (mean steps outside): " + ", ".join(cells))
 
 
 def visit_lengths(inside: np.ndarray) -> np.ndarray:

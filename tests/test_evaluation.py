@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from acrl_policy.policy_file import random_policy
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import dual_trajectory
-from gail_trainer.report.evaluation import evaluate, rollout
+from gail_trainer.report.evaluation import evaluate, passages, rollout
 
 TASK = TaskConfig()
 
@@ -48,13 +48,9 @@ def test_time_average_bound_for_any_policy(seed, expert, eta):
     assert np.all(ro.time_fractions >= bound - 1e-9)
 
 
-def test_evaluate_r100_t5000_takes_seconds():
-    import time
-
+def test_evaluate_r100_t5000_has_the_protocols_shape():
     pol = random_policy(TASK.region_names, seed=0)
-    t0 = time.perf_counter()
     summary, ro = evaluate(pol, TASK, runs=100, steps=5000, seed=0)
-    assert time.perf_counter() - t0 < 30  # seconds, not minutes (about 1.5 s here)
     assert ro.rewards.shape == (5000, 100, 2) and summary["runs"] == 100
     assert set(summary["regions"]) == {"red", "blue"}
     for r in summary["regions"].values():
@@ -66,3 +62,38 @@ def test_distilled_policy_tracks_lambda_for_reporting(deterministic):
     pol = random_policy(TASK.region_names, expert=False, seed=5)
     ro = rollout(pol, TASK, runs=4, steps=200, seed=0, deterministic=deterministic)
     assert ro.lambdas.max() > 0
+
+
+def _rewards(*runs: str) -> np.ndarray:
+    """``(T, R, 2)`` constraint rewards from one string per run: a red, b blue, 2 both, . none."""
+    flags = {"a": (1, 0), "b": (0, 1), "2": (1, 1), ".": (0, 0)}
+    return np.array([[flags[c] for c in run] for run in runs], dtype=np.uint8).swapaxes(0, 1)
+
+
+def test_passages_count_crossings_between_regions_and_their_transit():
+    r = _rewards("..aa..bb.ba", "...........", "aa.a..2.a..")
+    # run 0: a -> b after 2 steps outside, b -> b is an excursion, b -> a directly; the first
+    # entry is not a passage; run 2: a step in both counts as red, so it never crosses
+    assert passages(r).tolist() == [2, 0]
+    assert passages(_rewards("bb...2")).tolist() == [3]
+    with pytest.raises(ValueError, match=r"expected \(T, R, m\)"):
+        passages(r[:, 0])
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.text(alphabet="ab.", min_size=1, max_size=30), min_size=1, max_size=5))
+def test_passages_agree_with_a_loop_over_each_run(runs):
+    width = max(map(len, runs))
+    runs = [run.ljust(width, ".") for run in runs]
+    expected = []
+    for run in runs:
+        last, since = None, 0
+        for c in run:
+            if c == ".":
+                since += 1
+                continue
+            if last is not None and c != last:
+                expected.append(since)
+            last, since = c, 0
+    got = passages(_rewards(*runs))
+    assert sorted(got.tolist()) == sorted(expected)

@@ -243,6 +243,28 @@ def occupancy_js(states_a: np.ndarray, states_b: np.ndarray, size: float, bins: 
     )
 
 
+def passages(rewards: np.ndarray) -> np.ndarray:
+    """How runs move between the regions: from the constraint rewards ``(T, R, m)`` of R runs,
+    one entry per passage, the number of steps outside every region it took. A passage is a
+    step in region j whose last step in a region was in region i != j; leaving a region and
+    coming back to it is not one, nor is a run's first entry. A step in several regions counts
+    as in the lowest-numbered of them.
+
+    The expert's lambda sends it across at regular intervals; a memoryless policy crosses only
+    as often as its rare leave-a-region choices add up to, which is what its per-run spread and
+    the slow mixing of a poor fit come from (``bench/occupancy_bound.py``)."""
+    r = np.asarray(rewards) > 0
+    if r.ndim != 3:
+        raise ValueError(f"rewards: expected (T, R, m), got shape {r.shape}")
+    t = np.arange(r.shape[0])[:, None]
+    label = np.where(r.any(axis=2), r.argmax(axis=2), -1)
+    last = np.maximum.accumulate(np.where(label >= 0, t, -1), axis=0)
+    before = np.vstack([np.full((1, r.shape[1]), -1), last[:-1]])
+    came_from = np.where(before >= 0, np.take_along_axis(label, before.clip(0), axis=0), -1)
+    crossed = (label >= 0) & (came_from >= 0) & (label != came_from)
+    return np.broadcast_to(t - before - 1, label.shape)[crossed]
+
+
 def memory_probe(
     policy: Policy,
     task: TaskConfig,
