@@ -34,7 +34,7 @@ default:
   tilings: 4                 # > 0: the networks read a tile coding of the position, this many grids
   tile_cells: 25             # cells a side of each tile grid (0.4 wide on the thesis square)
   actor_step: adam           # natural: the tile actor's step per state (TileNaturalStep)
-  critic_sees_lambda: false  # asymmetric actor-critic: the value net also sees the run's lambda
+  critic_sees_lambda: false  # asymmetric actor-critic: the value net also sees lambda (tilings 0)
   # discriminator
   reward_form: logit         # gail: -log(1 - D); logit: log D - log(1 - D)
   disc_net_arch: [64, 64]

@@ -485,10 +485,11 @@ def learning_rate_schedule(cfg: dict[str, Any]):
 
 def check_config(cfg: dict[str, Any], tr: Transitions | None = None) -> None:
     """What a profile cannot say by its types alone, as a :class:`ConfigError`: the rate
-    schedule, the natural actor step only for an actor linear in its tiles, a
-    discriminator that sees the step of the run only where the learner's
-    episodes and the demos' runs are the same steps (from step 0, no demo resets, no burn-in,
-    ``episode_steps`` = the demos' run length), and the confirmation's counts."""
+    schedule, the natural actor step only for an actor linear in its tiles, a critic that
+    sees lambda only without tiles, a discriminator that sees the step of the run only where
+    the learner's episodes and the demos' runs are the same steps (from step 0, no demo
+    resets, no burn-in, ``episode_steps`` = the demos' run length), and the confirmation's
+    counts."""
     learning_rate_schedule(cfg)
     if cfg["actor_step"] not in ("adam", "natural"):
         raise ConfigError(f"actor_step {cfg['actor_step']!r}: expected adam or natural")
@@ -496,6 +497,11 @@ def check_config(cfg: dict[str, Any], tr: Transitions | None = None) -> None:
         raise ConfigError(
             "actor_step natural: the actor must be linear in its tiles (tilings > 0, "
             f"actor_net_arch []), not tilings {cfg['tilings']}, {cfg['actor_net_arch']}"
+        )
+    if cfg["tilings"] > 0 and cfg["critic_sees_lambda"]:
+        raise ConfigError(
+            f"critic_sees_lambda: the critic reads the tiles of the position only (tilings "
+            f"{cfg['tilings']}); set tilings 0 for a critic that also sees lambda"
         )
     for key in ("confirm_top", "confirm_repeats"):
         if cfg[key] < 0:
@@ -520,8 +526,6 @@ def make_ppo(cfg: dict[str, Any], env: VecEnv) -> PPO:
         "net_arch": {"pi": list(cfg["actor_net_arch"]), "vf": list(cfg["net_arch"])}
     }
     if cfg["tilings"] > 0:
-        if cfg["critic_sees_lambda"]:
-            raise ValueError("tilings > 0 and critic_sees_lambda: tiles cover the position only")
         kwargs["features_extractor_class"] = TileFeatures
         kwargs["features_extractor_kwargs"] = {
             "tilings": cfg["tilings"],
