@@ -75,11 +75,13 @@ from 8.5M to the thesis's 15M (seed 0). ``actor_step: natural`` (:class:`TileNat
 in ``scratch``) gets there about 2.5M steps sooner (JS 0.0074 at 3M against 0.015 with Adam,
 0.0040-0.0048 from 5.3M, 2 seeds), and no lower: D pays little for crossing between the discs
 (+0.04 a step outside them, where the log of the demos' time there over the learner's is
-+0.26), so the learner crosses less often than the expert (3.0 % of its steps outside the discs
-against 3.9 %) and its long-run share drifts. The learner from scratch mixes slowly between
-the discs: over the demos' 1,000 steps it matches them, beyond them its red share grows to about
-0.6, which D, judging 1,000-step episodes, cannot see; ``disc_sees_time`` (D also reads the
-step of the run) reduced that drift, not the JS (README, "Distillation"). ``rollout_stats`` logs the
++0.26). With ``disc_tilings: 4`` as well, 15M steps end at an imitation JS judged 0.0026,
+0.0033 and 0.0036 (3 seeds): not met. The learner from scratch crosses between the discs
+0.11-0.17 times per 1,000 steps, where the tabular imitator crosses 0.88 times and the expert
+3.07 (:func:`~gail_trainer.report.evaluation.passages`, ``bench/occupancy_bound.py``), so it
+mixes slowly: over the demos' 1,000 steps it matches them, beyond them its red share drifts,
+which D, judging 1,000-step episodes, cannot see; ``disc_sees_time`` (D also reads the step of
+the run) reduced that drift, not the JS (README, "Distillation"). ``rollout_stats`` logs the
 learner's time and D's reward per region per rollout to TensorBoard, where the flips show;
 ``average_from`` evaluates and exports a moving average of the actor's weights instead of the
 last learner.
