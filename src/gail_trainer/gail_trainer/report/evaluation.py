@@ -262,7 +262,7 @@ def passages(rewards: np.ndarray) -> np.ndarray:
     before = np.vstack([np.full((1, r.shape[1]), -1), last[:-1]])
     came_from = np.where(before >= 0, np.take_along_axis(label, before.clip(0), axis=0), -1)
     crossed = (label >= 0) & (came_from >= 0) & (label != came_from)
-    return np.broadcast_to(t - before - 1, label.shape)[crossed]
+    return (t - before - 1)[crossed]
 
 
 def memory_probe(
