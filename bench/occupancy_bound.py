@@ -15,7 +15,10 @@ at regular intervals, a memoryless chain only as often as its rare leave-a-regio
 up to. The last line gives the passages from one region to another per 1,000 steps, and the
 steps outside the regions each took, for the expert, the table and each ``--policy`` (pi(s)
 exports, evaluated the same way): a fit whose passages fall short of the table's mixes more
-slowly than the memoryless bound allows.
+slowly than the memoryless bound allows. The line before it says why, for the memoryless ones:
+the negative log-likelihood of the expert's directions at its steps outside every region (held
+out from the table's count). Near the uniform log K, a policy wanders between the regions and
+on its way in; the expert heads somewhere.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import numpy as np
 
 from acrl_policy.policy_file import PolicyFileError, load_policy
 from acrl_sim.world import load_task_config
-from gail_trainer.distill.tabular import tabular_imitator
+from gail_trainer.distill.tabular import direction_nll, tabular_imitator
 from gail_trainer.report.evaluation import (
     distilled_criterion,
     evaluate,
@@ -97,6 +100,15 @@ def main() -> None:
         means = ", ".join(f"{n} {r['mean']:.4f}" for n, r in ev_p["regions"].items())
         print(f"  {path}: mean {means}")
         rows.append((path, ro_p.rewards))
+    held = rollout(expert, task, 100, 5000, seed=2, keep_actions=True)
+    hs, ha = held.states.reshape(-1, 2), held.actions.reshape(-1, 2)
+    out = ~held.rewards.reshape(-1, task.num_regions).astype(bool).any(axis=1)
+    nll = [("table", table)] + [(p, pol) for p, pol in students if not pol.is_recurrent]
+    print(
+        f"direction NLL of the expert's {out.sum()} steps outside every region (nats; uniform "
+        f"{np.log(k):.2f}): "
+        + ", ".join(f"{p} {direction_nll(pol, hs[out], ha[out]).mean():.3f}" for p, pol in nll)
+    )
     cells = []
     for label, r in rows:
         transit = passages(r)

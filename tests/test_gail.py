@@ -475,3 +475,29 @@ def test_the_export_can_be_a_moving_average_of_the_actors_weights(demos):
     for k in averaged:
         np.testing.assert_allclose(averaged[k], 0.75 * (0.75 * 1.0 + 0.25 * -3.0) + 0.25 * 5.0)
     assert float(net.weight.detach()[0, 0]) == 5.0  # the learner itself is not changed
+
+
+def test_direction_nll_is_small_where_a_policy_heads_one_way_and_log_k_where_it_is_uniform(demos):
+    """``direction_nll`` (``bench/occupancy_bound.py``'s outside-the-regions line): a table
+    counted from steps that all head east at one spot gives east a small NLL there, west a
+    large one, and an unvisited cell log K; a policy file gives the NLL of its own
+    probabilities (here the BC-fitted tile learner's, which the demos' own directions beat
+    uniform on)."""
+    from gail_trainer.distill.tabular import direction_nll, tabular_imitator
+
+    east, west = np.array([[1.0, 0.0]]), np.array([[-1.0, 0.0]])
+    spot, elsewhere = np.array([[5.1, 5.1]]), np.array([[0.5, 9.5]])
+    table = tabular_imitator(np.repeat(spot, 100, 0), np.repeat(east, 100, 0), TASK)
+    assert direction_nll(table, spot, east)[0] < 0.01
+    assert direction_nll(table, spot, west)[0] > 10
+    np.testing.assert_allclose(direction_nll(table, elsewhere, west), np.log(16))
+    assert table.nll(spot, east) == pytest.approx(direction_nll(table, spot, east)[0])
+    c = cfg(tilings=3, tile_cells=10, actor_net_arch=[], bc_epochs=1, bc_learning_rate=0.01)
+    d = Demos(demos, TASK)
+    env = gail.DirectionVecEnv(4, TASK, c["directions"], 10, d, 0.0, 0)
+    model = gail.make_ppo(c, env)
+    gail.bc_warm_start(model, d, c["directions"], 3, 256, 0.01, 0, TASK)
+    policy = gail.ppo_to_policy(model, TASK, c["directions"])
+    nll = direction_nll(policy, d.states, d.actions)
+    assert nll.shape == (len(d),) and np.isfinite(nll).all()
+    assert nll.mean() < np.log(16) - 0.05, nll.mean()

@@ -81,7 +81,11 @@ in ``scratch``) gets there about 2.5M steps sooner (JS 0.0074 at 3M against 0.01
 3.07 (:func:`~gail_trainer.report.evaluation.passages`, ``bench/occupancy_bound.py``), so it
 mixes slowly: over the demos' 1,000 steps it matches them, beyond them its red share drifts,
 which D, judging 1,000-step episodes, cannot see; ``disc_sees_time`` (D also reads the step of
-the run) reduced that drift, not the JS (README, "Distillation"). ``rollout_stats`` logs the
+the run) reduced that drift, not the JS (README, "Distillation"). Outside the discs its
+directions stay nearly uniform (``direction_nll`` of the expert's there, 2.61-2.71 nats against
+BC + GAIL's 2.42 and the uniform 2.77); D's batches weighted 32 times towards the pairs
+outside the discs did not change that in 8M steps (3 seeds), and extra short learner episodes
+from uniform starts raised the JS (both patched in, not kept). ``rollout_stats`` logs the
 learner's time and D's reward per region per rollout to TensorBoard, where the flips show;
 ``average_from`` evaluates and exports a moving average of the actor's weights instead of the
 last learner.
