@@ -103,10 +103,15 @@ def main() -> None:
     held = rollout(expert, task, 100, 5000, seed=2, keep_actions=True)
     hs, ha = held.states.reshape(-1, 2), held.actions.reshape(-1, 2)
     out = ~held.rewards.reshape(-1, task.num_regions).astype(bool).any(axis=1)
-    nll = [("table", table)] + [(p, pol) for p, pol in students if not pol.is_recurrent]
+    memoryless = [
+        (p, pol)
+        for p, pol in students
+        if pol.metadata["architecture"]["type"] == "categorical_direction_mlp"
+    ]
+    nll = [("table", table), *memoryless]
     print(
-        f"direction NLL of the expert's {out.sum()} steps outside every region (nats; uniform "
-        f"{np.log(k):.2f}): "
+        f"direction NLL of the expert's {out.sum()} steps outside every region, memoryless "
+        f"categorical policies (nats; uniform {np.log(k):.2f}): "
         + ", ".join(f"{p} {direction_nll(pol, hs[out], ha[out]).mean():.3f}" for p, pol in nll)
     )
     cells = []
