@@ -37,6 +37,10 @@ class TabularPolicy:
         k = np.minimum((rng.random((len(states), 1)) > cdf).sum(axis=1), cdf.shape[1] - 1)
         return bin_directions(k, rng.random(len(k)), cdf.shape[1])
 
+    def observe(self, states: np.ndarray) -> np.ndarray:
+        """The table's input is the position itself (as a policy file's ``observe``)."""
+        return np.asarray(states)
+
     def direction_probabilities(self, states: np.ndarray) -> np.ndarray:
         """``(N, K)`` bin probabilities at positions ``(N, 2)``."""
         return self.probs[self._cells(states)]
@@ -50,10 +54,7 @@ def direction_nll(policy, states: np.ndarray, actions: np.ndarray) -> np.ndarray
     """Each step's negative log-likelihood (nats) of the direction bin of unit ``actions (N, 2)``
     at positions ``states (N, 2)``, under a memoryless categorical policy: a
     ``categorical_direction_mlp`` policy file or the table (uniform: log K)."""
-    if isinstance(policy, TabularPolicy):
-        probs = policy.direction_probabilities(states)
-    else:
-        probs = policy.direction_probabilities(policy.observe(states))
+    probs = policy.direction_probabilities(policy.observe(states))
     k = direction_bins(actions, probs.shape[1])
     return -np.log(np.maximum(probs[np.arange(len(k)), k], 1e-300))
 
