@@ -5,12 +5,12 @@ the runs here are checked offline against the cores, step by step, from the reco
 """
 
 import math
-import threading
 import time
 
 import numpy as np
 import pytest
 from conftest import self_closing_recorder, wait_closed
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim import bag
@@ -39,6 +39,27 @@ def check_bag_offline(path, policy_file, steps):
     wrong = np.flatnonzero(np.abs(answers - tr.actions).max(axis=1) > 1e-9)
     assert not len(wrong), f"{len(wrong)} actions do not answer (s_t, lambda_t): {wrong[:5]}"
     return tr
+
+
+def publish_all(pub, msgs, timeout: float = 120.0) -> int:
+    """Publish every message through a keep-all reliable writer, waiting out back-pressure.
+
+    A keep-all writer whose history is full of samples a slow reader has not acknowledged
+    refuses a write after FastDDS's blocking time (``RCLError: cannot publish data``; seen in
+    CI with the cores busy). The refused sample is not in the history, so it is sent again.
+    Returns how many writes were refused; raises if the readers stop acknowledging."""
+    refused, deadline = 0, time.monotonic() + timeout
+    for m in msgs:
+        while True:
+            try:
+                pub.publish(m)
+                break
+            except _rclpy.RCLError:
+                refused += 1
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.01)
+    return refused
 
 
 def bad_lambdas(run_id: int, n: int):
@@ -81,8 +102,8 @@ def test_finding_11_a_flood_of_bad_lambdas_at_full_speed_is_counted_and_lambda_t
         assert wait_until(lambda: monitor.counts()["actions"] > 0, 30), "no action yet"
         msgs = bad_lambdas(monitor.run, flood)
         sent["from_step"] = monitor.counts()["actions"]
-        for m in msgs:  # as fast as DDS takes them, while the graph runs on
-            pub.publish(m)
+        # as fast as DDS takes them, while the graph runs on
+        sent["refused"] = publish_all(pub, msgs)
         sent["to_step"] = monitor.counts()["actions"]
 
         def counted() -> int:
@@ -106,7 +127,7 @@ def test_finding_11_a_flood_of_bad_lambdas_at_full_speed_is_counted_and_lambda_t
     # when it began depends on the machine's speed: 1,711 of 3,000 steps on an idle one)
     assert 0 < sent["from_step"] <= sent["to_step"] < steps - 100, sent
     diag = run.recording.diagnostics["policy_node"]
-    assert diag["dropped_lambda"] == flood, diag
+    assert diag["dropped_lambda"] == flood, (diag, sent)
     assert diag["actions"] >= steps
     check_bag_offline(tmp_path / "flooded", random_expert, steps)
     assert "dropped lambda message" in (tmp_path / "policy_node.log").read_text()
@@ -299,14 +320,12 @@ def test_finding_5_a_run_flooded_with_bad_messages_records_as_the_same_run_unflo
             ],
         }
 
-        def send():
-            for k in range(per_topic):
-                for t, p in pubs.items():
-                    p.publish(bad[t][k])
-            for m in bad_lambdas(monitor.run, per_topic):
-                lam.publish(m)
-
-        threading.Thread(target=send, daemon=True).start()
+        # in the hook, as the graph runs on in its own processes: a refused write that was
+        # lost in a thread would pass a lighter flood off as this one
+        for k in range(per_topic):
+            for t, p in pubs.items():
+                publish_all(p, [bad[t][k]])
+        publish_all(lam, bad_lambdas(monitor.run, per_topic))
 
     common = dict(seed=6, deterministic=True, timeout=600)
     clean = run_graph(
