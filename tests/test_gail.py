@@ -501,3 +501,33 @@ def test_direction_nll_is_small_where_a_policy_heads_one_way_and_log_k_where_it_
     nll = direction_nll(policy, d.states, d.actions)
     assert nll.shape == (len(d),) and np.isfinite(nll).all()
     assert nll.mean() < np.log(16) - 0.05, nll.mean()
+
+
+def test_direction_alignment_says_whether_d_tells_the_experts_directions_and_the_learner_follows(
+    demos,
+):
+    """Outside the regions: an untrained D does not tell directions apart, one trained against
+    random directions rates the expert's higher; a near-uniform learner gains nothing from that,
+    a BC-fitted one (heading where the expert heads) does."""
+    torch.manual_seed(0)
+    d = Demos(demos, TASK)
+    rnd = Demos(as_transitions(RandomPolicy(), 40, 500, seed=2), TASK)
+    xe, xr = (gail.disc_inputs(x.obs, x.actions, None) for x in (d, rnd))
+    disc = gail.Discriminator(xe.numpy(), [64, 64])
+    c = cfg(tilings=3, tile_cells=10, actor_net_arch=[])
+    env = gail.DirectionVecEnv(4, TASK, c["directions"], 10, d, 0.0, 0)
+    model = gail.make_ppo(c, env)
+    uniform = gail.ppo_to_policy(model, TASK, c["directions"])
+    before = gail.direction_alignment(disc, uniform, d, c)
+    assert abs(before["outside_d_margin"]) < 0.05, before
+    opt = torch.optim.Adam(disc.parameters(), lr=1e-3)
+    gail.train_discriminator(disc, opt, xe, xr, 300, 512, 0.0, torch.Generator().manual_seed(0))
+    trained = gail.direction_alignment(disc, uniform, d, c)
+    assert trained["outside_d_margin"] > 0.5, trained
+    assert abs(trained["outside_policy_d_margin"]) < 0.1 * trained["outside_d_margin"], trained
+    gail.bc_warm_start(model, d, c["directions"], 3, 256, 0.01, 0, TASK)
+    bc = gail.ppo_to_policy(model, TASK, c["directions"])
+    follows = gail.direction_alignment(disc, bc, d, c)
+    assert follows["outside_policy_d_margin"] > 0.3 * trained["outside_d_margin"], follows
+    blind = gail.direction_alignment(disc, bc, d, {**c, "disc_sees_action": False})
+    assert np.isnan(blind["outside_d_margin"]), blind

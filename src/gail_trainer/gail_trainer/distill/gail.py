@@ -371,6 +371,45 @@ def make_reward_fn(
     return reward
 
 
+def direction_alignment(
+    disc: Discriminator, policy: Policy, demos: Demos, cfg: dict[str, Any], n: int = 20_000
+) -> dict[str, float]:
+    """Does D's reward point the learner's directions where the expert's go, outside every
+    region, and does the learner follow it? At up to ``n`` demonstrated steps outside (a fixed
+    sample), D's logit is taken for the expert's direction and for the ``directions`` bin
+    centres. ``outside_d_margin``: the expert's logit above the mean over the bins (0: D does
+    not tell directions apart there). ``outside_policy_d_margin``: the learner's expected logit,
+    sum_k pi_k(s) D(s, bin k), above that mean (0: uniform or blind to D, > 0: it follows)."""
+    outside = np.flatnonzero(demos.rewards.sum(axis=1) == 0)
+    if not cfg["disc_sees_action"] or not len(outside):
+        return {"outside_d_margin": float("nan"), "outside_policy_d_margin": float("nan")}
+    rows = outside[np.random.default_rng(0).permutation(len(outside))[:n]]
+    lam = demos.lambdas[rows] if cfg["disc_sees_lambda"] else None
+    steps = demos.step[rows] if cfg["disc_sees_time"] else None
+    k = cfg["directions"]
+
+    def logits(actions: np.ndarray) -> np.ndarray:
+        x = disc_inputs(
+            demos.obs[rows], actions, lam, demos.lambda_scale, steps, demos.steps_per_run
+        )
+        with torch.no_grad():
+            return disc(x).numpy().astype(np.float64)
+
+    per_bin = np.stack(
+        [
+            logits(bin_directions(np.full(len(rows), j), np.full(len(rows), 0.5), k))
+            for j in range(k)
+        ],
+        axis=1,
+    )
+    mean = per_bin.mean(axis=1)
+    probs = policy.direction_probabilities(policy.observe(demos.states[rows]))
+    return {
+        "outside_d_margin": float((logits(demos.actions[rows]) - mean).mean()),
+        "outside_policy_d_margin": float(((probs * per_bin).sum(axis=1) - mean).mean()),
+    }
+
+
 # -- the learner ------------------------------------------------------------------------------
 
 
@@ -805,6 +844,10 @@ class GailCallback(BaseCallback):
             "wall_s": round(time.monotonic() - self.t_start, 2),
             **{k: round(v, 4) for k, v in self.last_disc.items()},
             **row,
+            **{
+                k: round(v, 4)
+                for k, v in direction_alignment(self.disc, policy, self.demos, c).items()
+            },
         }
         self.log.append(row)
         if self.progress is not None:
