@@ -507,8 +507,9 @@ def test_direction_alignment_says_whether_d_tells_the_experts_directions_and_the
     demos,
 ):
     """Outside the regions: an untrained D does not tell directions apart, one trained against
-    random directions rates the expert's higher; a near-uniform learner gains nothing from that,
-    a BC-fitted one (heading where the expert heads) does."""
+    random directions rates the expert's higher; a near-uniform learner gains nothing from that
+    and has the uniform NLL, a BC-fitted one (heading where the expert heads) gains and has a
+    lower NLL."""
     torch.manual_seed(0)
     d = Demos(demos, TASK)
     rnd = Demos(as_transitions(RandomPolicy(), 40, 500, seed=2), TASK)
@@ -525,9 +526,12 @@ def test_direction_alignment_says_whether_d_tells_the_experts_directions_and_the
     trained = gail.direction_alignment(disc, uniform, d, c)
     assert trained["outside_d_margin"] > 0.5, trained
     assert abs(trained["outside_policy_d_margin"]) < 0.1 * trained["outside_d_margin"], trained
+    assert trained["outside_direction_nll"] == pytest.approx(np.log(16), abs=0.01), trained
     gail.bc_warm_start(model, d, c["directions"], 3, 256, 0.01, 0, TASK)
     bc = gail.ppo_to_policy(model, TASK, c["directions"])
     follows = gail.direction_alignment(disc, bc, d, c)
     assert follows["outside_policy_d_margin"] > 0.3 * trained["outside_d_margin"], follows
+    assert follows["outside_direction_nll"] < np.log(16) - 0.3, follows
     blind = gail.direction_alignment(disc, bc, d, {**c, "disc_sees_action": False})
     assert np.isnan(blind["outside_d_margin"]), blind
+    assert blind["outside_direction_nll"] == follows["outside_direction_nll"], blind

@@ -113,7 +113,7 @@ from acrl_sim.envs import BatchedVecEnv, make_observation, observation_space
 from acrl_sim.world import ConfigError, TaskConfig, World
 from dual_updater.dual import DualDynamics
 from gail_trainer.distill.demos import Demos, bin_directions, direction_bins, evaluation_row
-from gail_trainer.distill.tabular import tabular_imitator
+from gail_trainer.distill.tabular import direction_nll, tabular_imitator
 from gail_trainer.expert.train_expert import (
     EvalLog,
     quiet_logger,
@@ -374,16 +374,28 @@ def make_reward_fn(
 def direction_alignment(
     disc: Discriminator, policy: Policy, demos: Demos, cfg: dict[str, Any], n: int = 20_000
 ) -> dict[str, float]:
-    """Does D's reward point the learner's directions where the expert's go, outside every
-    region, and does the learner follow it? At up to ``n`` demonstrated steps outside (a fixed
-    sample), D's logit is taken for the expert's direction and for the ``directions`` bin
-    centres. ``outside_d_margin``: the expert's logit above the mean over the bins (0: D does
-    not tell directions apart there). ``outside_policy_d_margin``: the learner's expected logit,
-    sum_k pi_k(s) D(s, bin k), above that mean (0: uniform or blind to D, > 0: it follows)."""
+    """The learner's directions outside every region, and what D's reward says about them, at
+    up to ``n`` demonstrated steps outside (a fixed sample).
+
+    ``outside_direction_nll``: the expert's direction bins under the learner (log K: uniform).
+    ``outside_d_margin``: D's logit for the expert's direction above its mean over the K bin
+    centres. ``outside_policy_d_margin``: the learner's expected logit, sum_k pi_k D(s, bin k),
+    above that mean. Read with D near its optimum, logit = log rho_E(s, a) / rho_pi(s, a): the
+    first margin is then 0 when the learner's directions are the expert's and grows with their
+    difference (D rates the expert's higher: the reward points the right way); the second is 0
+    for a uniform learner and for the expert's directions, and negative when the learner
+    prefers directions the expert does not take. NaN where D does not see the action."""
     outside = np.flatnonzero(demos.rewards.sum(axis=1) == 0)
-    if not cfg["disc_sees_action"] or not len(outside):
-        return {"outside_d_margin": float("nan"), "outside_policy_d_margin": float("nan")}
     rows = outside[np.random.default_rng(0).permutation(len(outside))[:n]]
+    out = {"outside_direction_nll": float("nan")}
+    out["outside_d_margin"] = out["outside_policy_d_margin"] = float("nan")
+    if not len(rows):
+        return out
+    out["outside_direction_nll"] = float(
+        direction_nll(policy, demos.states[rows], demos.actions[rows]).mean()
+    )
+    if not cfg["disc_sees_action"]:
+        return out
     lam = demos.lambdas[rows] if cfg["disc_sees_lambda"] else None
     steps = demos.step[rows] if cfg["disc_sees_time"] else None
     k = cfg["directions"]
@@ -395,19 +407,15 @@ def direction_alignment(
         with torch.no_grad():
             return disc(x).numpy().astype(np.float64)
 
+    centres = np.full(len(rows), 0.5)
     per_bin = np.stack(
-        [
-            logits(bin_directions(np.full(len(rows), j), np.full(len(rows), 0.5), k))
-            for j in range(k)
-        ],
-        axis=1,
+        [logits(bin_directions(np.full(len(rows), j), centres, k)) for j in range(k)], 1
     )
     mean = per_bin.mean(axis=1)
     probs = policy.direction_probabilities(policy.observe(demos.states[rows]))
-    return {
-        "outside_d_margin": float((logits(demos.actions[rows]) - mean).mean()),
-        "outside_policy_d_margin": float(((probs * per_bin).sum(axis=1) - mean).mean()),
-    }
+    out["outside_d_margin"] = float((logits(demos.actions[rows]) - mean).mean())
+    out["outside_policy_d_margin"] = float(((probs * per_bin).sum(axis=1) - mean).mean())
+    return out
 
 
 # -- the learner ------------------------------------------------------------------------------
