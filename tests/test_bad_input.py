@@ -186,6 +186,7 @@ def test_train_gail_refuses_an_empty_bag_and_a_missing_one(tmp_path):
             "lr_knots=[[500, 1.0e-3], [300, 1.0e-4]]",
             "lr_knots [[500, 0.001], [300, 0.0001]]: steps",
         ),
+        ("gamma_knots=[[100, 1.5]]", "gamma_knots [[100, 1.5]]: steps must increase"),
         ("disc_sees_time=true", "disc_sees_time: the learner's episodes must be the demos' runs"),
         ("confirm_repeats=-1", "confirm_repeats: -1 is negative"),
         ("actor_step=newton", "actor_step 'newton': expected adam or natural"),

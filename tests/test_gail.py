@@ -375,6 +375,29 @@ def test_ppo_steps_at_the_learning_rate_schedule(demos):
             gail.learning_rate_schedule(cfg(lr_knots=bad))
 
 
+def test_the_discount_changes_at_its_knots_rollout_by_rollout(demos, monkeypatch):
+    """``gamma_knots``: each rollout is discounted with the gamma of the learner step it starts
+    at. With gamma 0 the returns PPO fits are the rewards themselves (the truncation bootstrap
+    included); after the knot they are not. A malformed list is one ConfigError."""
+    seen, end = [], gail.GailCallback._on_rollout_end
+
+    def record(self):
+        buf = self.model.rollout_buffer
+        same = np.allclose(buf.returns, buf.rewards, rtol=0, atol=1e-5)  # returns = A + V
+        seen.append((self.num_timesteps, buf.gamma, same))
+        end(self)
+
+    monkeypatch.setattr(gail.GailCallback, "_on_rollout_end", record)
+    c = cfg(bc_epochs=0, bc_anchor_updates=0, num_envs=4, n_steps=16, batch_size=64)
+    c.update(total_steps=320, gamma=0.0, gamma_knots=[[128, 0.5]], keep_best=False, eval_runs=4)
+    c.update(episode_steps=24)  # truncations inside the rollouts
+    gail.train_gail(c, TASK, demos, progress=False)
+    assert seen == [(64, 0.0, True), (128, 0.0, True)] + [(t, 0.5, False) for t in (192, 256, 320)]
+    for bad in ([[0, 0.5]], [[200, 0.9], [100, 0.5]], [[100, 1.5]], [[100]], [3]):
+        with pytest.raises(ConfigError, match="gamma_knots"):
+            gail.discount_at(cfg(gamma_knots=bad))
+
+
 def test_the_natural_actor_step_moves_a_rarely_visited_tile_as_far_as_a_frequent_one():
     """The same gradient per sample in two tiles: tile 0 is in every sample of every minibatch,
     tile 1 in one sample of one minibatch in 16 (its visits say so). Over 4 epochs of 16

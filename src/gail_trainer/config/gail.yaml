@@ -25,6 +25,7 @@ default:
   batch_size: 1024
   n_epochs: 2
   gamma: 0.999               # a stay in a region lasts about 190 steps
+  gamma_knots: []            # [[step, gamma], ...]: from each step on, that discount
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0

@@ -85,7 +85,14 @@ the run) reduced that drift, not the JS (README, "Distillation"). Outside the di
 directions stay nearly uniform (``direction_nll`` of the expert's there, 2.61-2.71 nats against
 BC + GAIL's 2.42 and the uniform 2.77); D's batches weighted 32 times towards the pairs
 outside the discs did not change that in 8M steps (3 seeds), and extra short learner episodes
-from uniform starts raised the JS (both patched in, not kept). ``rollout_stats`` logs the
+from uniform starts raised the JS (both patched in, not kept). :func:`direction_alignment`, in
+every evaluation row, shows why it is not D's fault: from 0.5M steps on D rates the expert's
+directions outside the discs about one nat above the mean over the bins (0.77 at 1M, 1.16 at
+6M, seed 0), while the learner's expected logit there stays within -0.07 and +0.12 of that mean
+and its NLL of the expert's directions falls only from 2.70 to 2.65. With D frozen at 3M the
+learner did not turn to them either; it moved into one disc (red 0.975 at 4M): at gamma 0.99
+an action's advantage outside is mostly the value of where it leads. ``gamma_knots``
+(:func:`discount_at`) can start the learner myopic instead. ``rollout_stats`` logs the
 learner's time and D's reward per region per rollout to TensorBoard, where the flips show;
 ``average_from`` evaluates and exports a moving average of the actor's weights instead of the
 last learner.
@@ -536,6 +543,31 @@ def learning_rate_schedule(cfg: dict[str, Any]):
     return rate
 
 
+def discount_at(cfg: dict[str, Any]):
+    """The discount of the rollout that starts at a learner step: ``gamma``, then from each of
+    ``gamma_knots`` (``[[step, gamma], ...]``, steps increasing) its gamma, held to the next.
+    ``gamma: 0`` first makes the learner myopic: its advantage is D's logit less its mean at
+    the position, so it matches the expert's directions where it goes, whatever the occupancy
+    (the state's part of the log density ratio is the same for every action there); a later
+    knot lets it correct the occupancy. A malformed knot list is a :class:`ConfigError`."""
+    knots = cfg["gamma_knots"]
+    try:
+        steps = np.array([0.0, *(float(s) for s, _ in knots)])
+        gammas = np.array([float(cfg["gamma"]), *(float(g) for _, g in knots)])
+    except (TypeError, ValueError):
+        msg = f"gamma_knots {knots!r}: expected a list of [step, gamma] pairs"
+        raise ConfigError(msg) from None
+    if np.any(np.diff(steps) <= 0) or not np.all((gammas >= 0) & (gammas <= 1)):
+        raise ConfigError(
+            f"gamma_knots {knots!r}: steps must increase from 0 and each gamma be in [0, 1]"
+        )
+
+    def gamma(step: int) -> float:
+        return float(gammas[np.searchsorted(steps, step, side="right") - 1])
+
+    return gamma
+
+
 def check_config(cfg: dict[str, Any], tr: Transitions | None = None) -> None:
     """What a profile cannot say by its types alone, as a :class:`ConfigError`: the rate
     schedule, the natural actor step only for an actor linear in its tiles, a critic that
@@ -544,6 +576,7 @@ def check_config(cfg: dict[str, Any], tr: Transitions | None = None) -> None:
     resets, no burn-in, ``episode_steps`` = the demos' run length), and the confirmation's
     counts."""
     learning_rate_schedule(cfg)
+    discount_at(cfg)
     if cfg["actor_step"] not in ("adam", "natural"):
         raise ConfigError(f"actor_step {cfg['actor_step']!r}: expected adam or natural")
     if cfg["actor_step"] == "natural" and (cfg["tilings"] <= 0 or cfg["actor_net_arch"]):
@@ -755,6 +788,11 @@ class GailCallback(BaseCallback):
         self.average: dict[str, np.ndarray] | None = None  # the actor's averaged weights
         self.log = EvalLog(log_path, tb)
         self.history = self.log.history
+        self.discount = discount_at(cfg)
+
+    def _on_rollout_start(self) -> None:
+        # SB3 discounts with both: the truncation bootstrap and the buffer's GAE
+        self.model.gamma = self.model.rollout_buffer.gamma = self.discount(self.num_timesteps)
 
     def _on_step(self) -> bool:
         if self.progress is not None:
