@@ -10,6 +10,7 @@
 # scratch: the default learner and discriminator from scratch (Algorithm 3 as written): a
 #          learning rate decaying from 1e-2 to 1e-4 over 3M steps, held to 5M, then 3e-5; the
 #          actor's tiles stepped per state (actor_step: natural); the thesis's 15M learner steps.
+# myopic:  scratch with gamma 0 and a discriminator that also reads the tiles (disc_tilings 4).
 default:
   total_steps: 600000        # learner env transitions (all learners together)
   directions: 16             # K direction bins of the categorical policy
@@ -118,7 +119,7 @@ thesis:                      # the thesis's scale: plain GAIL for 15M learner st
   bc_epochs: 0
   keep_best: false
   eval_every: 500000
-scratch:                     # GAIL from scratch: Algorithm 3 as written (no warm start, no BC term)
+scratch: &scratch            # GAIL from scratch: Algorithm 3 as written (no warm start, no BC term)
   bc_epochs: 0
   bc_anchor_updates: 0
   total_steps: 15000000      # the thesis's learner budget
@@ -132,3 +133,7 @@ scratch:                     # GAIL from scratch: Algorithm 3 as written (no war
   gamma: 0.99
   actor_step: natural        # rare states move as far per rollout as frequent ones
   eval_every: 500000
+myopic:                      # scratch with a myopic learner (gamma 0: its advantage is D's logit
+  <<: *scratch               #   less its mean at the position, so it learns the expert's
+  gamma: 0.0                 #   directions where it goes) and a discriminator that also reads
+  disc_tilings: 4            #   the tile coding of the position
