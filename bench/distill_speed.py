@@ -1,7 +1,7 @@
 """Distillation into a memoryless pi(s): what BC alone, BC + GAIL and GAIL from scratch reach.
 
     python bench/distill_speed.py [--expert out/quick/expert.json] [--demos out/quick/bags/demos]
-        [--budget 600000] [--scratch-budget 3000000] [--scratch-profile scratch]
+        [--budget 600000] [--scratch-budget 3000000] [--scratch-profile myopic]
         [--seeds 0 1 2] [--json F]
 
 With no arguments it uses the quick main job's expert and demos (``./run.sh`` writes them). For
@@ -12,9 +12,10 @@ each seed, in the same run:
   BC alone, is always a candidate). Its start row *is* BC alone, so GAIL's contribution is the
   difference between the two.
 * **from scratch**: GAIL with no warm start and no BC term (the thesis's Algorithm 3 as
-  written), the ``--scratch-profile`` of ``gail.yaml`` (``scratch``: the default learner and
-  discriminator with large, decaying steps), for ``--scratch-budget`` steps (the thesis's
-  budget is 15M).
+  written), the ``--scratch-profile`` of ``gail.yaml`` (``myopic``: the default learner with
+  large, decaying steps at gamma 0 and a discriminator that also reads the tiles; ``scratch``
+  is the same at gamma 0.99 with the default discriminator), for ``--scratch-budget`` steps
+  (the thesis's budget is 15M).
 
 Every exported policy, BC alone included, is evaluated the same way: the memoryless criterion of
 the task (mean >= c_i over 100 runs x 5,000 steps; imitation JS to the demos under their own
@@ -109,7 +110,7 @@ def main() -> None:
     ap.add_argument("--demos", nargs="+", default=["out/quick/bags/demos"])
     ap.add_argument("--budget", type=int, default=600_000)
     ap.add_argument("--scratch-budget", type=int, default=3_000_000)
-    ap.add_argument("--scratch-profile", default="scratch", help="gail.yaml profile, no BC")
+    ap.add_argument("--scratch-profile", default="myopic", help="gail.yaml profile, no BC")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()

@@ -91,8 +91,12 @@ directions outside the discs about one nat above the mean over the bins (0.77 at
 6M, seed 0), while the learner's expected logit there stays within -0.07 and +0.12 of that mean
 and its NLL of the expert's directions falls only from 2.70 to 2.65. With D frozen at 3M the
 learner did not turn to them either; it moved into one disc (red 0.975 at 4M): at gamma 0.99
-an action's advantage outside is mostly the value of where it leads. ``gamma_knots``
-(:func:`discount_at`) can start the learner myopic instead. ``rollout_stats`` logs the
+an action's advantage outside is mostly the value of where it leads. Profile ``myopic``
+(``scratch`` at gamma 0, with ``disc_tilings: 4``) pays it only for heading where the expert
+heads: it learns the transit (direction NLL 2.44 outside, 0.72 crossings per 1,000 steps) and
+meets the memoryless criterion from scratch for 2 of 3 seeds (seed 2 within 2.34M learner
+steps; seed 1 has the JS but blue at 0.368). ``gamma_knots`` (:func:`discount_at`) changes the
+discount during training. ``rollout_stats`` logs the
 learner's time and D's reward per region per rollout to TensorBoard, where the flips show;
 ``average_from`` evaluates and exports a moving average of the actor's weights instead of the
 last learner.
@@ -390,8 +394,9 @@ def direction_alignment(
     above that mean. Read with D near its optimum, logit = log rho_E(s, a) / rho_pi(s, a): the
     first margin is then 0 when the learner's directions are the expert's and grows with their
     difference (D rates the expert's higher: the reward points the right way); the second is 0
-    for a uniform learner and for the expert's directions, and negative when the learner
-    prefers directions the expert does not take. NaN where D does not see the action."""
+    for a uniform learner and for the expert's directions, positive when the learner favours
+    the directions D rates high and negative when it favours those D rates low (near D's
+    optimum, those it takes more often than the expert). NaN where D does not see the action."""
     outside = np.flatnonzero(demos.rewards.sum(axis=1) == 0)
     rows = outside[np.random.default_rng(0).permutation(len(outside))[:n]]
     out = {"outside_direction_nll": float("nan")}
