@@ -524,22 +524,31 @@ class TileNaturalStep(torch.optim.Adam):
         return loss
 
 
+def knots(cfg: dict[str, Any], key: str, start_key: str, what: str, rule: str, valid) -> tuple:
+    """``cfg[key]``, a list of ``[step, what]`` pairs, as ``(steps, values)`` arrays with
+    ``(0, cfg[start_key])`` first. Malformed, steps not increasing from 0, or values that
+    ``valid`` (of the array) refuses: one :class:`ConfigError` naming ``key`` and the ``rule``."""
+    pairs = cfg[key]
+    try:
+        steps = np.array([0.0, *(float(s) for s, _ in pairs)])
+        values = np.array([float(cfg[start_key]), *(float(v) for _, v in pairs)])
+    except (TypeError, ValueError):
+        raise ConfigError(f"{key} {pairs!r}: expected a list of [step, {what}] pairs") from None
+    if np.any(np.diff(steps) <= 0) or not valid(values):
+        raise ConfigError(f"{key} {pairs!r}: steps must increase from 0 and {rule}")
+    return steps, values
+
+
 def learning_rate_schedule(cfg: dict[str, Any]):
     """PPO's learning rate: ``learning_rate`` throughout, or with ``lr_knots`` (``[[step, rate],
     ...]``, steps increasing) log-linear from ``learning_rate`` at step 0 through each knot's
     rate at its learner step, then held at the last: large steps to learn from nothing, then
     smaller ones where the adversarial fixed point is stable. (SB3 calls it with the progress
     remaining, 1 -> 0, of ``total_steps``.) A malformed knot list is a :class:`ConfigError`."""
-    start, knots = cfg["learning_rate"], cfg["lr_knots"]
-    if not knots:
-        return start
-    try:
-        steps = np.array([0.0, *(float(s) for s, _ in knots)])
-        rates = np.array([start, *(float(r) for _, r in knots)])
-    except (TypeError, ValueError):
-        raise ConfigError(f"lr_knots {knots!r}: expected a list of [step, rate] pairs") from None
-    if np.any(np.diff(steps) <= 0) or np.any(rates <= 0) or not np.all(np.isfinite(rates)):
-        raise ConfigError(f"lr_knots {knots!r}: steps must increase from 0 and rates be > 0")
+    if not cfg["lr_knots"]:
+        return cfg["learning_rate"]
+    positive = lambda r: np.all(np.isfinite(r) & (r > 0))  # noqa: E731
+    steps, rates = knots(cfg, "lr_knots", "learning_rate", "rate", "rates be > 0", positive)
     log_rates, total = np.log(rates), float(cfg["total_steps"])
 
     def rate(remaining: float) -> float:
@@ -555,17 +564,8 @@ def discount_at(cfg: dict[str, Any]):
     the position, so it matches the expert's directions where it goes, whatever the occupancy
     (the state's part of the log density ratio is the same for every action there); a later
     knot lets it correct the occupancy. A malformed knot list is a :class:`ConfigError`."""
-    knots = cfg["gamma_knots"]
-    try:
-        steps = np.array([0.0, *(float(s) for s, _ in knots)])
-        gammas = np.array([float(cfg["gamma"]), *(float(g) for _, g in knots)])
-    except (TypeError, ValueError):
-        msg = f"gamma_knots {knots!r}: expected a list of [step, gamma] pairs"
-        raise ConfigError(msg) from None
-    if np.any(np.diff(steps) <= 0) or not np.all((gammas >= 0) & (gammas <= 1)):
-        raise ConfigError(
-            f"gamma_knots {knots!r}: steps must increase from 0 and each gamma be in [0, 1]"
-        )
+    unit = lambda g: np.all((g >= 0) & (g <= 1))  # noqa: E731
+    steps, gammas = knots(cfg, "gamma_knots", "gamma", "gamma", "each gamma be in [0, 1]", unit)
 
     def gamma(step: int) -> float:
         return float(gammas[np.searchsorted(steps, step, side="right") - 1])
