@@ -370,6 +370,18 @@ def test_ppo_steps_at_the_learning_rate_schedule(demos):
     np.testing.assert_allclose(rates, [1e-2, 1e-3, 1e-4, 1e-4, 1e-4, 10**-4.5, 1e-5, 1e-5])
     constant = gail.make_ppo(cfg(learning_rate=1e-2), env)
     assert [constant.lr_schedule(p) for p in (1.0, 0.0)] == [1e-2, 1e-2]
+    # a learner step's rate is the same to the bit whatever the budget, with the progress as
+    # SB3 computes it (1 - steps / total); the scratch profile's knots, at every rollout's start
+    scratch = [[3_000_000, 1e-4], [5_000_000, 1e-4], [6_000_000, 3e-5]]
+    at = {
+        total: gail.learning_rate_schedule(
+            cfg(learning_rate=1e-2, lr_knots=scratch, total_steps=total)
+        )
+        for total in (3_000_000, 4_000_000, 6_000_000)
+    }
+    for n in range(16_384, 3_000_000, 16_384):
+        rates = {total: f(1.0 - float(n) / float(total)) for total, f in at.items()}
+        assert len(set(rates.values())) == 1, (n, rates)
     for bad in ([[0, 1e-3]], [[500, 1e-3], [300, 1e-4]], [[100, 0.0]], [[100]], [5]):
         with pytest.raises(ConfigError, match="lr_knots"):
             gail.learning_rate_schedule(cfg(lr_knots=bad))

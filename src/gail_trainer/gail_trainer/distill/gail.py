@@ -544,7 +544,11 @@ def learning_rate_schedule(cfg: dict[str, Any]):
     ...]``, steps increasing) log-linear from ``learning_rate`` at step 0 through each knot's
     rate at its learner step, then held at the last: large steps to learn from nothing, then
     smaller ones where the adversarial fixed point is stable. (SB3 calls it with the progress
-    remaining, 1 -> 0, of ``total_steps``.) A malformed knot list is a :class:`ConfigError`."""
+    remaining, 1 -> 0, of ``total_steps``; the learner step is recovered from it exactly, by
+    rounding, so a step's rate does not depend on the budget: unrounded, it differed in the
+    last bit at a third of the rollouts between budgets of 3M and 4M, and the adversarial
+    training amplified that into different runs of one seed.) A malformed knot list is a
+    :class:`ConfigError`."""
     if not cfg["lr_knots"]:
         return cfg["learning_rate"]
     positive = lambda r: np.all(np.isfinite(r) & (r > 0))  # noqa: E731
@@ -552,7 +556,8 @@ def learning_rate_schedule(cfg: dict[str, Any]):
     log_rates, total = np.log(rates), float(cfg["total_steps"])
 
     def rate(remaining: float) -> float:
-        return float(np.exp(np.interp((1.0 - remaining) * total, steps, log_rates)))
+        step = round((1.0 - remaining) * total)
+        return float(np.exp(np.interp(step, steps, log_rates)))
 
     return rate
 
