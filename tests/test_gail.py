@@ -191,6 +191,15 @@ def test_short_gail_run_lowers_js_from_its_start(demos):
     start = rep["start"]["js_to_demos"]
     during = min(h["js_to_demos"] for h in rep["history"][1:])
     assert during < 0.7 * start, [h["js_to_demos"] for h in rep["history"]]
+    # the last row is the export's own evaluation, though 120k steps are no multiple of 25k
+    last = rep["history"][-1]
+    assert last["env_steps"] == rep["env_steps"] > 100_000 + c["eval_every"] // 2, last
+    again = gail.evaluation_row(
+        policy, TASK, Demos(demos, TASK), 20, 1000, 20, 10_000 + len(rep["history"]) - 1
+    )
+    assert [again[k] for k in ("red_mean", "blue_mean", "js_to_demos")] == [
+        last[k] for k in ("red_mean", "blue_mean", "js_to_demos")
+    ], (again, last)
     # the exported file is the final learner and acts at unit length
     s = np.random.default_rng(0).uniform(0, 10, (50, 2))
     a = policy.act(s, None, np.random.default_rng(1))

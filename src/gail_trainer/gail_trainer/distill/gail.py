@@ -545,10 +545,9 @@ def learning_rate_schedule(cfg: dict[str, Any]):
     rate at its learner step, then held at the last: large steps to learn from nothing, then
     smaller ones where the adversarial fixed point is stable. (SB3 calls it with the progress
     remaining, 1 -> 0, of ``total_steps``; the learner step is recovered from it exactly, by
-    rounding, so a step's rate does not depend on the budget: unrounded, it differed in the
-    last bit at a third of the rollouts between budgets of 3M and 4M, and the adversarial
-    training amplified that into different runs of one seed.) A malformed knot list is a
-    :class:`ConfigError`."""
+    rounding, so a step's rate does not depend on the budget. Unrounded, it differed in the
+    last bit at a third of the rollouts between budgets of 3M and 4M; the float32 steps did
+    not see that difference.) A malformed knot list is a :class:`ConfigError`."""
     if not cfg["lr_knots"]:
         return cfg["learning_rate"]
     positive = lambda r: np.all(np.isfinite(r) & (r > 0))  # noqa: E731
@@ -775,8 +774,8 @@ def ppo_to_policy(model: PPO, task: TaskConfig, k: int, extra: dict[str, Any] | 
 
 class GailCallback(BaseCallback):
     """Between PPO rollouts: train D on the recent rollouts' pairs vs the expert's, take the BC
-    term's steps (if any); evaluate every ``eval_every`` env steps (criterion of the distilled
-    policy, JS to the demos); log."""
+    term's steps (if any); evaluate every ``eval_every`` env steps and the last weights
+    (criterion of the distilled policy, JS to the demos); log."""
 
     def __init__(self, cfg, task, demos, disc, log_path, t_start, progress, tb=None) -> None:
         super().__init__()
@@ -918,6 +917,8 @@ class GailCallback(BaseCallback):
         return row
 
     def _on_training_end(self) -> None:
+        if self.checkpoints[-1][0]["env_steps"] != self.num_timesteps:
+            self.evaluate_now()  # the last weights too, as the recurrent trainer's last epoch
         self.log.close()
 
 
