@@ -380,7 +380,7 @@ def test_ppo_steps_at_the_learning_rate_schedule(demos):
     constant = gail.make_ppo(cfg(learning_rate=1e-2), env)
     assert [constant.lr_schedule(p) for p in (1.0, 0.0)] == [1e-2, 1e-2]
     # a learner step's rate is the same to the bit whatever the budget, with the progress as
-    # SB3 computes it (1 - steps / total); the scratch profile's knots, at every rollout's start
+    # SB3 computes it (1 - steps / total); the scratch profile's knots, after every rollout
     scratch = [[3_000_000, 1e-4], [5_000_000, 1e-4], [6_000_000, 3e-5]]
     at = {
         total: gail.learning_rate_schedule(
