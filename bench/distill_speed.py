@@ -2,7 +2,7 @@
 
     python bench/distill_speed.py [--expert out/quick/expert.json] [--demos out/quick/bags/demos]
         [--budget 600000] [--scratch-budget 3000000] [--scratch-profile myopic]
-        [--seeds 0 1 2] [--json F]
+        [--scratch-eval-every 250000] [--seeds 0 1 2] [--json F]
 
 With no arguments it uses the quick main job's expert and demos (``./run.sh`` writes them). For
 each seed, in the same run:
@@ -15,14 +15,17 @@ each seed, in the same run:
   written), the ``--scratch-profile`` of ``gail.yaml`` (``myopic``: the default learner with
   large, decaying steps at gamma 0 and a discriminator that also reads the tiles; ``scratch``
   is the same at gamma 0.99 with the default discriminator), for ``--scratch-budget`` steps
-  (the thesis's budget is 15M).
+  (the thesis's budget is 15M), evaluated every ``--scratch-eval-every``. Both profiles stop at
+  the first evaluation that meets the criterion and whose confirmation on fresh seeds (4 x the
+  sample) meets it too, and export it (``stop_on_criterion``): the budget is a budget.
 
 Every exported policy, BC alone included, is evaluated the same way: the memoryless criterion of
 the task (mean >= c_i over 100 runs x 5,000 steps; imitation JS to the demos under their own
 protocol <= 2 x the demos' split-half), the worst run, and the JS to the expert under the
 evaluation protocol beside the expert's split-half and the tabular imitator's JS (the memoryless
 bound of the same demos). "steps/wall to criterion" is when a periodic evaluation during
-training first met it. The last line summarises; every figure is measured in this run.
+training first met it, "stopped" when one was confirmed. The last line summarises; every
+figure is measured in this run.
 """
 
 from __future__ import annotations
@@ -78,6 +81,11 @@ def train(
         "wall_s": round(wall, 1),
         "bc": rep.get("bc"),
         "reached": rep["reached_criterion_at"],
+        "stopped_at": rep.get("stopped_at"),
+        "stop_checks": [
+            {k: c[k] for k in ("env_steps", "evaluated_margin", "margin", "meets_criterion")}
+            for c in rep.get("stop_checks", [])
+        ],
         "exported_at": (rep["selected"] or {"env_steps": rep["env_steps"]})["env_steps"],
         **judge(policy, task, demos, expert_states),
     }
@@ -101,6 +109,7 @@ def row(label: str, r: dict, names: list[str]) -> str:
         f"  JS to expert {r['js_to_expert']:.5f}  {'met' if r['met'] else 'NOT met'}"
         + ("" if "reached" not in r else f"  to criterion: {to}")
         + ("" if "exported_at" not in r else f"  exported step {r['exported_at']:,}")
+        + ("" if not r.get("stopped_at") else "  (stopped there: confirmed)")
     )
 
 
@@ -111,6 +120,7 @@ def main() -> None:
     ap.add_argument("--budget", type=int, default=600_000)
     ap.add_argument("--scratch-budget", type=int, default=3_000_000)
     ap.add_argument("--scratch-profile", default="myopic", help="gail.yaml profile, no BC")
+    ap.add_argument("--scratch-eval-every", type=int, default=250_000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
@@ -149,7 +159,7 @@ def main() -> None:
                 f"total_steps={args.scratch_budget}",
                 "bc_epochs=0",
                 "bc_anchor_updates=0",  # no demos in the actor's loss: GAIL alone
-                f"eval_every={max(100_000, args.scratch_budget // 12)}",
+                f"eval_every={args.scratch_eval_every}",
             ],
             task,
             tr,
@@ -184,7 +194,13 @@ def main() -> None:
         f"{sum(r['bc_alone']['met'] for r in results)}/{n} (BC alone); GAIL lowered the imitation "
         f"JS of its start in {gain}/{n} (exported the start in {kept}/{n}); steps to criterion "
         f"{to('default', 'env_steps')} "
-        f"(default), {to('scratch', 'env_steps')} (from scratch); wall "
+        f"(default), {to('scratch', 'env_steps')} (from scratch); from scratch stopped at a "
+        f"confirmed criterion at "
+        + "/".join(
+            f"{r['scratch']['stopped_at']:,}" if r["scratch"]["stopped_at"] else "-"
+            for r in results
+        )
+        + "; wall "
         f"{'/'.join(str(round(r['default']['wall_s'])) for r in results)} s (default), "
         f"{'/'.join(str(round(r['scratch']['wall_s'])) for r in results)} s (from scratch)"
     )

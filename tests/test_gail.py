@@ -367,6 +367,59 @@ def test_a_lucky_evaluation_does_not_export_a_checkpoint_worse_than_the_start(de
     assert [r["checkpoint"] for r in rows] == [0, 1, 2]
 
 
+def test_stop_on_criterion_ends_at_the_first_evaluation_its_confirmation_meets(demos, monkeypatch):
+    """``stop_on_criterion``: an evaluation that meets the criterion is confirmed on fresh seeds;
+    training ends at the first one whose confirmation holds, and that checkpoint is exported,
+    its weights the learner's at that step (evaluations sit between an update and the next
+    rollout)."""
+    real = gail.evaluation_row
+    confirmations = []
+
+    def met_from_the_second(policy, task, d, runs, steps, js_runs, seed, repeats=1):
+        row = real(policy, task, d, runs, steps, js_runs, seed, repeats)
+        if repeats > 1:  # a confirmation: the first fails, the next holds
+            confirmations.append(seed)
+            met = len(confirmations) >= 2
+        else:  # periodic: from the second after the start's (10,000) on
+            met = seed >= 10_002
+        return row | {"meets_criterion": met, "margin": 0.01 if met else -0.01}
+
+    monkeypatch.setattr(gail, "evaluation_row", met_from_the_second)
+    rollout = 32 * 64
+    c = cfg(
+        bc_epochs=1,
+        n_steps=64,
+        eval_every=rollout,
+        total_steps=10 * rollout,
+        stop_on_criterion=True,
+        confirm_repeats=2,
+    )
+    policy, rep = gail.train_gail(c, TASK, demos, progress=False)
+    assert [h["env_steps"] for h in rep["history"]] == [0, rollout, 2 * rollout, 3 * rollout]
+    checks = rep["stop_checks"]
+    assert [(r["env_steps"], r["meets_criterion"]) for r in checks] == [
+        (2 * rollout, False),
+        (3 * rollout, True),
+    ]
+    assert confirmations == [gail.CONFIRM_SEED] * 2
+    assert rep["stopped_at"] == rep["env_steps"] == 3 * rollout
+    assert rep["selected"] == checks[-1] and rep["confirmation"] == checks
+    assert policy.metadata["training"]["env_steps"] == 3 * rollout
+    # the export is the learner after three rollouts: what a run of that budget ends with
+    plain, _ = gail.train_gail(
+        {**c, "stop_on_criterion": False, "keep_best": False, "total_steps": 3 * rollout},
+        TASK,
+        demos,
+        progress=False,
+    )
+    for k in plain.weights:
+        np.testing.assert_array_equal(policy.weights[k], plain.weights[k])
+    # never met: it runs its budget and selects as before
+    monkeypatch.setattr(gail, "evaluation_row", real)
+    _, rep = gail.train_gail({**c, "total_steps": 2 * rollout}, TASK, demos, progress=False)
+    assert rep["stopped_at"] is None and rep["env_steps"] == 2 * rollout
+
+
 def test_ppo_steps_at_the_learning_rate_schedule(demos):
     """``lr_knots``: PPO's rate goes log-linearly from ``learning_rate`` at step 0 through each
     knot and is held after the last; without knots it is constant; a malformed list is one

@@ -9,7 +9,8 @@
 #          steps of PPO.
 # scratch: the default learner and discriminator from scratch (Algorithm 3 as written): a
 #          learning rate decaying from 1e-2 to 1e-4 over 3M steps, held to 5M, then 3e-5; the
-#          actor's tiles stepped per state (actor_step: natural); the thesis's 15M learner steps.
+#          actor's tiles stepped per state (actor_step: natural); the thesis's 15M learner steps
+#          as a budget, ended at the first confirmed evaluation that meets the criterion.
 # myopic:  scratch with gamma 0 and a discriminator that also reads the tiles (disc_tilings 4).
 default:
   total_steps: 600000        # learner env transitions (all learners together)
@@ -66,6 +67,9 @@ default:
   confirm_top: 3             # keep_best: the best this many evaluations, and the start, are
   confirm_repeats: 4         #   evaluated again on this many seeds; the best there is exported
                              #   (0: the best single evaluation)
+  stop_on_criterion: false   # true: end at the first evaluation that meets the criterion and
+                             #   whose confirmation (confirm_repeats, fresh seeds) meets it too;
+                             #   that checkpoint is exported (total_steps is then a budget)
   average_from: 0            # > 0: from this learner step on, evaluations and the export use
   average_decay: 0.99        #   a moving average of the actor's weights (this decay per rollout)
   torch_threads: 1           # torch's and numpy's BLAS threads per process (gail_trainer.threads)
@@ -133,6 +137,7 @@ scratch: &scratch            # GAIL from scratch: Algorithm 3 as written (no war
   gamma: 0.99
   actor_step: natural        # rare states move as far per rollout as frequent ones
   eval_every: 500000
+  stop_on_criterion: true    # 15M is a budget: export the first confirmed evaluation that meets it
 myopic:                      # scratch with a myopic learner (gamma 0: its advantage is D's logit
   <<: *scratch               #   less its mean at the position, so it learns the expert's
   gamma: 0.0                 #   directions where it goes) and a discriminator that also reads

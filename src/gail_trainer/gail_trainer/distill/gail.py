@@ -99,7 +99,11 @@ steps; seed 1 has the JS but blue at 0.368). ``gamma_knots`` (:func:`discount_at
 discount during training. ``rollout_stats`` logs the
 learner's time and D's reward per region per rollout to TensorBoard, where the flips show;
 ``average_from`` evaluates and exports a moving average of the actor's weights instead of the
-last learner.
+last learner. With ``stop_on_criterion`` (profiles ``scratch`` and ``myopic``) training ends at
+the first evaluation that meets the criterion and whose confirmation on the confirming seeds
+meets it too; that checkpoint is exported and ``total_steps`` is a budget. An evaluation
+sits between an update and the next rollout, so its row's ``env_steps`` are the steps its
+weights have trained on.
 """
 
 from __future__ import annotations
@@ -775,7 +779,8 @@ def ppo_to_policy(model: PPO, task: TaskConfig, k: int, extra: dict[str, Any] | 
 class GailCallback(BaseCallback):
     """Between PPO rollouts: train D on the recent rollouts' pairs vs the expert's, take the BC
     term's steps (if any); evaluate every ``eval_every`` env steps and the last weights
-    (criterion of the distilled policy, JS to the demos); log."""
+    (criterion of the distilled policy, JS to the demos); log; ``stop_on_criterion``: end
+    training at the first evaluation that meets it, confirmed."""
 
     def __init__(self, cfg, task, demos, disc, log_path, t_start, progress, tb=None) -> None:
         super().__init__()
@@ -794,6 +799,9 @@ class GailCallback(BaseCallback):
         self.last_disc = {"disc_loss": float("nan"), "disc_accuracy": float("nan")}
         # every evaluated checkpoint (the start first): (row, the exported weights)
         self.checkpoints: list[tuple[dict[str, Any], dict[str, np.ndarray]]] = []
+        # stop_on_criterion: the confirmations of evaluations that met it, and the one that held
+        self.stop_checks: list[dict[str, Any]] = []
+        self.stopped: dict[str, Any] | None = None
         self.average: dict[str, np.ndarray] | None = None  # the actor's averaged weights
         self.log = EvalLog(log_path, tb)
         self.history = self.log.history
@@ -802,11 +810,15 @@ class GailCallback(BaseCallback):
     def _on_rollout_start(self) -> None:
         # SB3 discounts with both: the truncation bootstrap and the buffer's GAE
         self.model.gamma = self.model.rollout_buffer.gamma = self.discount(self.num_timesteps)
+        # here, not at the rollout's end, the weights have trained on every step collected
+        if self.num_timesteps >= self.next_eval:
+            self.next_eval += self.cfg["eval_every"]
+            self.evaluate_now()
 
     def _on_step(self) -> bool:
         if self.progress is not None:
             self.progress.update(self.training_env.num_envs)
-        return True
+        return self.stopped is None  # SB3 ends training before it trains on this rollout
 
     def _on_rollout_end(self) -> None:
         obs, act, lam, steps = self.training_env.take_samples()
@@ -835,9 +847,6 @@ class GailCallback(BaseCallback):
             self.logger.record("gail/bc_anchor_nll", self.anchor_step())
         if 0 < self.cfg["average_from"] <= self.num_timesteps:
             self.update_average()
-        if self.num_timesteps >= self.next_eval:
-            self.next_eval += self.cfg["eval_every"]
-            self.evaluate_now()
 
     def start_anchor(self, model: PPO) -> None:
         """BC steps between rollouts (``bc_anchor_updates`` > 0), on the demos BC fitted: the
@@ -914,16 +923,47 @@ class GailCallback(BaseCallback):
         if row["meets_criterion"] and self.reached_at is None:
             self.reached_at = {"env_steps": row["env_steps"], "wall_s": row["wall_s"]}
         self.checkpoints.append((row, policy.weights))
+        if c["stop_on_criterion"] and row["meets_criterion"]:
+            self.check_stop(policy)
         return row
 
+    def check_stop(self, policy: Policy) -> None:
+        """``stop_on_criterion``: the evaluation just made met the criterion; stop there when
+        its confirmation (:func:`confirm`, fresh seeds) meets it too, else go on training."""
+        i = len(self.checkpoints) - 1
+        row = self.checkpoints[i][0]
+        check = {"checkpoint": i, "env_steps": row["env_steps"], "evaluated_margin": row["margin"]}
+        if self.cfg["confirm_repeats"] > 0:
+            check |= confirm(self.cfg, self.task, self.demos, policy)
+        else:
+            check |= row
+        self.stop_checks.append(check)
+        if check["meets_criterion"]:
+            self.stopped = check
+
     def _on_training_end(self) -> None:
-        if self.checkpoints[-1][0]["env_steps"] != self.num_timesteps:
+        if self.stopped is None and self.checkpoints[-1][0]["env_steps"] != self.num_timesteps:
             self.evaluate_now()  # the last weights too, as the recurrent trainer's last epoch
         self.log.close()
 
 
 #: the seed of the confirming evaluations (the periodic ones use 10,000 + their index)
 CONFIRM_SEED = 20_000
+
+
+def confirm(cfg: dict[str, Any], task: TaskConfig, demos: Demos, policy: Policy) -> dict[str, Any]:
+    """An evaluation row of ``policy`` on the confirming seeds, ``confirm_repeats`` times the
+    periodic evaluation's sample (the same seeds for every checkpoint: paired)."""
+    return evaluation_row(
+        policy,
+        task,
+        demos,
+        cfg["eval_runs"],
+        cfg["eval_steps"],
+        cfg["js_runs"],
+        CONFIRM_SEED,
+        repeats=cfg["confirm_repeats"],
+    )
 
 
 def select_checkpoint(
@@ -950,19 +990,9 @@ def select_checkpoint(
     rows = []
     for i in sorted({0, *by_margin[: cfg["confirm_top"]]}):
         row, weights = checkpoints[i]
-        confirmed = evaluation_row(
-            Policy(metadata, weights),
-            task,
-            demos,
-            cfg["eval_runs"],
-            cfg["eval_steps"],
-            cfg["js_runs"],
-            CONFIRM_SEED,
-            repeats=cfg["confirm_repeats"],
-        )
         rows.append(
             {"checkpoint": i, "env_steps": row["env_steps"], "evaluated_margin": row["margin"]}
-            | confirmed
+            | confirm(cfg, task, demos, Policy(metadata, weights))
         )
     pick = max(range(len(rows)), key=lambda j: rows[j]["margin"])  # the first of equals
     return rows[pick]["checkpoint"], rows
@@ -1047,7 +1077,12 @@ def train_gail(
         bar.close()
     last = cb.policy(model)  # the average, if there is one
     chosen, selected, confirmation = last.weights, None, []
-    if cfg["keep_best"] and cb.checkpoints:
+    env_steps = int(model.num_timesteps)
+    if cb.stopped is not None:  # the checkpoint that met the criterion, confirmed
+        selected, confirmation = cb.stopped, cb.stop_checks
+        chosen = cb.checkpoints[selected["checkpoint"]][1]
+        env_steps = selected["env_steps"]  # SB3 stepped the learners once more, not trained
+    elif cfg["keep_best"] and cb.checkpoints:
         i, confirmation = select_checkpoint(cfg, task, demos, cb.checkpoints, last.metadata)
         selected = next((r for r in confirmation if r["checkpoint"] == i), cb.checkpoints[i][0])
         chosen = cb.checkpoints[i][1]
@@ -1059,7 +1094,7 @@ def train_gail(
             "training": {
                 "algorithm": "GAIL (SB3 PPO learner, torch discriminator)",
                 "config": cfg,
-                "env_steps": int(model.num_timesteps),
+                "env_steps": env_steps,
                 "demo_transitions": len(demos),
                 "demo_sha256": tr.custom_data.get("acrl.policy_sha256", ""),
                 "selected": selected,
@@ -1070,10 +1105,12 @@ def train_gail(
     policy = Policy(policy.metadata, chosen)
     report.update(
         {
-            "env_steps": int(model.num_timesteps),
+            "env_steps": env_steps,
             "wall_s": round(time.monotonic() - t_start, 2),
             "demo_split_half_js": cb.split_half_js,
             "reached_criterion_at": cb.reached_at,
+            "stopped_at": None if cb.stopped is None else cb.stopped["env_steps"],
+            "stop_checks": cb.stop_checks,
             "selected": selected,
             "confirmation": confirmation,
             "history": cb.history,

@@ -105,6 +105,11 @@ def main(argv: list[str] | None = None, kind: str | None = None) -> None:
         + f", imitation JS {sel['js_to_demos']:.4f} (demo split-half "
         + f"{sel['demo_split_half_js']:.4f}); "
         + f"criterion {'met' if sel['meets_criterion'] else 'NOT met'}"
+        + (
+            ""
+            if report.get("stopped_at") is None
+            else f"; stopped there at {report['stopped_at']:,} env steps (confirmed)"
+        )
     )
 
 
