@@ -189,6 +189,7 @@ def test_train_gail_refuses_an_empty_bag_and_a_missing_one(tmp_path):
         ("gamma_knots=[[100, 1.5]]", "gamma_knots [[100, 1.5]]: steps must increase"),
         ("disc_sees_time=true", "disc_sees_time: the learner's episodes must be the demos' runs"),
         ("confirm_repeats=-1", "confirm_repeats: -1 is negative"),
+        ("stop_margin=-0.01", "stop_margin: -0.01 is negative"),
         ("actor_step=newton", "actor_step 'newton': expected adam or natural"),
         ("critic_sees_lambda=true", "critic_sees_lambda: the critic reads the tiles"),
     ],
@@ -197,7 +198,8 @@ def test_train_gail_refuses_settings_its_types_cannot_catch(
     small_demos, tmp_path, setting, message
 ):
     # a schedule that goes back; a time-aware D with episodes (1000) unlike the demos' runs (50);
-    # a negative count of confirming evaluations; an unknown actor step; a tile critic with lambda
+    # a negative count of confirming evaluations or stop margin; an unknown actor step; a tile
+    # critic with lambda
     out = tmp_path / "pi.json"
     _one_line_error(_train_gail(small_demos, out, "--set", setting), message)
     assert not out.exists()

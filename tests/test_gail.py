@@ -414,6 +414,10 @@ def test_stop_on_criterion_ends_at_the_first_evaluation_its_confirmation_meets(d
     )
     for k in plain.weights:
         np.testing.assert_array_equal(policy.weights[k], plain.weights[k])
+    # met, but not by stop_margin: no stop check, and it runs its budget
+    _, rep = gail.train_gail({**c, "stop_margin": 0.02}, TASK, demos, progress=False)
+    assert rep["stopped_at"] is None and rep["stop_checks"] == []
+    assert rep["env_steps"] == 10 * rollout
     # never met: it runs its budget and selects as before
     monkeypatch.setattr(gail, "evaluation_row", real)
     _, rep = gail.train_gail({**c, "total_steps": 2 * rollout}, TASK, demos, progress=False)

@@ -101,9 +101,9 @@ learner's time and D's reward per region per rollout to TensorBoard, where the f
 ``average_from`` evaluates and exports a moving average of the actor's weights instead of the
 last learner. With ``stop_on_criterion`` (profiles ``scratch`` and ``myopic``) training ends at
 the first evaluation that meets the criterion and whose confirmation on the confirming seeds
-meets it too; that checkpoint is exported and ``total_steps`` is a budget. An evaluation
-sits between an update and the next rollout, so its row's ``env_steps`` are the steps its
-weights have trained on.
+meets it too, both by a ``stop_margin``; that checkpoint is exported and ``total_steps`` is a
+budget. An evaluation sits between an update and the next rollout, so its row's
+``env_steps`` are the steps its weights have trained on.
 """
 
 from __future__ import annotations
@@ -586,8 +586,8 @@ def check_config(cfg: dict[str, Any], tr: Transitions | None = None) -> None:
     schedule, the natural actor step only for an actor linear in its tiles, a critic that
     sees lambda only without tiles, a discriminator that sees the step of the run only where
     the learner's episodes and the demos' runs are the same steps (from step 0, no demo
-    resets, no burn-in, ``episode_steps`` = the demos' run length), and the confirmation's
-    counts."""
+    resets, no burn-in, ``episode_steps`` = the demos' run length), the confirmation's
+    counts and the stop margin."""
     learning_rate_schedule(cfg)
     discount_at(cfg)
     if cfg["actor_step"] not in ("adam", "natural"):
@@ -605,6 +605,8 @@ def check_config(cfg: dict[str, Any], tr: Transitions | None = None) -> None:
     for key in ("confirm_top", "confirm_repeats"):
         if cfg[key] < 0:
             raise ConfigError(f"{key}: {cfg[key]} is negative (0 turns the confirmation off)")
+    if cfg["stop_margin"] < 0:
+        raise ConfigError(f"stop_margin: {cfg['stop_margin']} is negative (0: the criterion)")
     if not cfg["disc_sees_time"]:
         return
     run = None if tr is None or len(tr.step) == 0 else int(tr.step.max()) + 1
@@ -776,6 +778,12 @@ def ppo_to_policy(model: PPO, task: TaskConfig, k: int, extra: dict[str, Any] | 
 # -- the adversarial loop ---------------------------------------------------------------------
 
 
+def meets_with_margin(row: dict[str, Any], margin: float) -> bool:
+    """An evaluation row meets the criterion with at least ``margin`` of selection margin (a
+    fresh judgement of the same policy moves its margin by about 0.016: README)."""
+    return bool(row["meets_criterion"] and row["margin"] >= margin)
+
+
 class GailCallback(BaseCallback):
     """Between PPO rollouts: train D on the recent rollouts' pairs vs the expert's, take the BC
     term's steps (if any); evaluate every ``eval_every`` env steps and the last weights
@@ -923,13 +931,14 @@ class GailCallback(BaseCallback):
         if row["meets_criterion"] and self.reached_at is None:
             self.reached_at = {"env_steps": row["env_steps"], "wall_s": row["wall_s"]}
         self.checkpoints.append((row, policy.weights))
-        if c["stop_on_criterion"] and row["meets_criterion"]:
+        if c["stop_on_criterion"] and meets_with_margin(row, c["stop_margin"]):
             self.check_stop(policy)
         return row
 
     def check_stop(self, policy: Policy) -> None:
-        """``stop_on_criterion``: the evaluation just made met the criterion; stop there when
-        its confirmation (:func:`confirm`, fresh seeds) meets it too, else go on training."""
+        """``stop_on_criterion``: the evaluation just made met the criterion with a margin of
+        ``stop_margin``; stop there when its confirmation (:func:`confirm`, fresh seeds) does
+        too, else go on training."""
         i = len(self.checkpoints) - 1
         row = self.checkpoints[i][0]
         check = {"checkpoint": i, "env_steps": row["env_steps"], "evaluated_margin": row["margin"]}
@@ -938,7 +947,7 @@ class GailCallback(BaseCallback):
         else:
             check |= row
         self.stop_checks.append(check)
-        if check["meets_criterion"]:
+        if meets_with_margin(check, self.cfg["stop_margin"]):
             self.stopped = check
 
     def _on_training_end(self) -> None:
