@@ -190,10 +190,20 @@ class Graph:
     def recorded(self) -> int:
         return self.monitor.snapshot().diagnostics.get("recorder", {}).get("recorded_steps", 0)
 
-    def finish(self, timeout):
-        """Wait for the sim to end its run and the recorder to write all it got; close."""
+    def finish(self, stall=120.0):
+        """Wait for the sim to end its run, however slowly the graph goes (no new action for
+        ``stall`` s fails), and the recorder to write all it got; close."""
         try:
-            assert self.procs["sim_node"].wait(timeout) == 0, self.procs["sim_node"].log_tail()
+            sim, seen, since = self.procs["sim_node"].proc, -1, time.monotonic()
+            while sim.poll() is None:
+                if (now := self.monitor.counts()["actions"]) != seen:
+                    seen, since = now, time.monotonic()
+                assert time.monotonic() - since < stall, (
+                    f"no action after {seen}",
+                    self.monitor.counts(),
+                )
+                time.sleep(0.5)
+            assert sim.returncode == 0, self.procs["sim_node"].log_tail()
             last, stable = -1, 0
             while stable < 3:  # the recorder's count (1 Hz) unchanged for 3 s
                 time.sleep(1.0)
@@ -245,7 +255,7 @@ def test_finding_12_a_node_killed_and_restarted_resumes_exactly_or_starts_a_new_
         time.sleep(1.0)  # the graph stalls: the sim re-sends the step, nobody answers
         g.start(node)
     finally:
-        g.finish(timeout=240)
+        g.finish()
     tr = bag.read_bag(tmp_path / "bag", 2)
     policy = load_policy(random_expert, task=TASK)
     runs = runs_of(tr)
