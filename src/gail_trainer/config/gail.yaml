@@ -11,8 +11,7 @@
 #          learning rate decaying from 1e-2 to 1e-4 over 3M steps, held to 5M, then 3e-5; the
 #          actor's tiles stepped per state (actor_step: natural); the thesis's 15M learner steps
 #          as a budget, ended at the first confirmed evaluation that meets the criterion.
-# myopic:  scratch with gamma 0 and a discriminator that also reads the tiles (disc_tilings 4);
-#          evaluates and exports a moving average of the actor's weights from 1.5M steps on.
+# myopic:  scratch with gamma 0 and a discriminator that also reads the tiles (disc_tilings 4).
 default:
   total_steps: 600000        # learner env transitions (all learners together)
   directions: 16             # K direction bins of the categorical policy
@@ -140,10 +139,7 @@ scratch: &scratch            # GAIL from scratch: Algorithm 3 as written (no war
   actor_step: natural        # rare states move as far per rollout as frequent ones
   eval_every: 500000
   stop_on_criterion: true    # 15M is a budget: export the first confirmed evaluation that meets it
-  stop_margin: 0.005         #   by this margin (one fresh judgement moves it by about 0.016)
 myopic:                      # scratch with a myopic learner (gamma 0: its advantage is D's logit
   <<: *scratch               #   less its mean at the position, so it learns the expert's
   gamma: 0.0                 #   directions where it goes) and a discriminator that also reads
   disc_tilings: 4            #   the tile coding of the position
-  average_from: 1500000      # evaluate and export the moving average of the actor's weights from
-  average_decay: 0.97        #   1.5M on: the shares still swing about the expert's there

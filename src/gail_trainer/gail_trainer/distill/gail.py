@@ -95,8 +95,11 @@ an action's advantage outside is mostly the value of where it leads. Profile ``m
 (``scratch`` at gamma 0, with ``disc_tilings: 4``) pays it only for heading where the expert
 heads: it learns the transit (direction NLL 2.44 outside, 0.72 crossings per 1,000 steps) and
 meets the memoryless criterion from scratch for 2 of 3 seeds (seed 2 within 2.34M learner
-steps; seed 1 has the JS but blue at 0.368). ``gamma_knots`` (:func:`discount_at`) changes the
-discount during training. ``rollout_stats`` logs the
+steps; seed 1 has the JS but blue at 0.368). Stopped at the first confirmed evaluation
+(``stop_on_criterion``), every seed of three reaches the criterion within 3.51M steps; judged
+once more on other seeds, one export of three meets it, the other two within one judgement's
+spread of it (README, "Stopping at a confirmed criterion"). ``gamma_knots``
+(:func:`discount_at`) changes the discount during training. ``rollout_stats`` logs the
 learner's time and D's reward per region per rollout to TensorBoard, where the flips show;
 ``average_from`` evaluates and exports a moving average of the actor's weights instead of the
 last learner. With ``stop_on_criterion`` (profiles ``scratch`` and ``myopic``) training ends at
