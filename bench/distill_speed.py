@@ -2,7 +2,7 @@
 
     python bench/distill_speed.py [--expert out/quick/expert.json] [--demos out/quick/bags/demos]
         [--budget 600000] [--scratch-budget 3000000] [--scratch-profile myopic]
-        [--scratch-eval-every 250000] [--seeds 0 1 2] [--json F]
+        [--scratch-eval-every 250000] [--seeds 0 1 2] [--json F] [--save DIR]
 
 With no arguments it uses the quick main job's expert and demos (``./run.sh`` writes them). For
 each seed, in the same run:
@@ -25,7 +25,9 @@ protocol <= 2 x the demos' split-half), the worst run, and the JS to the expert 
 evaluation protocol beside the expert's split-half and the tabular imitator's JS (the memoryless
 bound of the same demos). "steps/wall to criterion" is when a periodic evaluation during
 training first met it, "stopped" when one was confirmed. The last line summarises; every
-figure is measured in this run.
+figure is measured in this run. ``--save DIR`` also writes each seed's exports there
+(``seed<S>_bc.json``, ``seed<S>_default.json``, ``seed<S>_scratch.json``, policy files), for
+``bench/judgement_spread.py`` to tell how often each passes one judgement.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from acrl_policy.policy_file import load_policy
+from acrl_policy.policy_file import load_policy, save_policy
 from acrl_sim.world import load_task_config
 from gail_trainer.distill.demos import Demos, imitation_js, load_demos
 from gail_trainer.distill.gail import train_gail
@@ -65,16 +67,27 @@ def judge(policy, task, demos: Demos, expert_states: np.ndarray) -> dict:
 
 
 def train(
-    overrides: list[str], task, tr, demos, expert_states, profile: str | None = None
+    overrides: list[str],
+    task,
+    tr,
+    demos,
+    expert_states,
+    profile: str | None = None,
+    export_to: Path | None = None,
+    start_to: Path | None = None,
 ) -> tuple[dict, dict | None]:
     """Train with the quick main job's profile and settings (or the gail.yaml ``profile``) and
-    ``overrides``; judge the export (and the start)."""
+    ``overrides``; judge the export (and the start); write them to ``export_to`` and
+    ``start_to`` (policy files) when given."""
     quick = PROFILES["quick"]
     name, settings = (quick["gail"], quick["gail_set"]) if profile is None else (profile, [])
     cfg = load_profile(config_dir() / "gail.yaml", name, [*settings, *overrides])
     t0 = time.monotonic()
     policy, rep, start_policy = train_gail(cfg, task, tr, progress=False, return_start=True)
     wall = time.monotonic() - t0
+    for path, pol in ((export_to, policy), (start_to, start_policy)):
+        if path is not None:
+            save_policy(pol, path)
     out = {
         "overrides": overrides,
         "env_steps": rep["env_steps"],
@@ -123,6 +136,7 @@ def main() -> None:
     ap.add_argument("--scratch-eval-every", type=int, default=250_000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--json", default=None, help="also write the results here")
+    ap.add_argument("--save", default=None, help="also write every export to this directory")
     args = ap.parse_args()
     for p in [args.expert, *args.demos]:
         if not Path(p).exists():
@@ -133,6 +147,16 @@ def main() -> None:
         load_profile(config_dir() / "gail.yaml", args.scratch_profile, [])
     except ConfigError as exc:
         raise SystemExit(f"error: --scratch-profile: {exc}") from None
+    if args.save is not None:
+        taken = [
+            f"seed{s}_{arm}.json"
+            for s in args.seeds
+            for arm in ("bc", "default", "scratch")
+            if (Path(args.save) / f"seed{s}_{arm}.json").exists()
+        ]
+        if taken:
+            raise SystemExit(f"error: --save {args.save} already holds {', '.join(taken)}")
+        Path(args.save).mkdir(parents=True, exist_ok=True)
     set_threads(1)
     task = load_task_config(None)
     names = task.region_names
@@ -150,8 +174,18 @@ def main() -> None:
     print(row("tabular bound", table, names))
     results = []
     for seed in args.seeds:
+        save = {
+            arm: None if args.save is None else Path(args.save) / f"seed{seed}_{arm}.json"
+            for arm in ("bc", "default", "scratch")
+        }
         default, bc = train(
-            [f"seed={seed}", f"total_steps={args.budget}"], task, tr, demos, ex_a.states
+            [f"seed={seed}", f"total_steps={args.budget}"],
+            task,
+            tr,
+            demos,
+            ex_a.states,
+            export_to=save["default"],
+            start_to=save["bc"],
         )
         scratch, _ = train(
             [
@@ -166,6 +200,7 @@ def main() -> None:
             demos,
             ex_a.states,
             args.scratch_profile,
+            export_to=save["scratch"],
         )
         results.append({"seed": seed, "bc_alone": bc, "default": default, "scratch": scratch})
         print(f"seed {seed}: (mean/worst per region)")
