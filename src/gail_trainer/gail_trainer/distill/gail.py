@@ -98,14 +98,17 @@ meets the memoryless criterion from scratch for 2 of 3 seeds (seed 2 within 2.34
 steps; seed 1 has the JS but blue at 0.368). Stopped at the first confirmed evaluation
 (``stop_on_criterion``), every seed of three reaches the criterion within 3.51M steps; judged
 once more on other seeds, one export of three meets it, the other two within one judgement's
-spread of it (README, "Stopping at a confirmed criterion"). ``gamma_knots``
-(:func:`discount_at`) changes the discount during training. ``rollout_stats`` logs the
-learner's time and D's reward per region per rollout to TensorBoard, where the flips show;
-``average_from`` evaluates and exports a moving average of the actor's weights instead of the
-last learner. With ``stop_on_criterion`` (profiles ``scratch`` and ``myopic``) training ends at
-the first evaluation that meets the criterion and whose confirmation on the confirming seeds
-meets it too, both by a ``stop_margin``; that checkpoint is exported and ``total_steps`` is a
-budget. An evaluation sits between an update and the next rollout, so its row's
+spread of it (README, "Stopping at a confirmed criterion"). Judged 40 times each
+(``bench/judgement_spread.py``), those exports sit at the criterion in expectation and pass one
+judgement 58-65 % of the time, BC + GAIL's 90-97 %, the tabular imitator's all.
+``gamma_knots`` (:func:`discount_at`) changes the discount during training; raised to 0.999 at 1.5M
+steps it restarted the swing between the discs (1 of 3 met at 3M), so ``myopic`` keeps gamma 0.
+``rollout_stats`` logs the learner's time and D's reward per region per rollout to TensorBoard,
+where the flips show; ``average_from`` evaluates and exports a moving average of the actor's weights
+instead of the last learner. With ``stop_on_criterion`` (profiles ``scratch`` and ``myopic``)
+training ends at the first evaluation that meets the criterion and whose confirmation on the
+confirming seeds meets it too, both by a ``stop_margin``; that checkpoint is exported and
+``total_steps`` is a budget. An evaluation sits between an update and the next rollout, so its row's
 ``env_steps`` are the steps its weights have trained on.
 """
 
