@@ -2,7 +2,8 @@
 
     python bench/distill_speed.py [--expert out/quick/expert.json] [--demos out/quick/bags/demos]
         [--budget 600000] [--scratch-budget 3000000] [--scratch-profile myopic]
-        [--scratch-eval-every 250000] [--seeds 0 1 2] [--json F] [--save DIR]
+        [--scratch-eval-every 250000] [--polish-profile polish | --no-polish] [--seeds 0 1 2]
+        [--json F] [--save DIR]
 
 With no arguments it uses the quick main job's expert and demos (``./run.sh`` writes them). For
 each seed, in the same run:
@@ -18,6 +19,9 @@ each seed, in the same run:
   (the thesis's budget is 15M), evaluated every ``--scratch-eval-every``. Both profiles stop at
   the first evaluation that meets the criterion and whose confirmation on fresh seeds (4 x the
   sample) meets it too, and export it (``stop_on_criterion``): the budget is a budget.
+* **from scratch + polish**: the from-scratch export, fine-tuned by GAIL alone (profile
+  ``--polish-profile``, ``init_policy``: the default learner at a rate of 3e-5 for 300k steps,
+  no BC term). Its learner steps are those of both stages.
 
 Every exported policy, BC alone included, is evaluated the same way: the memoryless criterion of
 the task (mean >= c_i over 100 runs x 5,000 steps; imitation JS to the demos under their own
@@ -26,7 +30,8 @@ evaluation protocol beside the expert's split-half and the tabular imitator's JS
 bound of the same demos). "steps/wall to criterion" is when a periodic evaluation during
 training first met it, "stopped" when one was confirmed. The last line summarises; every
 figure is measured in this run. ``--save DIR`` also writes each seed's exports there
-(``seed<S>_bc.json``, ``seed<S>_default.json``, ``seed<S>_scratch.json``, policy files), for
+(``seed<S>_bc.json``, ``seed<S>_default.json``, ``seed<S>_scratch.json``,
+``seed<S>_polish.json``, policy files), for
 ``bench/judgement_spread.py`` to tell how often each passes one judgement.
 """
 
@@ -34,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 import time
 from pathlib import Path
 
@@ -134,6 +140,8 @@ def main() -> None:
     ap.add_argument("--scratch-budget", type=int, default=3_000_000)
     ap.add_argument("--scratch-profile", default="myopic", help="gail.yaml profile, no BC")
     ap.add_argument("--scratch-eval-every", type=int, default=250_000)
+    ap.add_argument("--polish-profile", default="polish", help="gail.yaml profile (init_policy)")
+    ap.add_argument("--no-polish", action="store_true", help="do not polish the scratch export")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--json", default=None, help="also write the results here")
     ap.add_argument("--save", default=None, help="also write every export to this directory")
@@ -147,11 +155,16 @@ def main() -> None:
         load_profile(config_dir() / "gail.yaml", args.scratch_profile, [])
     except ConfigError as exc:
         raise SystemExit(f"error: --scratch-profile: {exc}") from None
+    try:
+        load_profile(config_dir() / "gail.yaml", args.polish_profile, [])
+    except ConfigError as exc:
+        raise SystemExit(f"error: --polish-profile: {exc}") from None
+    arms = ("bc", "default", "scratch", *(() if args.no_polish else ("polish",)))
     if args.save is not None:
         taken = [
             f"seed{s}_{arm}.json"
             for s in args.seeds
-            for arm in ("bc", "default", "scratch")
+            for arm in arms
             if (Path(args.save) / f"seed{s}_{arm}.json").exists()
         ]
         if taken:
@@ -173,11 +186,13 @@ def main() -> None:
     )
     print(row("tabular bound", table, names))
     results = []
+    scratch_dir = tempfile.TemporaryDirectory()  # the scratch exports to polish, unless --save
     for seed in args.seeds:
         save = {
             arm: None if args.save is None else Path(args.save) / f"seed{seed}_{arm}.json"
-            for arm in ("bc", "default", "scratch")
+            for arm in arms
         }
+        scratch_file = save["scratch"] or Path(scratch_dir.name) / f"seed{seed}_scratch.json"
         default, bc = train(
             [f"seed={seed}", f"total_steps={args.budget}"],
             task,
@@ -200,13 +215,33 @@ def main() -> None:
             demos,
             ex_a.states,
             args.scratch_profile,
-            export_to=save["scratch"],
+            export_to=scratch_file,
         )
-        results.append({"seed": seed, "bc_alone": bc, "default": default, "scratch": scratch})
+        result = {"seed": seed, "bc_alone": bc, "default": default, "scratch": scratch}
+        if not args.no_polish:
+            polish, _ = train(
+                [f"seed={seed}", f"init_policy={scratch_file}"],
+                task,
+                tr,
+                demos,
+                ex_a.states,
+                args.polish_profile,
+                export_to=save["polish"],
+            )
+            polish["learner_steps"] = scratch["env_steps"] + polish["env_steps"]
+            result["polish"] = polish
+        results.append(result)
         print(f"seed {seed}: (mean/worst per region)")
         print(row("BC alone", bc, names) + f"  wall {bc['bc_wall_s']:.0f} s")
         print(row("BC + GAIL", default, names) + f"  wall {default['wall_s']:.0f} s")
         print(row("from scratch", scratch, names) + f"  wall {scratch['wall_s']:.0f} s", flush=True)
+        if not args.no_polish:
+            print(
+                row("+ polish", polish, names) + f"  learner steps {polish['learner_steps']:,}"
+                f"  wall {polish['wall_s']:.0f} s",
+                flush=True,
+            )
+    scratch_dir.cleanup()
     if args.json:
         Path(args.json).write_text(
             json.dumps(
@@ -222,13 +257,18 @@ def main() -> None:
 
     d_met = sum(r["default"]["met"] for r in results)
     s_met = sum(r["scratch"]["met"] for r in results)
+    polished = ""
+    if not args.no_polish:
+        steps = "/".join(f"{r['polish']['learner_steps']:,}" for r in results)
+        p_met = sum(r["polish"]["met"] for r in results)
+        polished = f", {p_met}/{n} (from scratch + polish, learner steps {steps})"
     gain = sum(r["default"]["imitation_js"] < r["bc_alone"]["imitation_js"] for r in results)
     kept = sum(r["default"]["exported_at"] == 0 for r in results)
     print(
-        f"memoryless criterion met: {d_met}/{n} seeds (default), {s_met}/{n} (from scratch), "
-        f"{sum(r['bc_alone']['met'] for r in results)}/{n} (BC alone); GAIL lowered the imitation "
-        f"JS of its start in {gain}/{n} (exported the start in {kept}/{n}); steps to criterion "
-        f"{to('default', 'env_steps')} "
+        f"memoryless criterion met: {d_met}/{n} seeds (default), {s_met}/{n} (from scratch)"
+        f"{polished}, {sum(r['bc_alone']['met'] for r in results)}/{n} (BC alone); GAIL lowered "
+        f"the imitation JS of its start in {gain}/{n} (exported the start in {kept}/{n}); "
+        f"steps to criterion {to('default', 'env_steps')} "
         f"(default), {to('scratch', 'env_steps')} (from scratch); from scratch stopped at a "
         f"confirmed criterion at "
         + "/".join(

@@ -205,6 +205,22 @@ def test_train_gail_refuses_settings_its_types_cannot_catch(
     assert not out.exists()
 
 
+def test_train_gail_refuses_an_init_policy_that_does_not_fit(
+    small_demos, random_expert, random_distilled, tmp_path
+):
+    # an expert; a pi(s) of another architecture; a missing file; BC beside it (default profile)
+    out = tmp_path / "pi.json"
+    for profile, init, message in [
+        ("polish", random_expert, "the expert policy is not a memoryless pi(s)"),
+        ("polish", random_distilled, "this learner's actor is"),
+        ("polish", tmp_path / "none.json", "init_policy: "),
+        ("default", random_distilled, "it replaces the BC warm start"),
+    ]:
+        proc = _train_gail(small_demos, out, "--profile", profile, "--set", f"init_policy={init}")
+        _one_line_error(proc, message)
+    assert not out.exists()
+
+
 def test_train_gail_refuses_a_bag_recorded_from_a_distilled_policy(random_distilled, tmp_path):
     from acrl_policy.policy_file import load_policy
     from acrl_sim import bag

@@ -636,3 +636,36 @@ def test_direction_alignment_says_whether_d_tells_the_experts_directions_and_the
     blind = gail.direction_alignment(disc, bc, d, {**c, "disc_sees_action": False})
     assert np.isnan(blind["outside_d_margin"]), blind
     assert blind["outside_direction_nll"] == follows["outside_direction_nll"], blind
+
+
+@pytest.mark.parametrize(
+    "learner",
+    [
+        {"tilings": 3, "tile_cells": 10, "actor_net_arch": []},
+        {"tilings": 0, "actor_net_arch": [16], "critic_sees_lambda": True},
+    ],
+)
+def test_a_run_can_start_from_a_policy_file_instead_of_bc(demos, tmp_path, learner):
+    """``init_policy``: GAIL starts from a distilled pi(s) file's actor in place of the BC warm
+    start (profile ``polish``): the start it evaluates and may export is that policy exactly,
+    the file's sha256 is recorded, and a file that does not fit this learner is refused."""
+    from acrl_policy.policy_file import load_policy, save_policy
+
+    first = cfg(bc_epochs=1, total_steps=2048, n_steps=64, **learner)
+    trained, _ = gail.train_gail(first, TASK, demos, progress=False)
+    path = save_policy(trained, tmp_path / "start.json")
+    c = cfg(bc_epochs=0, bc_anchor_updates=0, total_steps=2048, n_steps=64, **learner)
+    c["init_policy"] = str(path)
+    _, rep, start = gail.train_gail(c, TASK, demos, progress=False, return_start=True)
+    saved = load_policy(path, task=TASK)
+    assert set(start.weights) == set(saved.weights)
+    for k, v in saved.weights.items():
+        np.testing.assert_array_equal(start.weights[k], v)
+    assert rep["init_policy"] == {"path": str(path), "sha256": saved.sha256}
+    assert rep["start"]["env_steps"] == 0 and rep["confirmation"][0]["env_steps"] == 0
+    with pytest.raises(ConfigError, match="set bc_epochs 0, not 1"):
+        gail.init_actor_weights({**c, "bc_epochs": 1}, TASK)
+    with pytest.raises(ConfigError, match="this learner's actor is"):
+        gail.init_actor_weights({**c, "directions": 8}, TASK)
+    with pytest.raises(ConfigError, match="init_policy: "):
+        gail.init_actor_weights({**c, "init_policy": str(tmp_path / "none.json")}, TASK)

@@ -12,6 +12,8 @@
 #          actor's tiles stepped per state (actor_step: natural); the thesis's 15M learner steps
 #          as a budget, ended at the first confirmed evaluation that meets the criterion.
 # myopic:  scratch with gamma 0 and a discriminator that also reads the tiles (disc_tilings 4).
+# polish:  the default at a learning rate of 3e-5 for 300k steps, started from a distilled
+#          pi(s) (init_policy) instead of BC, with no BC term.
 default:
   total_steps: 600000        # learner env transitions (all learners together)
   directions: 16             # K direction bins of the categorical policy
@@ -53,6 +55,7 @@ default:
   disc_sees_action: true     # false: a state-only discriminator D(s[, lambda])
   disc_sees_time: false      # D also sees the step of the run (learner episodes = demo runs)
   # behavioural-cloning warm start (0 epochs: none)
+  init_policy: ""            # a distilled pi(s) file to start from instead of BC (bc_epochs 0)
   bc_epochs: 30
   bc_batch_size: 1024
   bc_learning_rate: 0.01     # the tile learner's; 0.001 for an MLP actor
@@ -143,3 +146,8 @@ myopic:                      # scratch with a myopic learner (gamma 0: its advan
   <<: *scratch               #   less its mean at the position, so it learns the expert's
   gamma: 0.0                 #   directions where it goes) and a discriminator that also reads
   disc_tilings: 4            #   the tile coding of the position
+polish:                      # fine-tune a distilled pi(s) by GAIL alone: --set init_policy=F.json
+  bc_epochs: 0               #   (no warm start, no BC term) at the small rate at which these
+  bc_anchor_updates: 0       #   updates hold the expert's occupancy (README, "Polishing a
+  learning_rate: 3.0e-5      #   from-scratch export")
+  total_steps: 300000

@@ -128,7 +128,14 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from acrl_policy.policy_file import Policy, position_tiles, tile_count, tile_indices
+from acrl_policy.policy_file import (
+    Policy,
+    PolicyFileError,
+    load_policy,
+    position_tiles,
+    tile_count,
+    tile_indices,
+)
 from acrl_sim.bag import Transitions
 from acrl_sim.envs import BatchedVecEnv, make_observation, observation_space
 from acrl_sim.world import ConfigError, TaskConfig, World
@@ -781,6 +788,65 @@ def ppo_to_policy(model: PPO, task: TaskConfig, k: int, extra: dict[str, Any] | 
     )
 
 
+def init_actor_weights(
+    cfg: dict[str, Any], task: TaskConfig
+) -> tuple[dict[str, np.ndarray], str] | None:
+    """``init_policy``: the actor weights (and their sha256) of the memoryless pi(s) file to start
+    from in place of the BC warm start, or None. It must be for the same task and have this
+    learner's actor: direction bins, tile coding and hidden layers. Anything else, or
+    ``bc_epochs`` > 0 beside it, is one :class:`ConfigError`."""
+    path = cfg["init_policy"]
+    if not path:
+        return None
+    if cfg["bc_epochs"] > 0:
+        raise ConfigError(
+            f"init_policy {path}: it replaces the BC warm start; set bc_epochs 0, "
+            f"not {cfg['bc_epochs']}"
+        )
+    try:
+        pol = load_policy(path, task=task)
+    except (OSError, PolicyFileError) as exc:
+        raise ConfigError(f"init_policy: {exc}") from None
+    arch = pol.metadata["architecture"]
+    tiles = {"tilings": cfg["tilings"], "cells": cfg["tile_cells"]} if cfg["tilings"] > 0 else None
+    want = ("categorical_direction_mlp", "tanh", cfg["directions"], tiles, cfg["actor_net_arch"])
+    got = (
+        arch.get("type"),
+        arch.get("activation"),
+        arch.get("directions"),
+        arch.get("position_tiles"),
+        arch.get("hidden"),
+    )
+    if pol.is_expert or pol.is_recurrent:
+        raise ConfigError(f"init_policy {path}: the {pol.kind} policy is not a memoryless pi(s)")
+    if got != want:
+        raise ConfigError(
+            f"init_policy {path}: its actor (type, activation, directions, tiles, hidden) is "
+            f"{got}; this learner's actor is {want}"
+        )
+    return dict(pol.weights), pol.sha256
+
+
+def set_actor_weights(model: PPO, weights: dict[str, np.ndarray]) -> None:
+    """Copy a policy file's actor (``hidden.K``, ``logits``: :func:`ppo_to_policy`'s names) into
+    the PPO actor. The first layer's columns past the file's inputs are zero (an actor that
+    reads the position only, in a learner whose observation also has lambda)."""
+    pol = model.policy
+    hidden = [m for m in pol.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    layers = [*((f"hidden.{k}", lin) for k, lin in enumerate(hidden)), ("logits", pol.action_net)]
+    with torch.no_grad():
+        for i, (name, lin) in enumerate(layers):
+            w = torch.as_tensor(weights[f"{name}.weight"], dtype=lin.weight.dtype)
+            rows, cols = lin.weight.shape
+            if w.shape[0] != rows or w.shape[1] > cols or (i > 0 and w.shape[1] != cols):
+                raise ConfigError(
+                    f"init_policy: {name}.weight is {tuple(w.shape)}, the learner's {(rows, cols)}"
+                )
+            lin.weight.zero_()
+            lin.weight[:, : w.shape[1]] = w
+            lin.bias.copy_(torch.as_tensor(weights[f"{name}.bias"], dtype=lin.bias.dtype))
+
+
 # -- the adversarial loop ---------------------------------------------------------------------
 
 
@@ -1027,6 +1093,7 @@ def train_gail(
     ``tensorboard``: a folder for SB3's TensorBoard logger (PPO's scalars, ``gail/disc_loss``
     and ``gail/disc_accuracy`` per rollout, and every evaluation row as ``eval/<column>``)."""
     check_config(cfg, tr)
+    init = init_actor_weights(cfg, task)
     set_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
     t_start = time.monotonic()
@@ -1071,7 +1138,10 @@ def train_gail(
         )
     cb = GailCallback(cfg, task, demos, disc, log_path, t_start, bar, tb)
     report: dict[str, Any] = {"demo_transitions": len(demos), "demo_runs": demos.runs}
-    if cfg["bc_epochs"] > 0:
+    if init is not None:  # a policy file's actor in place of the BC warm start
+        set_actor_weights(model, init[0])
+        report["init_policy"] = {"path": str(cfg["init_policy"]), "sha256": init[1]}
+    elif cfg["bc_epochs"] > 0:
         t_bc = time.monotonic()
         report["bc"] = bc_warm_start(
             model,
@@ -1114,6 +1184,7 @@ def train_gail(
                 "demo_sha256": tr.custom_data.get("acrl.policy_sha256", ""),
                 "selected": selected,
                 "bc": report.get("bc"),
+                "init_policy": report.get("init_policy"),
             }
         },
     )

@@ -89,9 +89,10 @@ def main(argv: list[str] | None = None, kind: str | None = None) -> None:
         cfg = load_profile(profiles, args.profile, args.set)
         tr = load_demos(args.demos, task)
         if kind == "memoryless":
-            from gail_trainer.distill.gail import check_config
+            from gail_trainer.distill.gail import check_config, init_actor_weights
 
             check_config(cfg, tr)  # what the types cannot say, before any work
+            init_actor_weights(cfg, task)
     except (ConfigError, BagError, DemoError) as exc:
         sys.exit(f"{prog}: error: {exc}")
     report = train_to_files(kind, cfg, task, tr, out, not args.no_progress, args.tensorboard)
