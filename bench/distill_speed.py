@@ -41,6 +41,7 @@ import argparse
 import json
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -185,6 +186,7 @@ def main() -> None:
         f"demos {demos.runs} runs x {demos.steps_per_run}"
     )
     print(row("tabular bound", table, names))
+    run = partial(train, task=task, tr=tr, demos=demos, expert_states=ex_a.states)
     results = []
     scratch_dir = tempfile.TemporaryDirectory()  # the scratch exports to polish, unless --save
     for seed in args.seeds:
@@ -193,16 +195,12 @@ def main() -> None:
             for arm in arms
         }
         scratch_file = save["scratch"] or Path(scratch_dir.name) / f"seed{seed}_scratch.json"
-        default, bc = train(
+        default, bc = run(
             [f"seed={seed}", f"total_steps={args.budget}"],
-            task,
-            tr,
-            demos,
-            ex_a.states,
             export_to=save["default"],
             start_to=save["bc"],
         )
-        scratch, _ = train(
+        scratch, _ = run(
             [
                 f"seed={seed}",
                 f"total_steps={args.scratch_budget}",
@@ -210,22 +208,14 @@ def main() -> None:
                 "bc_anchor_updates=0",  # no demos in the actor's loss: GAIL alone
                 f"eval_every={args.scratch_eval_every}",
             ],
-            task,
-            tr,
-            demos,
-            ex_a.states,
-            args.scratch_profile,
+            profile=args.scratch_profile,
             export_to=scratch_file,
         )
         result = {"seed": seed, "bc_alone": bc, "default": default, "scratch": scratch}
         if not args.no_polish:
-            polish, _ = train(
+            polish, _ = run(
                 [f"seed={seed}", f"init_policy={scratch_file}"],
-                task,
-                tr,
-                demos,
-                ex_a.states,
-                args.polish_profile,
+                profile=args.polish_profile,
                 export_to=save["polish"],
             )
             polish["learner_steps"] = scratch["env_steps"] + polish["env_steps"]
