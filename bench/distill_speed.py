@@ -21,7 +21,8 @@ each seed, in the same run:
   sample) meets it too, and export it (``stop_on_criterion``): the budget is a budget.
 * **from scratch + polish**: the from-scratch export, fine-tuned by GAIL alone (profile
   ``--polish-profile``, ``init_policy``: the default learner at a rate of 3e-5 for 300k steps,
-  no BC term). Its learner steps are those of both stages.
+  no BC term, a discriminator that also reads the tiles). Its learner steps are those of both
+  stages.
 
 Every exported policy, BC alone included, is evaluated the same way: the memoryless criterion of
 the task (mean >= c_i over 100 runs x 5,000 steps; imitation JS to the demos under their own

@@ -12,8 +12,8 @@
 #          actor's tiles stepped per state (actor_step: natural); the thesis's 15M learner steps
 #          as a budget, ended at the first confirmed evaluation that meets the criterion.
 # myopic:  scratch with gamma 0 and a discriminator that also reads the tiles (disc_tilings 4).
-# polish:  the default at a learning rate of 3e-5 for 300k steps, started from a distilled
-#          pi(s) (init_policy) instead of BC, with no BC term.
+# polish:  the default at a learning rate of 3e-5 for 300k steps with a discriminator that also
+#          reads the tiles, started from a distilled pi(s) (init_policy) instead of BC, no BC term.
 default:
   total_steps: 600000        # learner env transitions (all learners together)
   directions: 16             # K direction bins of the categorical policy
@@ -149,5 +149,6 @@ myopic:                      # scratch with a myopic learner (gamma 0: its advan
 polish:                      # fine-tune a distilled pi(s) by GAIL alone: --set init_policy=F.json
   bc_epochs: 0               #   (no warm start, no BC term) at the small rate at which these
   bc_anchor_updates: 0       #   updates hold the expert's occupancy (README, "Polishing a
-  learning_rate: 3.0e-5      #   from-scratch export")
+  learning_rate: 3.0e-5      #   from-scratch export"), with myopic's discriminator
+  disc_tilings: 4
   total_steps: 300000

@@ -110,10 +110,10 @@ training ends at the first evaluation that meets the criterion and whose confirm
 confirming seeds meets it too, both by a ``stop_margin``; that checkpoint is exported and
 ``total_steps`` is a budget. An evaluation sits between an update and the next rollout, so its row's
 ``env_steps`` are the steps its weights have trained on. ``init_policy`` (profile ``polish``)
-starts from a distilled pi(s) file's actor in place of BC: at a rate of 3e-5 with no BC term,
-300k steps from the from-scratch exports lifted two of three from passing one judgement 65 % of
-the time to 90 % and 93 %; the third, leaning to red, kept its start (README, "Polishing a
-from-scratch export").
+starts from a distilled pi(s) file's actor in place of BC: at a rate of 3e-5 with no BC term
+and a discriminator that reads the tiles, 300k steps from the three from-scratch exports
+lifted them from passing one judgement 58-65 % of the time to 85 %, 85 % and 95 %, all three
+judged met within 3.33M learner steps in all (README, "Polishing a from-scratch export").
 """
 
 from __future__ import annotations
