@@ -27,8 +27,10 @@ def inject_bad_messages(monitor):
             itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC, itf.STEP_QOS
         ),
     }
+    assert wait_until(lambda: all(p.get_subscription_count() >= 2 for p in pubs.values()), 30.0)
+    # the sim waits for this pose reader (hold_start): the writers are matched before step 0
+    node.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, lambda _m: None, itf.STEP_QOS)
     assert wait_until(lambda: monitor.counts()["poses"] >= 100, 30.0), "graph did not start"
-    assert wait_until(lambda: all(p.get_subscription_count() >= 2 for p in pubs.values()), 10.0)
     t0 = itf.step_stamp(0, 100_000_000)
     pubs["action"].publish(itf.make_action(math.nan, 0.0, t0))
     pubs["action"].publish(itf.make_action(0.0, 0.0, t0))
@@ -52,6 +54,7 @@ def test_bad_messages_are_dropped_counted_and_the_graph_carries_on(
         domain_id=domain_id,
         log_dir=tmp_path,
         monitor_hook=inject_bad_messages,
+        hold_start=True,
     )
     diag = run.recording.diagnostics
     assert diag["sim_node"]["dropped_action"] >= 3

@@ -86,6 +86,13 @@ def test_finding_11_a_flood_of_bad_lambdas_at_full_speed_is_counted_and_lambda_t
     (keep-all), and every bad message that reached the policy is counted."""
     steps, flood = 3000, 10_000
     sent = {}
+    policy_counts = []  # (dropped_lambda, actions) of each policy /diagnostics message, in order
+
+    def policy_diagnostics(msg):
+        for st in msg.status:
+            if st.name == "policy_node":
+                kv = {k.key: int(k.value) for k in st.values}
+                policy_counts.append((kv.get("dropped_lambda", 0), kv.get("actions", 0)))
 
     def flood_lambda(monitor):
         # a keep-all writer: DDS delivers all of it, so the policy must count exactly `flood`
@@ -94,17 +101,23 @@ def test_finding_11_a_flood_of_bad_lambdas_at_full_speed_is_counted_and_lambda_t
             reliability=itf.ReliabilityPolicy.RELIABLE,
             durability=itf.DurabilityPolicy.TRANSIENT_LOCAL,  # as the graph's readers request
         )
-        pub = monitor.node.create_publisher(itf.Float64MultiArray, itf.LAMBDA_TOPIC, qos)
+        node = monitor.node
+        pub = node.create_publisher(itf.Float64MultiArray, itf.LAMBDA_TOPIC, qos)
+        node.create_subscription(
+            itf.DiagnosticArray, itf.DIAGNOSTICS_TOPIC, policy_diagnostics, itf.DIAGNOSTICS_QOS
+        )
         assert wait_until(lambda: pub.get_subscription_count() >= 3, 30)  # policy, rec., monitor
+        # the sim waits for this pose reader (hold_start): the flood meets the run near its
+        # start however long discovery took (CI once saw 2,624 of 3,000 steps gone before it)
+        node.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, lambda _m: None, itf.STEP_QOS)
         assert wait_until(lambda: monitor.run is not None, 30), "no lambda from the graph"
         # the policy must know the run first: until it has seen one lambda of the run, a
         # well-formed lambda of another run is one of a run it joins (finding 5's limit)
         assert wait_until(lambda: monitor.counts()["actions"] > 0, 30), "no action yet"
         msgs = bad_lambdas(monitor.run, flood)
-        sent["from_step"] = monitor.counts()["actions"]
+        sent["from_step"] = monitor.counts()["actions"]  # the monitor lags: at least this far
         # as fast as DDS takes them, while the graph runs on
         sent["refused"] = publish_all(pub, msgs)
-        sent["to_step"] = monitor.counts()["actions"]
 
         def counted() -> int:
             return monitor.snapshot().diagnostics.get("policy_node", {}).get("dropped_lambda", 0)
@@ -121,11 +134,14 @@ def test_finding_11_a_flood_of_bad_lambdas_at_full_speed_is_counted_and_lambda_t
         log_dir=tmp_path,
         record_bag=tmp_path / "flooded",
         monitor_hook=flood_lambda,
+        hold_start=True,
         timeout=600,
     )
-    # the whole flood hit the run under way, with steps left after it (how far the run had got
-    # when it began depends on the machine's speed: 1,711 of 3,000 steps on an idle one)
-    assert 0 < sent["from_step"] <= sent["to_step"] < steps - 100, sent
+    # the whole flood hit the run under way: the policy had answered a step before it, and
+    # counted all of it while steps were left to answer (its own counters, in one message)
+    assert sent["from_step"] > 0, sent
+    mid_run = [a for d, a in policy_counts if d == flood and a < steps]
+    assert mid_run, f"flood not counted before the last step: {policy_counts[-4:]}, {sent}"
     diag = run.recording.diagnostics["policy_node"]
     assert diag["dropped_lambda"] == flood, (diag, sent)
     assert diag["actions"] >= steps

@@ -103,6 +103,7 @@ def run_graph(
     start: tuple[float, float] | None = None,
     timeout: float | None = None,
     monitor_hook=None,
+    hold_start: bool = False,
     full_record: bool = True,
     sim_params: dict[str, Any] | None = None,
     record_bag: str | Path | None = None,
@@ -113,14 +114,19 @@ def run_graph(
     """Run the three-node graph for ``steps`` lock-step steps and return what it did.
 
     ``domain_id`` isolates the run (localhost discovery); ``monitor_hook(monitor)`` is called
-    once the graph is up (tests use it to inject messages); ``sim_params`` override the sim's
-    parameters (e.g. ``mode=free_running``). ``record_bag`` also runs the recorder (``record``)
-    into that bag folder, matched before step 0 and closed after the last step. ``foxglove``
-    (``HOST:PORT``) also runs ``foxglove_bridge`` serving there, matched before step 0 (the
-    Foxglove app reconnects by itself when a later run's bridge takes the port).
+    once the graph is up (tests use it to inject messages). ``hold_start`` makes the sim wait
+    for one more pose subscriber before step 0, which the hook creates once it is ready: what
+    it does then meets the run near its start, however long discovery took. ``sim_params``
+    override the sim's parameters (e.g. ``mode=free_running``). ``record_bag`` also runs the
+    recorder (``record``) into that bag folder, matched before step 0 and closed after the
+    last step. ``foxglove`` (``HOST:PORT``) also runs ``foxglove_bridge`` serving there,
+    matched before step 0 (the Foxglove app reconnects by itself when a later run's bridge
+    takes the port).
     ``full_record=False`` records poses only (benchmarks): the summary then has no reward-based
     figures.
     """
+    if hold_start and monitor_hook is None:
+        raise ValueError("hold_start needs a monitor_hook to release the sim")
     task = load_task_config(task_config)
     policy = load_policy(policy_file, task=task)
     if expect_kind is not None and policy.kind != expect_kind:
@@ -205,7 +211,7 @@ def run_graph(
             **task_param,
             "max_steps": steps,
             "seed": seed,
-            "wait_pose_subscribers": 2 + rec_n + fox_n,
+            "wait_pose_subscribers": 2 + rec_n + fox_n + int(hold_start),
             "wait_reward_subscribers": mon + rec_n + int(with_dual),
             "wait_action_publishers": 1,
         }
