@@ -1,7 +1,7 @@
 """Distillation into a memoryless pi(s): what BC alone, BC + GAIL and GAIL from scratch reach.
 
     python bench/distill_speed.py [--expert out/quick/expert.json] [--demos out/quick/bags/demos]
-        [--budget 600000] [--scratch-budget 3000000] [--scratch-profile myopic]
+        [--budget 600000] [--scratch-budget 2680000] [--scratch-profile myopic]
         [--scratch-eval-every 250000] [--polish-profile polish | --no-polish] [--seeds 0 1 2]
         [--json F] [--save DIR]
 
@@ -16,9 +16,11 @@ each seed, in the same run:
   written), the ``--scratch-profile`` of ``gail.yaml`` (``myopic``: the default learner with
   large, decaying steps at gamma 0 and a discriminator that also reads the tiles; ``scratch``
   is the same at gamma 0.99 with the default discriminator), for ``--scratch-budget`` steps
-  (the thesis's budget is 15M), evaluated every ``--scratch-eval-every``. Both profiles stop at
-  the first evaluation that meets the criterion and whose confirmation on fresh seeds (4 x the
-  sample) meets it too, and export it (``stop_on_criterion``): the budget is a budget.
+  (the thesis's budget is 15M; 2.68M is 164 rollouts, 2,686,976 steps, so that with the
+  polish's 19, 311,296, both stages fit in the goal of 3M), evaluated every
+  ``--scratch-eval-every``. Both profiles stop at the first evaluation that meets the
+  criterion and whose confirmation on fresh seeds (4 x the sample) meets it too, and export it
+  (``stop_on_criterion``): the budget is a budget.
 * **from scratch + polish**: the from-scratch export, fine-tuned by GAIL alone (profile
   ``--polish-profile``, ``init_policy``: the default learner at a rate of 3e-5 for 300k steps,
   no BC term, a discriminator that also reads the tiles). Its learner steps are those of both
@@ -139,7 +141,7 @@ def main() -> None:
     ap.add_argument("--expert", default="out/quick/expert.json")
     ap.add_argument("--demos", nargs="+", default=["out/quick/bags/demos"])
     ap.add_argument("--budget", type=int, default=600_000)
-    ap.add_argument("--scratch-budget", type=int, default=3_000_000)
+    ap.add_argument("--scratch-budget", type=int, default=2_680_000)
     ap.add_argument("--scratch-profile", default="myopic", help="gail.yaml profile, no BC")
     ap.add_argument("--scratch-eval-every", type=int, default=250_000)
     ap.add_argument("--polish-profile", default="polish", help="gail.yaml profile (init_policy)")

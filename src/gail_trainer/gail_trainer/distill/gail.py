@@ -112,8 +112,9 @@ confirming seeds meets it too, both by a ``stop_margin``; that checkpoint is exp
 ``env_steps`` are the steps its weights have trained on. ``init_policy`` (profile ``polish``)
 starts from a distilled pi(s) file's actor in place of BC: at a rate of 3e-5 with no BC term
 and a discriminator that reads the tiles, 300k steps from the three from-scratch exports
-lifted them from passing one judgement 58-65 % of the time to 85 %, 85 % and 95 %, all three
-judged met within 3.33M learner steps in all (README, "Polishing a from-scratch export").
+lifted them from passing one judgement 58-65 % of the time to 85 %, 85 % and 95 %. With the
+myopic stage's budget at 2.68M, all three are judged met within 3M learner steps in all
+(2.998M, 2.818M, 2.998M; README, "Within 3M").
 """
 
 from __future__ import annotations
