@@ -28,8 +28,7 @@ def inject_bad_messages(monitor):
         ),
     }
     assert wait_until(lambda: all(p.get_subscription_count() >= 2 for p in pubs.values()), 30.0)
-    # the sim waits for this pose reader (hold_start): the writers are matched before step 0
-    node.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, lambda _m: None, itf.STEP_QOS)
+    monitor.release_start()  # the sim was held (hold_start): the writers match before step 0
     assert wait_until(lambda: monitor.counts()["poses"] >= 100, 30.0), "graph did not start"
     t0 = itf.step_stamp(0, 100_000_000)
     pubs["action"].publish(itf.make_action(math.nan, 0.0, t0))

@@ -86,13 +86,6 @@ def test_finding_11_a_flood_of_bad_lambdas_at_full_speed_is_counted_and_lambda_t
     (keep-all), and every bad message that reached the policy is counted."""
     steps, flood = 3000, 10_000
     sent = {}
-    policy_counts = []  # (dropped_lambda, actions) of each policy /diagnostics message, in order
-
-    def policy_diagnostics(msg):
-        for st in msg.status:
-            if st.name == "policy_node":
-                kv = {k.key: int(k.value) for k in st.values}
-                policy_counts.append((kv.get("dropped_lambda", 0), kv.get("actions", 0)))
 
     def flood_lambda(monitor):
         # a keep-all writer: DDS delivers all of it, so the policy must count exactly `flood`
@@ -101,15 +94,11 @@ def test_finding_11_a_flood_of_bad_lambdas_at_full_speed_is_counted_and_lambda_t
             reliability=itf.ReliabilityPolicy.RELIABLE,
             durability=itf.DurabilityPolicy.TRANSIENT_LOCAL,  # as the graph's readers request
         )
-        node = monitor.node
-        pub = node.create_publisher(itf.Float64MultiArray, itf.LAMBDA_TOPIC, qos)
-        node.create_subscription(
-            itf.DiagnosticArray, itf.DIAGNOSTICS_TOPIC, policy_diagnostics, itf.DIAGNOSTICS_QOS
-        )
+        pub = monitor.node.create_publisher(itf.Float64MultiArray, itf.LAMBDA_TOPIC, qos)
         assert wait_until(lambda: pub.get_subscription_count() >= 3, 30)  # policy, rec., monitor
-        # the sim waits for this pose reader (hold_start): the flood meets the run near its
-        # start however long discovery took (CI once saw 2,624 of 3,000 steps gone before it)
-        node.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, lambda _m: None, itf.STEP_QOS)
+        # the sim was held (hold_start): the flood meets the run near its start however long
+        # discovery took (CI once saw 2,624 of 3,000 steps gone before it)
+        monitor.release_start()
         assert wait_until(lambda: monitor.run is not None, 30), "no lambda from the graph"
         # the policy must know the run first: until it has seen one lambda of the run, a
         # well-formed lambda of another run is one of a run it joins (finding 5's limit)
@@ -140,6 +129,11 @@ def test_finding_11_a_flood_of_bad_lambdas_at_full_speed_is_counted_and_lambda_t
     # the whole flood hit the run under way: the policy had answered a step before it, and
     # counted all of it while steps were left to answer (its own counters, in one message)
     assert sent["from_step"] > 0, sent
+    policy_counts = [
+        (c.get("dropped_lambda", 0), c.get("actions", 0))
+        for name, c in run.recording.diagnostics_history
+        if name == "policy_node"
+    ]
     mid_run = [a for d, a in policy_counts if d == flood and a < steps]
     assert mid_run, f"flood not counted before the last step: {policy_counts[-4:]}, {sent}"
     diag = run.recording.diagnostics["policy_node"]

@@ -29,7 +29,9 @@ class Recording:
     lambdas: list[list[float]] = field(default_factory=list)
     action_steps: list[int] = field(default_factory=list)
     actions: list[tuple[float, float]] = field(default_factory=list)
-    diagnostics: dict[str, dict[str, int]] = field(default_factory=dict)
+    diagnostics: dict[str, dict[str, int]] = field(default_factory=dict)  # each node's latest
+    # every node's counters as each /diagnostics message brought them: (node, counters)
+    diagnostics_history: list[tuple[str, dict[str, int]]] = field(default_factory=list)
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {
@@ -206,7 +208,9 @@ class GraphMonitor:
     def _diagnostics(self, msg: itf.DiagnosticArray) -> None:
         with self.lock:
             for st in msg.status:
-                self.rec.diagnostics[st.name] = {kv.key: int(kv.value) for kv in st.values}
+                counters = {kv.key: int(kv.value) for kv in st.values}
+                self.rec.diagnostics[st.name] = counters
+                self.rec.diagnostics_history.append((st.name, counters))
 
     def counts(self) -> dict[str, int]:
         with self.lock:
@@ -230,7 +234,15 @@ class GraphMonitor:
                 list(self.rec.action_steps),
                 list(self.rec.actions),
                 {k: dict(v) for k, v in self.rec.diagnostics.items()},
+                list(self.rec.diagnostics_history),
             )
+
+    def release_start(self) -> None:
+        """Subscribe to the pose: the extra pose reader that a sim held for a hook
+        (``run_graph(hold_start=True)``) waits for before step 0."""
+        self.node.create_subscription(
+            itf.PoseStamped, itf.POSE_TOPIC, lambda _msg: None, itf.STEP_READER_QOS
+        )
 
     def close(self) -> None:
         self.context.try_shutdown()

@@ -115,8 +115,9 @@ def run_graph(
 
     ``domain_id`` isolates the run (localhost discovery); ``monitor_hook(monitor)`` is called
     once the graph is up (tests use it to inject messages). ``hold_start`` makes the sim wait
-    for one more pose subscriber before step 0, which the hook creates once it is ready: what
-    it does then meets the run near its start, however long discovery took. ``sim_params``
+    for one more pose subscriber before step 0, which the hook creates once it is ready
+    (``monitor.release_start()``): what it does then meets the run near its start, however
+    long discovery took. ``sim_params``
     override the sim's parameters (e.g. ``mode=free_running``). ``record_bag`` also runs the
     recorder (``record``) into that bag folder, matched before step 0 and closed after the
     last step. ``foxglove`` (``HOST:PORT``) also runs ``foxglove_bridge`` serving there,
