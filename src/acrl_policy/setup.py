@@ -23,6 +23,9 @@ setup(
     ),
     license="Apache-2.0",
     entry_points={
-        "console_scripts": ["policy_node = acrl_policy.policy_node:main"],
+        "console_scripts": [
+            "policy_node = acrl_policy.policy_node:main",
+            "task_policy_node = acrl_policy.task_policy_node:main",
+        ],
     },
 )

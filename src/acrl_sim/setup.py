@@ -25,6 +25,7 @@ setup(
     entry_points={
         "console_scripts": [
             "sim_node = acrl_sim.sim_node:main",
+            "task_sim_node = acrl_sim.task_sim_node:main",
             "record = acrl_sim.recorder:main",
             "play = acrl_sim.player:main",
             "reindex = acrl_sim.bag_recover:main",

@@ -68,6 +68,7 @@ ARCHITECTURES = (
     "gaussian_mlp",
     "categorical_direction_mlp",
     "categorical_direction_gru",
+    "gaussian_gru",
 )
 #: expert: pi(s, lambda); distilled: memoryless pi(s); recurrent: pi(s_t | s_0..s_t)
 KINDS = ("expert", "distilled", "recurrent")
@@ -75,7 +76,7 @@ KINDS = ("expert", "distilled", "recurrent")
 KIND_ARCHITECTURES = {
     "expert": ARCHITECTURES[:3],
     "distilled": ARCHITECTURES[:3],
-    "recurrent": ("categorical_direction_gru",),
+    "recurrent": ("categorical_direction_gru", "gaussian_gru"),
 }
 ACTIVATIONS = {"relu": lambda x: np.maximum(x, 0.0), "tanh": np.tanh}
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
@@ -87,8 +88,12 @@ class PolicyFileError(ValueError):
     """A policy file that cannot be used; the message names the file and what is wrong."""
 
 
-def observation_layout(region_names: list[str], expert: bool) -> list[str]:
-    return ["x", "y"] + ([f"lambda:{n}" for n in region_names] if expert else [])
+def observation_layout(
+    region_names: list[str], expert: bool, features: list[str] | None = None
+) -> list[str]:
+    """The network input's names: the position (or a task's ``features``), then lambda."""
+    head = ["x", "y"] if features is None else list(features)
+    return head + ([f"lambda:{n}" for n in region_names] if expert else [])
 
 
 def tile_count(tiles: dict[str, Any]) -> int:
@@ -156,7 +161,14 @@ class Policy:
         w = self.weights
         self.position_scale = float(self.metadata["observation"]["position_scale"])
         self.lambda_scale = float(self.metadata["observation"]["lambda_scale"])
-        self._recurrent = arch["type"] == "categorical_direction_gru"
+        self._recurrent = arch["type"] in ("categorical_direction_gru", "gaussian_gru")
+        self._gaussian_gru = arch["type"] == "gaussian_gru"
+        box = self.metadata.get("task_api")
+        self._box = (
+            None
+            if box is None
+            else (np.asarray(box["action_low"], float), np.asarray(box["action_high"], float))
+        )
         self._categorical = arch["type"] in (
             "categorical_direction_mlp",
             "categorical_direction_gru",
@@ -165,7 +177,8 @@ class Policy:
             # x @ W_ih.T and h @ W_hh.T, gates (r, z, n) in columns [0:H], [H:2H], [2H:3H]
             self._gru_ih = (np.ascontiguousarray(w["gru.weight_ih"].T), w["gru.bias_ih"])
             self._gru_hh = (np.ascontiguousarray(w["gru.weight_hh"].T), w["gru.bias_hh"])
-            self._mu = (np.ascontiguousarray(w["logits.weight"].T), w["logits.bias"])
+            head = "mu" if self._gaussian_gru else "logits"
+            self._mu = (np.ascontiguousarray(w[f"{head}.weight"].T), w[f"{head}.bias"])
             # optional head layer: tanh(W [h_t, x_t] + b) before the logits
             self._gru_head = (
                 (np.ascontiguousarray(w["head.weight"].T), w["head.bias"])
@@ -320,10 +333,15 @@ class Policy:
                     f"({len(obs)}, {self.hidden_size}) (initial_memory)"
                 )
             memory[...] = self.gru_step(obs, memory)
-            p = softmax(self.memory_logits(obs, memory))
-            a = sample_directions(p, rng, deterministic)
+            if self._gaussian_gru:  # the fitted mean action, squashed into the box
+                a = np.tanh(self.memory_logits(obs, memory))
+            else:
+                a = sample_directions(softmax(self.memory_logits(obs, memory)), rng, deterministic)
         else:
             a = self.raw_action(obs, rng, deterministic)
+        if self._box is not None:  # a task policy: [-1, 1] onto the task's action box
+            low, high = self._box
+            return np.clip(low + (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * (high - low), low, high)
         norm = np.sqrt((a * a).sum(axis=-1, keepdims=True))
         zero = norm <= 1e-12
         out = a / np.where(zero, 1.0, norm)
@@ -459,6 +477,16 @@ def _read_arrays(npz: Path) -> dict[str, np.ndarray]:
 
 
 def _expected_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
+    if arch["type"] == "gaussian_gru":
+        h, a = int(arch["hidden_size"]), int(arch["action_dim"])
+        return {
+            "gru.weight_ih": (3 * h, arch["obs_dim"]),
+            "gru.weight_hh": (3 * h, h),
+            "gru.bias_ih": (3 * h,),
+            "gru.bias_hh": (3 * h,),
+            "mu.weight": (a, h),
+            "mu.bias": (a,),
+        }
     if arch["type"] == "categorical_direction_gru":
         h, k = int(arch["hidden_size"]), int(arch["directions"])
         shapes = {
@@ -545,7 +573,15 @@ def load_policy(
             )
         if arch["type"] not in KIND_ARCHITECTURES[kind]:
             raise PolicyFileError(f"a {kind} policy cannot have architecture {arch['type']}")
-        if obs["layout"] != observation_layout(regions, kind == "expert"):
+        task_api = meta.get("task_api")
+        features = None if task_api is None else list(task_api["features"])
+        action_dim = 2 if task_api is None else len(task_api["action_low"])
+        if task_api is not None:
+            low = np.asarray(task_api["action_low"], dtype=float)
+            high = np.asarray(task_api["action_high"], dtype=float)
+            if low.shape != high.shape or not (np.isfinite(low).all() and (high > low).all()):
+                raise PolicyFileError("task_api action_low/action_high: not a finite box")
+        if obs["layout"] != observation_layout(regions, kind == "expert", features):
             raise PolicyFileError(f"observation layout {obs['layout']} does not match {kind}")
         inputs = len(obs["layout"])
         if arch.get("region_inputs") is not None:
@@ -567,13 +603,13 @@ def load_policy(
             if tile_count(tiles) > MAX_TILES:
                 raise PolicyFileError(f"position_tiles {tiles}: more than {MAX_TILES} tiles")
             inputs = tile_count(tiles)  # the tiles replace the position
-        if arch["obs_dim"] != inputs or arch["action_dim"] != 2:
+        if arch["obs_dim"] != inputs or arch["action_dim"] != action_dim:
             raise PolicyFileError("architecture obs_dim/action_dim do not match the layout")
         if num_regions is not None and len(regions) != num_regions:
             raise PolicyFileError(
                 f"policy is for {len(regions)} region(s) {regions}, the task has {num_regions}"
             )
-        if task is not None and isinstance(meta.get("task"), dict):
+        if task_api is None and task is not None and isinstance(meta.get("task"), dict):
             made, given = _geometry(meta["task"]["world"]), _geometry(task.to_dict()["world"])
             diff = [k for k in made if made[k] != given[k]]
             if diff:

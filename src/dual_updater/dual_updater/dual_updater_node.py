@@ -26,6 +26,8 @@ import numpy as np
 
 from acrl_sim import interfaces as itf
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
+from acrl_sim.tasks.api import TaskError
+from acrl_sim.tasks.registry import load_task
 from acrl_sim.world import ConfigError, load_task_config
 from dual_updater.dual import RunDual
 from dual_updater.state_file import StateFile, StateFileError, default_dir
@@ -35,6 +37,10 @@ class DualUpdaterNode(AcrlNode):
     def __init__(self) -> None:
         super().__init__("dual_updater_node")
         task_path = self.param("task_config", "", "Task YAML; empty: the installed thesis task.")
+        task_name = self.param(
+            "task", "", "A task of the API (acrl_sim.tasks: name or module:Class); empty: the "
+            "thesis task of task_config. Its requirements (plus its execution margin), eta, T_0."
+        )
         eta = self.param("eta", 0.0, "Dual step size eta; 0: the task config's value (0.1).")
         epoch = self.param("epoch", 0, "Epoch length T_0 in steps; 0: the task config's (1).")
         self.wait_subscribers = self.param(
@@ -49,14 +55,21 @@ class DualUpdaterNode(AcrlNode):
         self.state_dir = state_dir or str(default_dir())
         self.state: StateFile | None = None
         try:
-            task = load_task_config(task_path)
-        except ConfigError as exc:
+            if task_name:
+                api = load_task(task_name, task_path or None)
+                c, names = api.dual_requirements, list(api.constraint_names)
+                eta, epoch = eta or api.spec.eta, epoch or api.spec.epoch
+            else:
+                task = load_task_config(task_path)
+                c, names = task.requirements, task.region_names
+                eta, epoch = eta or task.dual.eta, epoch or task.dual.epoch
+        except (ConfigError, TaskError) as exc:
             raise FatalNodeError(str(exc)) from None
         try:
-            self.dual = RunDual(task.requirements, eta or task.dual.eta, epoch or task.dual.epoch)
+            self.dual = RunDual(c, eta, epoch)
         except ValueError as exc:
             raise FatalNodeError(f"dual dynamics: {exc}") from None
-        self.names = task.region_names
+        self.names = names
         self.pending: deque[itf.Float64MultiArray] = deque()
         self.lambda_pub = self.create_publisher(
             itf.Float64MultiArray, itf.LAMBDA_TOPIC, itf.STEP_QOS

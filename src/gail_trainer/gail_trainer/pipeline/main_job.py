@@ -214,6 +214,13 @@ class Stage:
 
 
 def main(argv: list[str] | None = None) -> None:
+    args = sys.argv[1:] if argv is None else argv
+    if any(a == "--task" or a.startswith("--task=") for a in args):
+        # a task of the API (acrl_sim.tasks): the task pipeline, with its own profiles
+        from gail_trainer.task_pipeline.job import main as task_main
+
+        task_main(args)
+        return
     try:
         run_main(argv)
     except KeyboardInterrupt:

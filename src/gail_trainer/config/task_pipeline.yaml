@@ -1,0 +1,58 @@
+# Profiles of the task pipeline (python -m gail_trainer.task_pipeline.job --task NAME --profile P,
+# or ./run.sh --task NAME). --set key=value overrides any key.
+#
+# SAC (all three learners): many batched agents per update, as the thesis pipeline's expert.
+# expert_budget: the most transitions the expert may take; it stops at a confirmed criterion.
+# The primal-dual baseline and unconstrained SAC get the transitions the expert took (the same
+# budget), or baseline_budget when it is > 0.
+# demos: the expert's runs under Algorithm 2 (its deterministic mean action), the distillers'
+# data. recurrent_*: sequence BC of a GRU over the features; memoryless_*: BC of an MLP on s.
+default:
+  seed: 0
+  num_envs: 64
+  gradient_steps: 2
+  batch_size: 512
+  learning_rate: 0.001
+  net_arch: [128, 128]
+  gamma: 0.97
+  buffer_size: 500000
+  learning_starts: 5000
+  normalize_reward: true
+  expert_budget: 1500000
+  baseline_budget: 0
+  eval_every: 50000
+  eval_runs: 100
+  stop_on_criterion: true
+  stop_margin: 0.0           # the confirmation on fresh seeds is the safety margin
+  patience: 6                # evaluations past the best feasible objective (task with one)
+  final_runs: 100
+  demo_runs: 256
+  demo_steps: 0              # 0: the task's run_steps
+  recurrent_hidden: 64
+  recurrent_epochs: 60
+  recurrent_lr: 0.003
+  recurrent_batch: 16
+  recurrent_chunk: 500       # truncated BPTT window; the hidden state is carried across windows
+  recurrent_eval_every: 5
+  memoryless_epochs: 30
+  graph_steps: 3000          # steps of each live-graph run (0: no graph stage)
+  torch_threads: 1
+  deterministic: true        # evaluate and record the expert's mean action
+tiny:
+  expert_budget: 20000
+  num_envs: 16
+  batch_size: 128
+  net_arch: [32, 32]
+  learning_starts: 1000
+  buffer_size: 50000
+  eval_every: 10000
+  eval_runs: 8
+  final_runs: 8
+  demo_runs: 8
+  demo_steps: 200
+  recurrent_hidden: 16
+  recurrent_epochs: 2
+  recurrent_eval_every: 1
+  recurrent_chunk: 100
+  memoryless_epochs: 2
+  graph_steps: 100

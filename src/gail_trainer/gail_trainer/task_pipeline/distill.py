@@ -1,0 +1,260 @@
+"""Lambda-free policies of a task from the expert's demos: a recurrent GRU (sequence BC) and
+a memoryless MLP (BC). No ROS.
+
+**Demos.** The expert's runs under Algorithm 2 (:func:`demos`): its features and its action at
+every step. The expert acts on lambda_t, and lambda_t is a function of the run's history of
+constraint rewards, which are functions of the states visited; the task's features carry the
+constraint-relevant parts of the state (for ``diff_drive``: inside the dock, inside each hazard,
+the distance to each edge), so a policy with memory over the features alone can act as the
+expert does, and keep its per-run guarantee. A memoryless pi(s) can match it only in
+expectation.
+
+**Recurrent** (``gaussian_gru`` in the policy file): a GRU of ``recurrent_hidden`` units over the
+features, a linear head squashed by tanh onto the action box, fitted by mean squared error to the
+expert's actions (scaled to [-1, 1]). Every run is one sequence from its step 0 with a zero
+hidden state, as at execution; backpropagation is truncated to ``recurrent_chunk`` steps with the
+hidden state carried across windows, so the memory spans the whole run. Every
+``recurrent_eval_every`` epochs the policy is evaluated under the expert's own per-run
+criterion and confirmed on fresh seeds; training stops at the first confirmed evaluation (the
+one exported), else the last is exported.
+
+**Memoryless**: an MLP on the features with the same head and loss; judged in expectation.
+
+**Imitation** (tasks with a top view): the JS divergence between the occupancy of (x, y) of the
+policy's runs and the demos', under the demos' protocol and with the same sample size: the policy
+over half the demos' runs (fresh seeds) against the demos' second half, limit twice the JS
+between the demos' two halves.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from acrl_policy.policy_file import LOG_STD_MIN, Policy
+from acrl_policy.task_policy import make_task_policy
+from acrl_sim.tasks.api import Task
+from gail_trainer.report.evaluation import js_divergence
+from gail_trainer.task_pipeline.evaluate import TaskRollout, evaluate, log_row, rollout
+from gail_trainer.task_pipeline.learners import CONFIRM_SEED, EVAL_SEED
+from gail_trainer.threads import set_threads
+
+#: the seed of the demos' runs (the evaluations use others)
+DEMO_SEED = 50_000
+#: occupancy histogram cells a side
+OCC_BINS = 50
+
+
+def demos(expert: Policy, task: Task, runs: int, steps: int, deterministic: bool) -> TaskRollout:
+    """The expert's runs under Algorithm 2, with its features and actions."""
+    return rollout(expert, task, runs, steps, DEMO_SEED, deterministic, keep_demo=True)
+
+
+def scaled_actions(task: Task, actions: np.ndarray) -> np.ndarray:
+    """Actions onto [-1, 1] (the network's tanh range), kept off the ends."""
+    low, high = task.action_low, task.action_high
+    return np.clip(2.0 * (actions - low) / (high - low) - 1.0, -0.999, 0.999)
+
+
+def occupancy(task: Task, states: np.ndarray) -> np.ndarray | None:
+    """The normalised (x, y) histogram of states ``(..., d)`` over the top view (None: none)."""
+    view = task.top_view()
+    if view is None:
+        return None
+    xy = np.asarray(states, dtype=np.float64).reshape(-1, task.state_dim)[:, [view.x, view.y]]
+    x0, x1, y0, y1 = view.extent
+    u = np.clip(((xy - [x0, y0]) / [x1 - x0, y1 - y0] * OCC_BINS).astype(int), 0, OCC_BINS - 1)
+    h = np.bincount(u[:, 0] * OCC_BINS + u[:, 1], minlength=OCC_BINS**2).astype(np.float64)
+    return h / h.sum()
+
+
+def imitation(
+    policy: Policy, task: Task, demo: TaskRollout, deterministic: bool, seed: int
+) -> dict[str, Any] | None:
+    """Imitation JS under the demos' protocol, against twice the demos' split-half JS."""
+    if demo.states is None or task.top_view() is None:
+        return None
+    runs, steps = demo.rewards.shape[1], demo.rewards.shape[0]
+    half = runs // 2
+    ro = rollout(policy, task, half, steps, seed, deterministic)
+    a, b = demo.states[:-1, :half], demo.states[:-1, half:]
+    limit = 2.0 * js_divergence(occupancy(task, a), occupancy(task, b))
+    js = js_divergence(occupancy(task, ro.states[:-1]), occupancy(task, b))
+    return {"js": round(js, 5), "limit": round(limit, 5), "met": bool(js <= limit)}
+
+
+class GRUPolicyNet(torch.nn.Module):
+    def __init__(self, k: int, hidden: int, a: int) -> None:
+        super().__init__()
+        self.gru = torch.nn.GRU(k, hidden, batch_first=False)
+        self.mu = torch.nn.Linear(hidden, a)
+
+    def forward(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out, h = self.gru(x, h)
+        return torch.tanh(self.mu(out)), h
+
+
+def _export_gru(net: GRUPolicyNet, task: Task, extra: dict[str, Any]) -> Policy:
+    g = net.gru
+    w = {
+        "gru.weight_ih": g.weight_ih_l0,
+        "gru.weight_hh": g.weight_hh_l0,
+        "gru.bias_ih": g.bias_ih_l0,
+        "gru.bias_hh": g.bias_hh_l0,
+        "mu.weight": net.mu.weight,
+        "mu.bias": net.mu.bias,
+    }
+    weights = {k: v.detach().numpy().astype(np.float64) for k, v in w.items()}
+    arch = {
+        "type": "gaussian_gru",
+        "activation": "tanh",
+        "hidden_size": g.hidden_size,
+        "obs_dim": g.input_size,
+    }
+    return make_task_policy("recurrent", task, arch, weights, extra)
+
+
+def _mlp(k: int, hidden: list[int], a: int) -> torch.nn.Sequential:
+    layers: list[torch.nn.Module] = []
+    for h in hidden:
+        layers += [torch.nn.Linear(k, h), torch.nn.ReLU()]
+        k = h
+    return torch.nn.Sequential(*layers, torch.nn.Linear(k, a))
+
+
+def _export_mlp(net: torch.nn.Sequential, task: Task, extra: dict[str, Any]) -> Policy:
+    lins = [m for m in net if isinstance(m, torch.nn.Linear)]
+    weights: dict[str, np.ndarray] = {}
+    for i, lin in enumerate(lins[:-1]):
+        weights[f"hidden.{i}.weight"] = lin.weight.detach().numpy().astype(np.float64)
+        weights[f"hidden.{i}.bias"] = lin.bias.detach().numpy().astype(np.float64)
+    weights["mu.weight"] = lins[-1].weight.detach().numpy().astype(np.float64)
+    weights["mu.bias"] = lins[-1].bias.detach().numpy().astype(np.float64)
+    # a squashed Gaussian at the smallest std: its mean is the fitted action
+    weights["log_std.weight"] = np.zeros_like(weights["mu.weight"])
+    weights["log_std.bias"] = np.full_like(weights["mu.bias"], LOG_STD_MIN)
+    arch = {
+        "type": "squashed_gaussian_mlp",
+        "activation": "relu",
+        "hidden": [lin.out_features for lin in lins[:-1]],
+        "obs_dim": lins[0].in_features,
+    }
+    return make_task_policy("distilled", task, arch, weights, extra)
+
+
+def _judge(
+    policy: Policy, task: Task, cfg: dict[str, Any], kind: str, demo: TaskRollout, n: int
+) -> dict[str, Any]:
+    """One evaluation row: the criterion, its confirmation on fresh seeds, the imitation JS."""
+    det = cfg["deterministic"]
+    summary, _ = evaluate(
+        policy, task, kind, cfg["eval_runs"], seed=EVAL_SEED + n, deterministic=det
+    )
+    row: dict[str, Any] = {"margin": summary["margin"], **log_row(summary), "confirmed": False}
+    imit = imitation(policy, task, demo, det, EVAL_SEED + 500 + n)
+    if imit is not None:
+        row.update(imitation_js=imit["js"], imitation_limit=imit["limit"])
+    ok = summary["meets_criterion"] and (imit is None or imit["met"])
+    if ok:
+        confirm, _ = evaluate(
+            policy, task, kind, cfg["eval_runs"], seed=CONFIRM_SEED + n, deterministic=det
+        )
+        row["confirmed"] = bool(confirm["meets_criterion"])
+    return row
+
+
+def train_recurrent(task: Task, demo: TaskRollout, cfg: dict[str, Any]) -> tuple[Policy, dict]:
+    """Sequence BC of the GRU on the demos; stops at a confirmed criterion (see the module)."""
+    set_threads(cfg["torch_threads"])
+    torch.manual_seed(cfg["seed"])
+    rng = np.random.default_rng(cfg["seed"])
+    x = torch.from_numpy(demo.features.astype(np.float32))  # (T, R, k)
+    y = torch.from_numpy(scaled_actions(task, demo.actions).astype(np.float32))
+    steps, runs, k = x.shape
+    net = GRUPolicyNet(k, cfg["recurrent_hidden"], task.action_dim)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg["recurrent_lr"])
+    history: list[dict[str, Any]] = []
+    t0 = time.monotonic()
+    chosen: Policy | None = None
+    for epoch in range(1, cfg["recurrent_epochs"] + 1):
+        order = rng.permutation(runs)
+        total = 0.0
+        for start in range(0, runs, cfg["recurrent_batch"]):
+            idx = torch.from_numpy(order[start : start + cfg["recurrent_batch"]])
+            h = torch.zeros(1, len(idx), cfg["recurrent_hidden"])
+            for t in range(0, steps, cfg["recurrent_chunk"]):
+                xb, yb = (
+                    x[t : t + cfg["recurrent_chunk"], idx],
+                    y[t : t + cfg["recurrent_chunk"], idx],
+                )
+                pred, h = net(xb, h)
+                loss = ((pred - yb) ** 2).mean()
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                h = h.detach()
+                total += loss.item() * xb.shape[0] * xb.shape[1]
+        row: dict[str, Any] = {
+            "epoch": epoch,
+            "mse": round(total / (steps * runs), 6),
+            "wall_s": round(time.monotonic() - t0, 1),
+        }
+        if epoch % cfg["recurrent_eval_every"] == 0 or epoch == cfg["recurrent_epochs"]:
+            pol = _export_gru(net, task, {})
+            row.update(_judge(pol, task, cfg, "recurrent", demo, epoch))
+            if row["confirmed"]:
+                chosen = pol
+        history.append(row)
+        if chosen is not None:
+            break
+    report = {
+        "learner": "recurrent sequence BC (GRU)",
+        "epochs": history,
+        "stopped_at_criterion": chosen is not None,
+        "wall_s": round(time.monotonic() - t0, 1),
+    }
+    policy = _export_gru(net, task, {"training": report})
+    return policy, report
+
+
+def train_memoryless(task: Task, demo: TaskRollout, cfg: dict[str, Any]) -> tuple[Policy, dict]:
+    """BC of an MLP pi(s) on the demos' (features, action) pairs."""
+    set_threads(cfg["torch_threads"])
+    torch.manual_seed(cfg["seed"])
+    rng = np.random.default_rng(cfg["seed"])
+    x = torch.from_numpy(demo.features.reshape(-1, demo.features.shape[-1]).astype(np.float32))
+    y = torch.from_numpy(
+        scaled_actions(task, demo.actions.reshape(-1, task.action_dim)).astype(np.float32)
+    )
+    net = _mlp(x.shape[1], list(cfg["net_arch"]), task.action_dim)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    history: list[dict[str, Any]] = []
+    t0 = time.monotonic()
+    for epoch in range(1, cfg["memoryless_epochs"] + 1):
+        order = torch.from_numpy(rng.permutation(len(x)))
+        total = 0.0
+        for start in range(0, len(x), 4096):
+            idx = order[start : start + 4096]
+            loss = ((torch.tanh(net(x[idx])) - y[idx]) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(idx)
+        history.append(
+            {
+                "epoch": epoch,
+                "mse": round(total / len(x), 6),
+                "wall_s": round(time.monotonic() - t0, 1),
+            }
+        )
+    pol = _export_mlp(net, task, {})
+    history[-1].update(_judge(pol, task, cfg, "distilled", demo, 900))
+    report = {
+        "learner": "memoryless BC (MLP)",
+        "epochs": history,
+        "wall_s": round(time.monotonic() - t0, 1),
+    }
+    return _export_mlp(net, task, {"training": report}), report

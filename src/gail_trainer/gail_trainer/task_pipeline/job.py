@@ -1,0 +1,293 @@
+"""The task job: every offline stage of A-CRL on any task of the API, then the report.
+
+    python -m gail_trainer.task_pipeline.job --task diff_drive [--task-config FILE]
+        [--profile default] [--set KEY=VALUE ...] [--out out] [--seed 0] [--force]
+
+(``./run.sh --task NAME`` runs it.) Stages, each skipped when its output exists with the same
+config hash (``--force`` redoes them):
+
+1. ``expert``: A-CRL (SAC on (s, lambda), Algorithm 1), stopped at its confirmed criterion;
+2. ``primal_dual`` and ``unconstrained``: SAC-Lagrangian and SAC on r_0, at the expert's budget;
+3. ``evaluate``: the three under Algorithm 2 over ``final_runs`` runs (seeded, fresh seeds);
+4. ``demos``: the expert's runs, the distillers' data (``demos.npz``);
+5. ``recurrent`` and ``memoryless``: the two lambda-free policies, evaluated the same way;
+6. ``graph_<policy>``: the live graph (task sim, dual updater, task policy as DDS processes)
+   with the expert, then the recurrent and the memoryless policy swapped in by the policy
+   node's ``policy`` parameter, ``graph_steps`` steps each, recorded into
+   ``bags/graph_<policy>`` and checked step by step against the offline core; its averages
+   against the evaluation's runs (z-scores). Skipped with ``graph_steps=0`` or for a task
+   whose dynamics are a black box (``gym``);
+7. ``report``: ``summary.json``, ``report.md`` and the figures in ``out/<task>/``.
+
+A bad task, config or profile is one line on stderr and exit 2, with nothing written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from acrl_policy.policy_file import PolicyFileError, save_policy
+from acrl_policy.task_policy import load_task_policy
+from acrl_sim.launch import LaunchError
+from acrl_sim.tasks.api import Task, TaskError
+from acrl_sim.tasks.gym_adapter import GymTask
+from acrl_sim.tasks.registry import load_task
+from acrl_sim.world import ConfigError
+from gail_trainer.pipeline.profiles import config_dir, content_hash, load_profile
+from gail_trainer.task_pipeline import distill, learners, report
+from gail_trainer.task_pipeline.evaluate import TaskRollout, evaluate
+
+#: the seed offset of the final evaluations (training's evaluations use others)
+FINAL_SEED = 1
+
+
+class Stages:
+    """Resumable stages in one folder: a stage's record ``NAME.stage.json`` holds its hash."""
+
+    def __init__(self, out: Path, force: bool) -> None:
+        self.out, self.force = out, force
+        self.timings: dict[str, float] = {}
+
+    def run(self, name: str, key: Any, fn: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+        record = self.out / f"{name}.stage.json"
+        h = content_hash(key)
+        if not self.force and record.exists():
+            data = json.loads(record.read_text())
+            if data.get("hash") == h:
+                print(f"[{name}] up to date ({h})", flush=True)
+                self.timings[name] = 0.0
+                return data["result"]
+        print(f"[{name}] running", flush=True)
+        t0 = time.monotonic()
+        result = fn()
+        self.timings[name] = round(time.monotonic() - t0, 1)
+        record.write_text(json.dumps({"hash": h, "result": result}) + "\n")
+        print(f"[{name}] done in {self.timings[name]:.1f} s", flush=True)
+        return result
+
+
+def parse(argv: list[str] | None) -> tuple[argparse.Namespace, Task, dict[str, Any]]:
+    ap = argparse.ArgumentParser(prog="task_job", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--task", default=None, help="NAME or module:Class (default: the config's)")
+    ap.add_argument("--task-config", default=None, help="the task's YAML")
+    ap.add_argument("--profile", default="default")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--out", default="out")
+    ap.add_argument("--seed", type=int, default=None)
+    ap.add_argument("--force", action="store_true")
+    args = ap.parse_args(argv)
+    try:
+        task = load_task(args.task, args.task_config)
+        cfg = load_profile(config_dir() / "task_pipeline.yaml", args.profile, args.set)
+    except (TaskError, ConfigError) as exc:
+        print(f"task_job: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    if args.seed is not None:
+        cfg["seed"] = args.seed
+    return args, task, cfg
+
+
+def _evaluate(task: Task, path: Path, kind: str, cfg: dict[str, Any]) -> dict[str, Any]:
+    policy = load_task_policy(path, task)
+    summary, _ = evaluate(
+        policy, task, kind, cfg["final_runs"], seed=FINAL_SEED, deterministic=cfg["deterministic"]
+    )
+    return summary
+
+
+def run(
+    task: Task,
+    cfg: dict[str, Any],
+    out: Path,
+    force: bool = False,
+    task_spec: str | None = None,
+    task_config: str | None = None,
+) -> dict[str, Any]:
+    """Every stage; returns the summary (also written to ``out/summary.json``)."""
+    out.mkdir(parents=True, exist_ok=True)
+    st = Stages(out, force)
+    base = {"task": task.to_dict(), "cfg": cfg}
+    t_job = time.monotonic()
+
+    def train(learner: str, budget: int) -> Callable[[], dict[str, Any]]:
+        def fn() -> dict[str, Any]:
+            _, rep = learners.train(
+                task,
+                cfg,
+                learner,
+                budget,
+                out / f"{learner}.json",
+                out / f"{learner}.train.csv",
+                out / "tb" / learner,
+            )
+            return {
+                k: rep[k]
+                for k in (
+                    "env_steps",
+                    "wall_s",
+                    "env_steps_per_s",
+                    "reached_criterion_at",
+                    "exported_env_steps",
+                )
+            } | {"multiplier_final": rep.get("multiplier_final")}
+
+        return fn
+
+    trained = {"expert": st.run("expert", base, train("expert", cfg["expert_budget"]))}
+    budget = cfg["baseline_budget"] or trained["expert"]["env_steps"]
+    for learner in ("primal_dual", "unconstrained"):
+        trained[learner] = st.run(learner, [base, learner, budget], train(learner, budget))
+    summaries: dict[str, dict[str, Any]] = {}
+    for learner in learners.LEARNERS:
+        kind = learners.judged_as(learner)
+        summaries[learner] = st.run(
+            f"evaluate_{learner}",
+            [base, trained[learner]],
+            lambda lr=learner, k=kind: _evaluate(task, out / f"{lr}.json", k, cfg),
+        )
+    expert = load_task_policy(out / "expert.json", task)
+    steps = cfg["demo_steps"] or task.spec.run_steps
+    demo = distill.demos(expert, task, cfg["demo_runs"], steps, cfg["deterministic"])
+    np.savez_compressed(
+        out / "demos.npz",
+        features=demo.features,
+        actions=demo.actions,
+        states=demo.states,
+        rewards=demo.rewards,
+        lambdas=demo.lambdas,
+    )
+
+    def distil(kind: str) -> Callable[[], dict[str, Any]]:
+        def fn() -> dict[str, Any]:
+            trainer = distill.train_recurrent if kind == "recurrent" else distill.train_memoryless
+            policy, rep = trainer(task, demo, cfg)
+            save_policy(policy, out / f"{kind}.json")
+            return {
+                "wall_s": rep["wall_s"],
+                "epochs": len(rep["epochs"]),
+                "stopped_at_criterion": rep.get("stopped_at_criterion"),
+                "last": rep["epochs"][-1],
+            }
+
+        return fn
+
+    for kind, judged in (("recurrent", "recurrent"), ("memoryless", "distilled")):
+        trained[kind] = st.run(kind, [base, trained["expert"]], distil(kind))
+
+        def ev(k: str = kind, j: str = judged) -> dict[str, Any]:
+            s = _evaluate(task, out / f"{k}.json", j, cfg)
+            s["imitation"] = distill.imitation(
+                load_task_policy(out / f"{k}.json", task),
+                task,
+                demo,
+                cfg["deterministic"],
+                FINAL_SEED + 77,
+            )
+            return s
+
+        summaries[kind] = st.run(f"evaluate_{kind}", [base, trained[kind]], ev)
+    graphs: dict[str, Any] = {}
+    if cfg["graph_steps"] and not isinstance(task, GymTask):
+        from gail_trainer.task_pipeline.graph import run_task_graph, within_sampling_error
+
+        for kind in ("expert", "recurrent", "memoryless"):
+
+            def gr(k: str = kind) -> dict[str, Any]:
+                bag = out / "bags" / f"graph_{k}"
+                if bag.exists():
+                    shutil.rmtree(bag)
+                g = run_task_graph(
+                    task_spec,
+                    out / f"{k}.json",
+                    cfg["graph_steps"],
+                    bag,
+                    task_config,
+                    cfg["seed"],
+                    log_dir=out / "logs" / k,
+                )
+                g["z_vs_evaluation"] = within_sampling_error(g, summaries[k])
+                return g
+
+            graphs[kind] = st.run(f"graph_{kind}", [base, trained[kind], cfg["graph_steps"]], gr)
+    summary = {
+        "task": task.to_dict(),
+        "profile": cfg,
+        "runs": cfg["final_runs"],
+        "steps": task.spec.run_steps,
+        "policies": summaries,
+        "training": trained,
+        "graph": graphs,
+        "stage_wall_s": st.timings,
+        "job_wall_s": round(time.monotonic() - t_job, 1),
+        "notes": notes(task, summaries),
+    }
+    figures = _figures(task, out, cfg, summaries)
+    path = report.write(out, task, summary, figures)
+    print(report.table(task, summary))
+    print(f"report: {path}")
+    return summary
+
+
+def notes(task: Task, s: dict[str, dict[str, Any]]) -> dict[str, str]:
+    """What the requirements cost: the expert's objective against unconstrained SAC's."""
+    e, u = s["expert"]["objective"]["mean"], s["unconstrained"]["objective"]["mean"]
+    out = {}
+    if task.has_objective:
+        ratio = e / u if u else float("nan")
+        out["objective"] = (
+            f"the expert's objective is {ratio:.3f} of unconstrained SAC's ({e:.4f} / {u:.4f})"
+        )
+        broken = [
+            n
+            for n, r in s["unconstrained"]["regions"].items()
+            if r["worst"] < r["requirement"] - 0.01
+        ]
+        if broken:
+            out["unconstrained"] = f"unconstrained SAC misses {', '.join(broken)} in its worst run"
+    pd = s["primal_dual"]["regions"]
+    below = {n: r["runs_below"] for n, r in pd.items()}
+    out["primal_dual"] = "runs below c - 0.01: " + ", ".join(f"{n} {v}" for n, v in below.items())
+    return out
+
+
+def _figures(task: Task, out: Path, cfg: dict[str, Any], summaries: dict) -> list[str]:
+    from gail_trainer.task_pipeline.evaluate import rollout
+
+    rollouts: dict[str, TaskRollout] = {}
+    for name in ("unconstrained", "primal_dual", "expert", "recurrent"):
+        pol = load_task_policy(out / f"{name}.json", task)
+        rollouts[name] = rollout(pol, task, 4, seed=FINAL_SEED, deterministic=cfg["deterministic"])
+    figures = []
+    if report.top_view(task, rollouts, out / "top_view.png"):
+        figures.append("top_view.png")
+    for name in ("expert", "recurrent"):
+        report.time_series(task, name, rollouts[name], out / f"series_{name}.png")
+        figures.append(f"series_{name}.png")
+    report.per_run(task, summaries, out / "per_run.png")
+    figures.append("per_run.png")
+    return figures
+
+
+def main(argv: list[str] | None = None) -> None:
+    args, task, cfg = parse(argv)
+    out = Path(args.out) / (
+        task.name if args.profile == "default" else f"{task.name}-{args.profile}"
+    )
+    try:
+        run(task, cfg, out, args.force, args.task or task.name, args.task_config)
+    except (TaskError, PolicyFileError, LaunchError) as exc:
+        print(f"task_job: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

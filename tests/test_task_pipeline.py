@@ -1,0 +1,188 @@
+"""The task pipeline: task policy files, Algorithm 2 evaluation with the objective, the job end to
+end on the example task (by ``module:Class``), and the diff_drive graph over DDS processes."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from acrl_policy.policy_file import PolicyFileError, save_policy
+from acrl_policy.task_policy import load_task_policy, make_task_policy
+from acrl_sim.tasks.diff_drive import DiffDriveTask
+from acrl_sim.tasks.registry import load_task
+from dual_updater.dual import DualDynamics
+from gail_trainer.task_pipeline.evaluate import evaluate, rollout
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def random_task_policy(task, kind="expert", seed=0, hidden=16):
+    """A task policy with random weights (no training): an MLP expert / memoryless, or a GRU."""
+    rng = np.random.default_rng(seed)
+    k = len(task.feature_names) + (task.num_constraints if kind == "expert" else 0)
+    a = task.action_dim
+    if kind == "recurrent":
+        w = {
+            "gru.weight_ih": rng.normal(0, 0.3, (3 * hidden, k)),
+            "gru.weight_hh": rng.normal(0, 0.3, (3 * hidden, hidden)),
+            "gru.bias_ih": rng.normal(0, 0.1, 3 * hidden),
+            "gru.bias_hh": np.zeros(3 * hidden),
+            "mu.weight": rng.normal(0, 0.5, (a, hidden)),
+            "mu.bias": np.zeros(a),
+        }
+        arch = {"type": "gaussian_gru", "activation": "tanh", "hidden_size": hidden, "obs_dim": k}
+    else:
+        w = {
+            "hidden.0.weight": rng.normal(0, 0.5, (hidden, k)),
+            "hidden.0.bias": np.zeros(hidden),
+            "mu.weight": rng.normal(0, 0.5, (a, hidden)),
+            "mu.bias": np.zeros(a),
+            "log_std.weight": np.zeros((a, hidden)),
+            "log_std.bias": np.full(a, -1.0),
+        }
+        arch = {
+            "type": "squashed_gaussian_mlp",
+            "activation": "relu",
+            "hidden": [hidden],
+            "obs_dim": k,
+        }
+    return make_task_policy("distilled" if kind == "memoryless" else kind, task, arch, w)
+
+
+def test_task_policy_round_trip_and_refusals(tmp_path):
+    task = DiffDriveTask()
+    for kind in ("expert", "memoryless", "recurrent"):
+        pol = random_task_policy(task, kind)
+        path = save_policy(pol, tmp_path / f"{kind}.json")
+        back = load_task_policy(path, task)
+        f = task.features(task.reset(np.random.default_rng(0), 5))
+        lam = np.ones((5, 2)) if kind == "expert" else None
+        m1, m2 = pol.initial_memory(5), back.initial_memory(5)
+        a1 = pol.act(f, lam, None, True, memory=m1)
+        np.testing.assert_allclose(
+            a1, back.act(f, lam, None, True, memory=m2), atol=1e-5
+        )  # float32
+        assert (a1 >= task.action_low).all() and (a1 <= task.action_high).all()
+    other = DiffDriveTask.from_config({"world": {"v_max": 0.5}})
+    with pytest.raises(PolicyFileError, match="made for another task"):
+        load_task_policy(tmp_path / "expert.json", other)
+    moved = DiffDriveTask.from_config({"requirements": [0.3, 0.99]})  # requirements may differ
+    load_task_policy(tmp_path / "expert.json", moved)
+    with pytest.raises(PolicyFileError, match="policy is for 2 region"):
+        load_task_policy(
+            tmp_path / "expert.json",
+            load_task("regions", None).__class__(
+                load_task("regions", None).world_config.__class__(
+                    regions=load_task("regions", None).world_config.regions[:1]
+                )
+            ),
+        )
+    # a thesis-pipeline policy file is not a task policy
+    from acrl_policy.policy_file import random_policy
+
+    thesis = save_policy(random_policy(["dock", "safe"], expert=True), tmp_path / "thesis.json")
+    with pytest.raises(PolicyFileError, match="not a task policy"):
+        load_task_policy(thesis, task)
+
+
+def test_evaluation_is_algorithm_2_with_the_objective():
+    task = DiffDriveTask()
+    pol = random_task_policy(task, "expert", seed=1)
+    ro = rollout(pol, task, runs=6, steps=200, seed=4, deterministic=True)
+    # replayed by hand: the task's functions and the dual dynamics on c + margin
+    sim = task.make_sim(6, 4)
+    dual = DualDynamics(task.requirements + task.spec.margin, task.spec.eta, task.spec.epoch, 6)
+    for t in range(200):
+        np.testing.assert_array_equal(ro.states[t], sim.states.astype(np.float32))
+        np.testing.assert_allclose(ro.lambdas[t], dual.lambdas, rtol=1e-6)
+        a = pol.act(task.features(sim.states), dual.lambdas.copy(), None, True)
+        s = sim.states.copy()
+        s2, r0, r = sim.step(a)
+        np.testing.assert_array_equal(r, task.constraint_rewards(s, a, s2))
+        np.testing.assert_allclose(ro.objective[t], r0)
+        dual.step(r)
+    summary, _ = evaluate(pol, task, "expert", runs=6, steps=200, seed=4, deterministic=True)
+    np.testing.assert_allclose(summary["objective"]["mean"], ro.objective.mean(), rtol=1e-12)
+    assert summary["criterion"]["worst"] == {"dock": 0.19, "safe": 0.98}
+    assert summary["meets_criterion"] == (summary["margin"] >= 0)
+
+
+def test_the_example_task_by_module_class_end_to_end(tmp_path):
+    """The third task, written only against the API, through the whole job in one command."""
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(ROOT / "examples"), os.environ.get("PYTHONPATH", "")]),
+    }
+    cmd = [
+        sys.executable,
+        "-m",
+        "gail_trainer.pipeline.main_job",
+        "--task",
+        "pendulum_budget:PendulumBudgetTask",
+        "--profile",
+        "tiny",
+        "--out",
+        str(tmp_path),
+        "--set",
+        "graph_steps=0",
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = tmp_path / "pendulum_budget-tiny"
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["policies"]) == {
+        "expert",
+        "primal_dual",
+        "unconstrained",
+        "recurrent",
+        "memoryless",
+    }
+    for name, s in summary["policies"].items():
+        assert set(s["regions"]) == {"budget"} and np.isfinite(s["objective"]["mean"])
+        assert (s["criterion"] is None) == (name == "unconstrained")
+        assert s["runs"] == 8 and s["steps"] == 1000
+    task = load_task("pendulum_budget:PendulumBudgetTask")
+    for name in ("expert", "recurrent", "memoryless", "primal_dual", "unconstrained"):
+        load_task_policy(out / f"{name}.json", task)
+    report = (out / "report.md").read_text()
+    assert "| A-CRL expert |" in report and "upright mean / worst" in report
+    assert (out / "series_expert.png").stat().st_size > 0 and not (out / "top_view.png").exists()
+    # a second run is resumed stage by stage
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT, env=env)
+    assert again.returncode == 0 and again.stdout.count("up to date") == 10, again.stdout
+
+
+@pytest.mark.graph
+def test_diff_drive_graph_over_dds_is_the_offline_core_step_by_step(installed, tmp_path):
+    from gail_trainer.task_pipeline.graph import run_task_graph
+
+    task = DiffDriveTask()
+    results = {}
+    for kind in ("expert", "recurrent"):  # the policy node's one parameter swaps them
+        path = save_policy(random_task_policy(task, kind, seed=2), tmp_path / f"{kind}.json")
+        g = run_task_graph(
+            "diff_drive",
+            path,
+            200,
+            tmp_path / f"bag_{kind}",
+            seed=5,
+            log_dir=tmp_path / "logs" / kind,
+        )
+        assert g["check"]["exact"], g["check"]
+        assert g["check"]["reward_mismatches"] == 0 and g["check"]["lambda_error"] == 0.0
+        assert g["topics"] == ["/odom", "/cmd_vel"]
+        results[kind] = g
+        # the same seed offline: the sim's start is run 0 of the evaluation's seed
+        ro = rollout(load_task_policy(path, task), task, 1, 200, seed=5, deterministic=True)
+        np.testing.assert_allclose(g["fractions"]["dock"], ro.rewards[:, 0, 0].mean())
+        np.testing.assert_allclose(g["objective"], ro.objective[:, 0].mean(), atol=1e-9)
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([tmp_path / "bag_expert"]) as reader:  # rosbags alone reads the bag
+        types = {c.topic: c.msgtype for c in reader.connections}
+    assert types["/odom"] == "nav_msgs/msg/Odometry"
+    assert types["/cmd_vel"] == "geometry_msgs/msg/TwistStamped"
