@@ -186,3 +186,27 @@ def test_diff_drive_graph_over_dds_is_the_offline_core_step_by_step(installed, t
         types = {c.topic: c.msgtype for c in reader.connections}
     assert types["/odom"] == "nav_msgs/msg/Odometry"
     assert types["/cmd_vel"] == "geometry_msgs/msg/TwistStamped"
+
+
+@pytest.mark.graph
+def test_fixed_rate_mode_steps_on_its_clock_and_counts_the_step_gap(installed, tmp_path):
+    """A robot that cannot be lock-step: the sim steps at rate_hz with the latest command and
+    says on /diagnostics how stale the commands were."""
+    from gail_trainer.task_pipeline.graph import run_task_graph
+
+    task = DiffDriveTask()
+    path = save_policy(random_task_policy(task, "recurrent", seed=4), tmp_path / "r.json")
+    g = run_task_graph(
+        "diff_drive",
+        path,
+        60,
+        tmp_path / "bag",
+        seed=1,
+        sim_params={"mode": "fixed_rate", "rate_hz": 20.0},
+        log_dir=tmp_path / "logs",
+    )
+    sim = g["diagnostics"]["task_sim_node"]
+    assert sim["steps"] == 60
+    # every step applied the latest command; its gap is counted, never negative
+    assert sim.get("step_gap", 0) >= 0 and sim.get("actions", 0) >= 50
+    assert g["wall_s"] >= 60 / 20.0 * 0.9  # on the sim's clock, not as fast as it can

@@ -187,3 +187,29 @@ def test_gym_adapter_reads_the_info_cost_and_runs_offline():
         GymTask.from_config({**cfg, "constraints": {"key": "constraint_rewards"}}).make_sim(
             1, 0
         ).step(np.zeros((1, 1)))
+
+
+def test_half_cheetah_velocity_is_halfcheetah_v5_with_the_velocity_cost():
+    task = load_task("half_cheetah_velocity")
+    assert task.requirements.tolist() == [0.975] and task.spec.run_steps == 1000
+    sim = task.make_sim(1, seed=3)
+    env = gym.make("HalfCheetah-v5")
+    obs, _ = env.reset(seed=3 * 1_000_003)  # the sim's first reset of env 0
+    np.testing.assert_array_equal(sim.states[0], obs)
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        a = rng.uniform(-1, 1, (1, 6))
+        _, r0, r = sim.step(a)
+        obs, rew, _, _, info = env.step(a[0].astype(np.float32))
+        assert r0[0] == rew  # the objective is HalfCheetah-v5's reward, to the bit
+        assert r[0, 0] == 1.0 - float(info["x_velocity"] > 3.2096)
+        np.testing.assert_array_equal(sim.states[0], obs)
+    thr = task.velocity_threshold
+    assert [task.cost({"x_velocity": v}) for v in (thr - 1e-9, thr, thr + 1e-9, 10.0)] == [
+        0.0,
+        0.0,
+        1.0,
+        1.0,
+    ]
+    budget = load_task("half_cheetah_velocity", None).__class__.from_config({"cost_limit": 50})
+    assert budget.requirements.tolist() == [0.95]

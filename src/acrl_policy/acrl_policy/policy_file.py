@@ -44,8 +44,18 @@ lambda_i / lambda_scale ...]`` in layout order. Architectures:
   :meth:`Policy.act` advances by exactly one step per call: the policy's memory of the pose
   history, in place of lambda.
 
+* ``gaussian_gru`` (kind ``recurrent``, a task policy's sequence-BC learner): the same GRU cell,
+  then ``mu.*`` (``(action_dim, H)``) from the new hidden state; the action is ``tanh(mu)``, the
+  fitted mean (no sampling).
+
 Every kind's 2-d output is a direction; :meth:`Policy.act` returns it at unit length, as the
 simulator applies it. Inference is numpy only (no torch needed to serve a policy).
+
+**Task policies** (a task of ``acrl_sim.tasks``, :mod:`acrl_policy.task_policy`) carry
+``"task_api": {"name", "features", "action_names", "action_low", "action_high"}``: the network
+reads the task's features (``position_scale`` 1, the layout is the features' names, then
+lambda), its ``[-1, 1]`` output (tanh) is mapped onto the task's action box, and ``action_dim``
+is the box's. :meth:`Policy.act` then takes the features in place of positions.
 """
 
 from __future__ import annotations

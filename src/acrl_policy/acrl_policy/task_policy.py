@@ -13,7 +13,13 @@ from typing import Any
 
 import numpy as np
 
-from acrl_policy.policy_file import Policy, PolicyFileError, load_policy, make_metadata
+from acrl_policy.policy_file import (
+    Policy,
+    PolicyFileError,
+    load_policy,
+    make_metadata,
+    observation_layout,
+)
 from acrl_sim.tasks.api import Task
 
 
@@ -47,8 +53,8 @@ def make_task_policy(
         task.spec.lambda_scale,
         {"task": task.to_dict(), "task_api": task_api(task), **(extra or {})},
     )
-    meta["observation"]["layout"] = list(task.feature_names) + (
-        [f"lambda:{n}" for n in task.constraint_names] if kind == "expert" else []
+    meta["observation"]["layout"] = observation_layout(
+        list(task.constraint_names), kind == "expert", list(task.feature_names)
     )
     return Policy(meta, weights)
 

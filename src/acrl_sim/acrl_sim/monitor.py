@@ -78,6 +78,24 @@ def _executor(context: Context):
         return SingleThreadedExecutor(context=context)
 
 
+def spin_in_background(context: Context, node: Node):
+    """Spin ``node`` on its own ``context`` in a daemon thread until the context shuts down;
+    returns the executor and the thread (an in-process reader of a graph)."""
+    executor = _executor(context)
+    executor.add_node(node)
+
+    def spin() -> None:
+        try:
+            while context.ok():
+                executor.spin_once(timeout_sec=0.05)
+        except Exception:  # noqa: BLE001 - context shut down under us: stop quietly
+            pass
+
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    return executor, thread
+
+
 class GraphMonitor:
     """Subscribe to pose, rewards, lambda, action and diagnostics; record the valid ones.
 
@@ -119,17 +137,7 @@ class GraphMonitor:
         n.create_subscription(
             itf.DiagnosticArray, itf.DIAGNOSTICS_TOPIC, self._diagnostics, itf.DIAGNOSTICS_QOS
         )
-        self.executor = _executor(self.context)
-        self.executor.add_node(n)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        try:
-            while self.context.ok():
-                self.executor.spin_once(timeout_sec=0.05)
-        except Exception:  # noqa: BLE001 - context shut down under us: stop quietly
-            pass
+        self.executor, self._thread = spin_in_background(self.context, n)
 
     def _step(self, stamp: itf.Time) -> int:
         return round(itf.stamp_ns(stamp) / self.period_ns)

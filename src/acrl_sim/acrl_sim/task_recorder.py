@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
@@ -28,6 +27,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from acrl_sim import interfaces as itf
 from acrl_sim import task_messages as tm
+from acrl_sim.monitor import spin_in_background
 from acrl_sim.tasks.api import Task
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -78,21 +78,27 @@ class TaskRecorder:
             )
             for topic, kind in self.topics.items()
         }
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        try:
-            while self.context.ok():
-                self.executor.spin_once(timeout_sec=0.05)
-        except Exception:  # noqa: BLE001 - the context was shut down under us
-            pass
+        #: every node's latest /diagnostics counters (not written to the bag)
+        self.diagnostics: dict[str, dict[str, int]] = {}
+        self.node.create_subscription(
+            itf.DiagnosticArray, itf.DIAGNOSTICS_TOPIC, self._on_diagnostics, itf.DIAGNOSTICS_QOS
+        )
+        self.executor, self._thread = spin_in_background(self.context, self.node)
 
     def _on(self, topic: str, raw: bytes) -> None:
         with self.lock:
             self.messages.append((topic, bytes(raw), time.time_ns()))
+
+    def _on_diagnostics(self, msg) -> None:
+        with self.lock:
+            for st in msg.status:
+                counters = {}
+                for kv in st.values:
+                    try:
+                        counters[kv.key] = int(kv.value)
+                    except ValueError:
+                        continue
+                self.diagnostics[st.name] = counters
 
     def matched(self, topic: str) -> int:
         """How many writers of ``topic`` this recorder has matched."""

@@ -38,8 +38,10 @@ class DualUpdaterNode(AcrlNode):
         super().__init__("dual_updater_node")
         task_path = self.param("task_config", "", "Task YAML; empty: the installed thesis task.")
         task_name = self.param(
-            "task", "", "A task of the API (acrl_sim.tasks: name or module:Class); empty: the "
-            "thesis task of task_config. Its requirements (plus its execution margin), eta, T_0."
+            "task",
+            "",
+            "A task of the API (acrl_sim.tasks: name or module:Class); empty: the "
+            "thesis task of task_config. Its requirements (plus its execution margin), eta, T_0.",
         )
         eta = self.param("eta", 0.0, "Dual step size eta; 0: the task config's value (0.1).")
         epoch = self.param("epoch", 0, "Epoch length T_0 in steps; 0: the task config's (1).")

@@ -24,18 +24,21 @@ default:
   eval_runs: 100
   stop_on_criterion: true
   stop_margin: 0.0           # the confirmation on fresh seeds is the safety margin
-  patience: 6                # evaluations past the best feasible objective (task with one)
+  patience: 6                # stop after this many evaluations without a confirmed gain of
+  patience_delta: 0.01       #   more than this (relative) in the objective (task with one)
   final_runs: 100
   demo_runs: 256
   demo_steps: 0              # 0: the task's run_steps
   recurrent_hidden: 64
   recurrent_epochs: 60
   recurrent_lr: 0.003
-  recurrent_batch: 16
+  recurrent_batch: 64
   recurrent_chunk: 500       # truncated BPTT window; the hidden state is carried across windows
   recurrent_eval_every: 5
   memoryless_epochs: 30
   graph_steps: 3000          # steps of each live-graph run (0: no graph stage)
+  workers: 2                 # independent stages (the baselines, the distillers) side by side
+  eta: true                  # print an ETA from short probes before the first stage
   torch_threads: 1
   deterministic: true        # evaluate and record the expert's mean action
 tiny:
@@ -56,3 +59,4 @@ tiny:
   recurrent_chunk: 100
   memoryless_epochs: 2
   graph_steps: 100
+  eta: false

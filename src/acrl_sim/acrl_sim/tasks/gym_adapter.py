@@ -162,6 +162,7 @@ class GymSim(BatchSim):
         self.envs = [make_env(task.env_name, task.env_kwargs) for _ in range(n)]
         self._seed = seed
         self._resets = 0
+        self.infos: list[dict[str, Any]] = [{} for _ in range(n)]  # each env's last info
         self.states = np.stack([self._reset_one(i) for i in range(n)])
 
     def _reset_one(self, i: int) -> np.ndarray:
@@ -182,6 +183,7 @@ class GymSim(BatchSim):
         for i, env in enumerate(self.envs):
             obs, rew, term, trunc, info = env.step(a[i].astype(env.action_space.dtype))
             r0[i], r[i] = float(rew), self.task.constraint_values(info)
+            self.infos[i] = info
             s2[i] = self._reset_one(i) if (term or trunc) else np.asarray(obs).ravel()
         self.states = s2
         return s2, r0, r

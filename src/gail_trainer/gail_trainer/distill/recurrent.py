@@ -35,8 +35,9 @@ and every ``eval_every_epochs`` the policy is evaluated (``eval_runs`` x ``eval_
 Algorithm 2 tracked for the report only) with the imitation JS under the demos' protocol. The
 exported weights are the evaluated epoch with the best :func:`demos.selection_margin`.
 
-With ``stop_on_criterion`` training ends at the first evaluation that meets the criterion, the
-one exported (``epochs`` is then a budget).
+With ``stop_on_criterion`` training ends at the first evaluation that meets the criterion and
+whose evaluation on fresh seeds (``CONFIRM_SEED``) meets it too, the one exported (``epochs`` is
+then a budget).
 
 **What it achieved** (quick expert, 2,000 x 1,000 demos, ``bench/distill_recurrent.py`` on
 2026-12-17 beside another training: 3 seeds of 16 epochs in 194-214 s each): held-out NLL
@@ -64,6 +65,9 @@ from gail_trainer.distill.demos import Demos, direction_bins, evaluation_row
 from gail_trainer.expert.train_expert import EvalLog, tensorboard_logger
 from gail_trainer.report.evaluation import distilled_criterion
 from gail_trainer.threads import set_threads
+
+#: the seed offset of a stop's confirming evaluation (the periodic ones use 10,000 + epoch)
+CONFIRM_SEED = 20_000
 
 # -- demos as whole runs ----------------------------------------------------------------------
 
@@ -375,6 +379,7 @@ def train_recurrent(
 
         bar = tqdm(total=cfg["epochs"], unit="epoch", desc="recurrent BC", mininterval=1.0)
     reached_at = None
+    confirmations: list[dict[str, Any]] = []
     updates = 0
     eval_keys = [
         f"{n}_{k}" for n in task.region_names for k in ("mean", "worst", "lambda_final_mean")
@@ -424,7 +429,23 @@ def train_recurrent(
             if best is None or row["margin"] > best[0]:
                 best = (row["margin"], dict(row), policy)
             if row["meets_criterion"] and reached_at is None:
-                reached_at = {"epoch": epoch, "wall_s": row["wall_s"]}
+                confirmed = True
+                if cfg["stop_on_criterion"]:  # a stop needs the criterion on fresh seeds too
+                    check = evaluation_row(
+                        policy,
+                        task,
+                        demos,
+                        cfg["eval_runs"],
+                        cfg["eval_steps"],
+                        cfg["js_max_runs"],
+                        seed=CONFIRM_SEED + epoch,
+                    )
+                    confirmed = bool(check["meets_criterion"])
+                    confirmations.append(
+                        {"epoch": epoch, "margin": check["margin"], "meets_criterion": confirmed}
+                    )
+                if confirmed:
+                    reached_at = {"epoch": epoch, "wall_s": row["wall_s"]}
         log.append(row)
         stop = reached_at is not None and cfg["stop_on_criterion"]
         if bar is not None:
@@ -463,4 +484,6 @@ def train_recurrent(
         "reached_criterion_at": reached_at,
         "history": log.history,
     }
+    if cfg["stop_on_criterion"]:
+        report["confirmations"] = confirmations
     return policy, report

@@ -75,9 +75,12 @@ PROFILES: dict[str, dict[str, Any]] = {
         "eval_runs": 100,
         "eval_steps": 5000,
         "gail": "default",
-        "gail_set": ["bc_epochs=3"],  # 3 passes over 2,000 runs: the BC budget of 30 over 200
+        # 3 passes over 2,000 runs: the BC budget of 30 over 200. Both distillers train to their
+        # criterion, confirmed on fresh seeds, within a budget (a task they were not tuned on
+        # may need more than the thesis task's 114,688 GAIL steps and 16 recurrent epochs)
+        "gail_set": ["bc_epochs=3", "stop_on_criterion=true", "total_steps=1800000"],
         "recurrent": "default",
-        "recurrent_set": [],
+        "recurrent_set": ["stop_on_criterion=true", "epochs=64"],
     },
     "tiny": {
         "expert": "default",

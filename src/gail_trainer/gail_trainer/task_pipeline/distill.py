@@ -53,6 +53,26 @@ def demos(expert: Policy, task: Task, runs: int, steps: int, deterministic: bool
     return rollout(expert, task, runs, steps, DEMO_SEED, deterministic, keep_demo=True)
 
 
+def demo_arrays(demo: TaskRollout) -> dict[str, np.ndarray]:
+    """The demos as named arrays (``demos.npz``)."""
+    return {
+        "features": demo.features,
+        "actions": demo.actions,
+        "states": demo.states,
+        "rewards": demo.rewards,
+        "lambdas": demo.lambdas,
+        "objective": demo.objective,
+    }
+
+
+def load_demos(path) -> TaskRollout:
+    """Demos saved by :func:`demo_arrays` (plain arrays, loaded without unpickling)."""
+    with np.load(path, allow_pickle=False) as z:
+        return TaskRollout(
+            z["rewards"], z["objective"], z["lambdas"], z["states"], z["actions"], z["features"]
+        )
+
+
 def scaled_actions(task: Task, actions: np.ndarray) -> np.ndarray:
     """Actions onto [-1, 1] (the network's tanh range), kept off the ends."""
     low, high = task.action_low, task.action_high
@@ -207,6 +227,13 @@ def train_recurrent(task: Task, demo: TaskRollout, cfg: dict[str, Any]) -> tuple
             row.update(_judge(pol, task, cfg, "recurrent", demo, epoch))
             if row["confirmed"]:
                 chosen = pol
+            print(
+                f"[recurrent] epoch {epoch}: mse {row['mse']:.5f}, margin {row['margin']:+.4f}, "
+                f"imitation JS {row.get('imitation_js', float('nan')):.4f} / "
+                f"{row.get('imitation_limit', float('nan')):.4f}, confirmed {row['confirmed']} "
+                f"({row['wall_s']:.0f} s)",
+                flush=True,
+            )
         history.append(row)
         if chosen is not None:
             break

@@ -49,8 +49,12 @@ def run_task_graph(
     action_topic: str | None = None,
     log_dir: str | Path | None = None,
     timeout: float = 600.0,
+    sim_params: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Run the graph for ``steps`` lock-step steps, write the bag, return what it did."""
+    """Run the graph for ``steps`` steps, write the bag, return what it did (with every node's
+    last ``/diagnostics`` counters). ``sim_params`` override the sim's parameters, e.g.
+    ``{"mode": "fixed_rate", "rate_hz": 20.0}``: the check is then expected to fail, since a
+    fixed-rate graph applies the latest action, not the one of each step."""
     task = load_task(task_name, task_config)
     policy = load_task_policy(policy_path, task)
     default_state, default_action = tm.default_topics(task)
@@ -93,7 +97,14 @@ def run_task_graph(
             NodeProcess(
                 "acrl_sim",
                 "task_sim_node",
-                {**common, **topics, "seed": seed, "max_steps": steps, "wait_subscribers": 4},
+                {
+                    **common,
+                    **topics,
+                    "seed": seed,
+                    "max_steps": steps,
+                    "wait_subscribers": 4,
+                    **(sim_params or {}),
+                },
                 env=env,
                 log_path=logs / "sim.log" if logs else None,
             )
@@ -119,7 +130,7 @@ def run_task_graph(
                 f"the graph made {recorder.count(state_topic) - 1} of {steps} steps "
                 f"in {timeout:.0f} s"
             )
-        time.sleep(0.2)  # the last lambda's duplicates, if any, before the bag is written
+        time.sleep(1.2)  # the last messages and each node's final /diagnostics
         recorder.write_bag(bag, provenance(task, policy.kind, policy.sha256))
     finally:
         for p in procs:
@@ -132,6 +143,7 @@ def run_task_graph(
         "steps_per_s": round(steps / wall, 1),
         "bag": str(bag),
         "topics": [state_topic, action_topic],
+        "diagnostics": dict(recorder.diagnostics),
         "check": check_run(run, task, policy, seed),
         **figures(run, task),
     }

@@ -26,10 +26,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import shutil
 import sys
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -57,22 +59,58 @@ class Stages:
         self.out, self.force = out, force
         self.timings: dict[str, float] = {}
 
-    def run(self, name: str, key: Any, fn: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+    def run_many(
+        self, items: list[tuple[str, Any, Callable[..., dict[str, Any]], tuple]], workers: int
+    ) -> dict[str, dict[str, Any]]:
+        """Stages ``(name, key, fn, args)`` that do not depend on each other; those not up to
+        date run ``fn(*args)`` in up to ``workers`` processes at once (one torch thread
+        each), or here when ``workers`` is 1."""
+        results: dict[str, dict[str, Any]] = {}
+        todo = []
+        for name, key, fn, args in items:
+            held = self._held(name, key)
+            if held is not None:
+                results[name] = held
+            else:
+                todo.append((name, key, fn, args))
+        if workers > 1 and len(todo) > 1:
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx) as pool:
+                t0 = time.monotonic()
+                print(f"[{', '.join(n for n, *_ in todo)}] running side by side", flush=True)
+                futures = {n: (k, pool.submit(fn, *args)) for n, k, fn, args in todo}
+                for name, (key, fut) in futures.items():
+                    results[name] = self._record(name, key, fut.result(), t0)
+        else:
+            for name, key, fn, args in todo:
+                results[name] = self.run(name, key, lambda f=fn, a=args: f(*a))
+        return results
+
+    def _held(self, name: str, key: Any) -> dict[str, Any] | None:
         record = self.out / f"{name}.stage.json"
-        h = content_hash(key)
-        if not self.force and record.exists():
-            data = json.loads(record.read_text())
-            if data.get("hash") == h:
-                print(f"[{name}] up to date ({h})", flush=True)
-                self.timings[name] = 0.0
-                return data["result"]
-        print(f"[{name}] running", flush=True)
-        t0 = time.monotonic()
-        result = fn()
+        if self.force or not record.exists():
+            return None
+        data = json.loads(record.read_text())
+        if data.get("hash") != content_hash(key):
+            return None
+        print(f"[{name}] up to date ({data['hash']})", flush=True)
+        self.timings[name] = 0.0
+        return data["result"]
+
+    def _record(self, name: str, key: Any, result: dict[str, Any], t0: float) -> dict[str, Any]:
         self.timings[name] = round(time.monotonic() - t0, 1)
-        record.write_text(json.dumps({"hash": h, "result": result}) + "\n")
+        record = self.out / f"{name}.stage.json"
+        record.write_text(json.dumps({"hash": content_hash(key), "result": result}) + "\n")
         print(f"[{name}] done in {self.timings[name]:.1f} s", flush=True)
         return result
+
+    def run(self, name: str, key: Any, fn: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+        held = self._held(name, key)
+        if held is not None:
+            return held
+        print(f"[{name}] running", flush=True)
+        t0 = time.monotonic()
+        return self._record(name, key, fn(), t0)
 
 
 def parse(argv: list[str] | None) -> tuple[argparse.Namespace, Task, dict[str, Any]]:
@@ -96,6 +134,39 @@ def parse(argv: list[str] | None) -> tuple[argparse.Namespace, Task, dict[str, A
     return args, task, cfg
 
 
+def _train_stage(
+    task: Task, cfg: dict[str, Any], learner: str, budget: int, out: Path
+) -> dict[str, Any]:
+    """One SAC learner (a stage; may run in a worker process)."""
+    _, rep = learners.train(
+        task,
+        cfg,
+        learner,
+        budget,
+        out / f"{learner}.json",
+        out / f"{learner}.train.csv",
+        out / "tb" / learner,
+    )
+    keys = ("env_steps", "wall_s", "env_steps_per_s", "reached_criterion_at", "exported_env_steps")
+    return {k: rep[k] for k in keys} | {"multiplier_final": rep.get("multiplier_final")}
+
+
+def _distil_stage(
+    task: Task, cfg: dict[str, Any], kind: str, demo_path: Path, out: Path
+) -> dict[str, Any]:
+    """One lambda-free distiller from the saved demos (a stage; may run in a worker process)."""
+    demo = distill.load_demos(demo_path)
+    trainer = distill.train_recurrent if kind == "recurrent" else distill.train_memoryless
+    policy, rep = trainer(task, demo, cfg)
+    save_policy(policy, out / f"{kind}.json")
+    return {
+        "wall_s": rep["wall_s"],
+        "epochs": len(rep["epochs"]),
+        "stopped_at_criterion": rep.get("stopped_at_criterion"),
+        "last": rep["epochs"][-1],
+    }
+
+
 def _evaluate(task: Task, path: Path, kind: str, cfg: dict[str, Any]) -> dict[str, Any]:
     policy = load_task_policy(path, task)
     summary, _ = evaluate(
@@ -114,38 +185,27 @@ def run(
 ) -> dict[str, Any]:
     """Every stage; returns the summary (also written to ``out/summary.json``)."""
     out.mkdir(parents=True, exist_ok=True)
+    if cfg["eta"]:
+        from gail_trainer.task_pipeline.eta import estimate, line
+
+        eta = estimate(task, cfg)
+        print(line(eta), flush=True)
+        (out / "eta.json").write_text(json.dumps(eta, indent=1) + "\n")
     st = Stages(out, force)
     base = {"task": task.to_dict(), "cfg": cfg}
     t_job = time.monotonic()
 
-    def train(learner: str, budget: int) -> Callable[[], dict[str, Any]]:
-        def fn() -> dict[str, Any]:
-            _, rep = learners.train(
-                task,
-                cfg,
-                learner,
-                budget,
-                out / f"{learner}.json",
-                out / f"{learner}.train.csv",
-                out / "tb" / learner,
-            )
-            return {
-                k: rep[k]
-                for k in (
-                    "env_steps",
-                    "wall_s",
-                    "env_steps_per_s",
-                    "reached_criterion_at",
-                    "exported_env_steps",
-                )
-            } | {"multiplier_final": rep.get("multiplier_final")}
-
-        return fn
-
-    trained = {"expert": st.run("expert", base, train("expert", cfg["expert_budget"]))}
+    trained = st.run_many(
+        [("expert", base, _train_stage, (task, cfg, "expert", cfg["expert_budget"], out))], 1
+    )
     budget = cfg["baseline_budget"] or trained["expert"]["env_steps"]
-    for learner in ("primal_dual", "unconstrained"):
-        trained[learner] = st.run(learner, [base, learner, budget], train(learner, budget))
+    trained |= st.run_many(
+        [
+            (learner, [base, learner, budget], _train_stage, (task, cfg, learner, budget, out))
+            for learner in ("primal_dual", "unconstrained")
+        ],
+        cfg["workers"],
+    )
     summaries: dict[str, dict[str, Any]] = {}
     for learner in learners.LEARNERS:
         kind = learners.judged_as(learner)
@@ -157,40 +217,22 @@ def run(
     expert = load_task_policy(out / "expert.json", task)
     steps = cfg["demo_steps"] or task.spec.run_steps
     demo = distill.demos(expert, task, cfg["demo_runs"], steps, cfg["deterministic"])
-    np.savez_compressed(
-        out / "demos.npz",
-        features=demo.features,
-        actions=demo.actions,
-        states=demo.states,
-        rewards=demo.rewards,
-        lambdas=demo.lambdas,
+    demo_path = out / "demos.npz"
+    np.savez_compressed(demo_path, **distill.demo_arrays(demo))
+    trained |= st.run_many(
+        [
+            (kind, [base, trained["expert"]], _distil_stage, (task, cfg, kind, demo_path, out))
+            for kind in ("recurrent", "memoryless")
+        ],
+        cfg["workers"],
     )
-
-    def distil(kind: str) -> Callable[[], dict[str, Any]]:
-        def fn() -> dict[str, Any]:
-            trainer = distill.train_recurrent if kind == "recurrent" else distill.train_memoryless
-            policy, rep = trainer(task, demo, cfg)
-            save_policy(policy, out / f"{kind}.json")
-            return {
-                "wall_s": rep["wall_s"],
-                "epochs": len(rep["epochs"]),
-                "stopped_at_criterion": rep.get("stopped_at_criterion"),
-                "last": rep["epochs"][-1],
-            }
-
-        return fn
-
     for kind, judged in (("recurrent", "recurrent"), ("memoryless", "distilled")):
-        trained[kind] = st.run(kind, [base, trained["expert"]], distil(kind))
 
         def ev(k: str = kind, j: str = judged) -> dict[str, Any]:
             s = _evaluate(task, out / f"{k}.json", j, cfg)
+            pol = load_task_policy(out / f"{k}.json", task)
             s["imitation"] = distill.imitation(
-                load_task_policy(out / f"{k}.json", task),
-                task,
-                demo,
-                cfg["deterministic"],
-                FINAL_SEED + 77,
+                pol, task, demo, cfg["deterministic"], FINAL_SEED + 77
             )
             return s
 

@@ -4,9 +4,10 @@
   lambda drawn per episode; evaluated under Algorithm 2 every ``eval_every`` transitions and,
   exported at the evaluation that meets the per-run criterion by ``stop_margin``, whose
   confirmation on fresh seeds meets it too, and that has the best objective of those. With
-  ``stop_on_criterion`` training stops ``patience`` evaluations after that best one (at the
-  first confirmed one for a task without an objective, as the thesis pipeline's expert): a
-  policy that meets the requirements by giving up the objective is not where to stop.
+  ``stop_on_criterion`` training stops once ``patience`` evaluations have passed without a
+  confirmed gain of more than ``patience_delta`` (relative) in the objective (at the first
+  confirmed one for a task without an objective, as the thesis pipeline's expert): a policy that
+  meets the requirements by giving up the objective is not where to stop.
 * ``primal_dual``: the SAC-Lagrangian baseline, SAC on ``features(s)`` with one multiplier
   updated online by Algorithm 2 on the batch's constraint rewards (logged per step).
 * ``unconstrained``: SAC on r_0 alone, the yardstick of what the requirements cost.
@@ -59,6 +60,7 @@ class TaskEvalCallback(BaseCallback):
         self.reached: dict[str, Any] | None = None
         self.reached_policy: Policy | None = None
         self.since_best = 0
+        self.reference: float | None = None  #: the objective patience counts gains from
 
     def _evaluate(self, seed: int) -> tuple[dict[str, Any], Policy]:
         pol = sac_policy(self.model, self.task, policy_kind(self.learner))
@@ -83,11 +85,15 @@ class TaskEvalCallback(BaseCallback):
             confirm, _ = self._evaluate(CONFIRM_SEED + len(self.log.history))
             row["confirmed"] = bool(confirm["meets_criterion"])
         self.log.append(row)
-        better = self.reached is None or row["objective_mean"] > self.reached["objective_mean"]
-        if row["confirmed"] and better:
+        obj = row["objective_mean"]
+        if row["confirmed"] and (self.reached is None or obj > self.reached["objective_mean"]):
             self.reached, self.reached_policy = row, pol
-            self.since_best = 0
-        elif self.reached is not None:
+        # patience counts evaluations since the last gain of more than patience_delta
+        # (relative) over the objective of the one before it
+        gain = self.cfg["patience_delta"] * abs(self.reference or 0.0)
+        if row["confirmed"] and (self.reference is None or obj > self.reference + gain):
+            self.reference, self.since_best = obj, 0
+        elif self.reference is not None:
             self.since_best += 1
         patience = self.cfg["patience"] if self.task.has_objective else 0
         return not (self.cfg["stop_on_criterion"] and self.reached and self.since_best >= patience)

@@ -1,0 +1,88 @@
+"""``half_cheetah_velocity``: Safety-Gymnasium's ``SafetyHalfCheetahVelocity-v1``, rebuilt on
+gymnasium's own ``HalfCheetah-v5`` (MuJoCo), as a task of the API (offline stages only).
+
+* objective r_0: HalfCheetah-v5's reward (forward velocity minus 0.1 |a|^2), unchanged;
+* cost: 1 at a step whose forward velocity ``info["x_velocity"]`` (the x displacement of the
+  torso over the step, divided by dt, as Safety-Gymnasium's velocity tasks compute it) exceeds
+  ``velocity_threshold``. Safety-Gymnasium's ``safety_gymnasium/tasks/safe_velocity/
+  safety_half_cheetah_velocity_v1.py`` uses 3.2096 (its v0, 2.8795);
+* requirement ``speed_ok``: r_1 = 1 - cost with c_1 = 1 - budget / 1000, the benchmark's cost
+  limit of 25 per 1,000-step episode (c_1 = 0.975);
+* runs of 1,000 steps, as the benchmark's episodes.
+
+Safety-Gymnasium itself is not used: its pins (gymnasium 0.28, mujoco 2.3.3) conflict with
+ours. The state is the env's 17-d observation, which is also the policy's input.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from acrl_sim.tasks.api import SPEC_KEYS, TaskError, TaskSpec, check_keys, parse_spec, take
+from acrl_sim.tasks.gym_adapter import GymTask
+
+#: Safety-Gymnasium SafetyHalfCheetahVelocity-v1's threshold (m/s) and budget per 1,000 steps
+VELOCITY_THRESHOLD_V1 = 3.2096
+COST_LIMIT = 25.0
+DEFAULT_SPEC = TaskSpec(
+    requirements=(1.0 - COST_LIMIT / 1000.0,),
+    eta=0.5,
+    epoch=1,
+    lambda_max=20.0,
+    lambda_scale=20.0,
+    episode_steps=1000,
+    run_steps=1000,
+    reward_floor=1.0,
+    margin=0.005,
+)
+
+
+class HalfCheetahVelocityTask(GymTask):
+    """HalfCheetah-v5 with the velocity cost of SafetyHalfCheetahVelocity-v1 as a requirement."""
+
+    name: ClassVar[str] = "half_cheetah_velocity"
+    objective_name = "return_rate"
+    step_period = 0.05
+
+    def __init__(
+        self,
+        spec: TaskSpec = DEFAULT_SPEC,
+        velocity_threshold: float = VELOCITY_THRESHOLD_V1,
+        source: str = "<defaults>",
+    ) -> None:
+        if velocity_threshold <= 0:
+            raise TaskError(f"{source}: velocity_threshold must be > 0")
+        self.velocity_threshold = float(velocity_threshold)
+        super().__init__("HalfCheetah-v5", {}, "x_velocity", ("speed_ok",), spec, None, source)
+
+    @classmethod
+    def from_config(cls, data: dict | None, source: str = "<dict>") -> HalfCheetahVelocityTask:
+        try:
+            top = check_keys(
+                data, SPEC_KEYS | {"task", "velocity_threshold", "cost_limit"}, "<top>"
+            )
+            limit = take(top, "cost_limit", float, COST_LIMIT)
+            if not 0 <= limit <= 1000:
+                raise TaskError("cost_limit: expected a number of steps in 0..1000")
+            spec_data = {"requirements": [1.0 - limit / 1000.0], **top}
+            spec = parse_spec(spec_data, DEFAULT_SPEC, 1)
+            thr = take(top, "velocity_threshold", float, VELOCITY_THRESHOLD_V1)
+            return cls(spec, thr, source)
+        except TaskError as exc:
+            raise TaskError(f"{source}: {exc}") from None
+
+    def config(self) -> dict[str, Any]:
+        return {
+            "env": self.env_name,
+            "velocity_threshold": self.velocity_threshold,
+            "cost_limit": round((1.0 - self.spec.requirements[0]) * 1000.0, 9),
+        }
+
+    def cost(self, info: dict[str, Any]) -> float:
+        """Safety-Gymnasium's velocity cost of one step."""
+        return float(info["x_velocity"] > self.velocity_threshold)
+
+    def constraint_values(self, info: dict[str, Any]) -> np.ndarray:
+        return np.array([1.0 - self.cost(info)])
