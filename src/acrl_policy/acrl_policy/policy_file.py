@@ -45,8 +45,9 @@ lambda_i / lambda_scale ...]`` in layout order. Architectures:
   history, in place of lambda.
 
 * ``gaussian_gru`` (kind ``recurrent``, a task policy's sequence-BC learner): the same GRU cell,
-  then ``mu.*`` (``(action_dim, H)``) from the new hidden state; the action is ``tanh(mu)``, the
-  fitted mean (no sampling).
+  then ``mu.*`` (``(action_dim, H)``) from the new hidden state, or with ``head_hidden`` W from
+  ``tanh(head [h_t, x_t])`` (``head.weight (W, H + obs_dim)``, ``mu.weight (action_dim, W)``);
+  the action is ``tanh(mu)``, the fitted mean (no sampling).
 
 Every kind's 2-d output is a direction; :meth:`Policy.act` returns it at unit length, as the
 simulator applies it. Inference is numpy only (no torch needed to serve a policy).
@@ -489,14 +490,19 @@ def _read_arrays(npz: Path) -> dict[str, np.ndarray]:
 def _expected_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
     if arch["type"] == "gaussian_gru":
         h, a = int(arch["hidden_size"]), int(arch["action_dim"])
-        return {
+        width = int(arch.get("head_hidden") or 0)
+        shapes = {
             "gru.weight_ih": (3 * h, arch["obs_dim"]),
             "gru.weight_hh": (3 * h, h),
             "gru.bias_ih": (3 * h,),
             "gru.bias_hh": (3 * h,),
-            "mu.weight": (a, h),
+            "mu.weight": (a, width or h),
             "mu.bias": (a,),
         }
+        if width:  # a tanh layer over [hidden state, input] before the mean
+            shapes["head.weight"] = (width, h + arch["obs_dim"])
+            shapes["head.bias"] = (width,)
+        return shapes
     if arch["type"] == "categorical_direction_gru":
         h, k = int(arch["hidden_size"]), int(arch["directions"])
         shapes = {

@@ -5,7 +5,7 @@
 # expert_budget: the most transitions the expert may take; it stops at a confirmed criterion.
 # The primal-dual baseline and unconstrained SAC get the transitions the expert took (the same
 # budget), or baseline_budget when it is > 0.
-# demos: the expert's runs under Algorithm 2 (its deterministic mean action), the distillers'
+# demos: the expert's runs under Algorithm 2 (sampled actions, labelled with its mean), the distillers'
 # data. recurrent_*: sequence BC of a GRU over the features; memoryless_*: BC of an MLP on s.
 default:
   seed: 0
@@ -29,18 +29,22 @@ default:
   final_runs: 100
   demo_runs: 256
   demo_steps: 0              # 0: the task's run_steps
+  demo_sampled: true         # demos execute the expert's sampled actions, labelled with its mean
   recurrent_hidden: 64
+  recurrent_head: 128        # a tanh layer over [memory, features] before the action (0: none)
   recurrent_epochs: 60
   recurrent_lr: 0.003
   recurrent_batch: 64
   recurrent_chunk: 500       # truncated BPTT window; the hidden state is carried across windows
   recurrent_eval_every: 5
   memoryless_epochs: 30
+  memoryless_rounds: 4       # DAgger rounds of the memoryless learner
+  dagger_runs: 64            # student runs labelled by the expert per DAgger round (0: BC only)
   graph_steps: 3000          # steps of each live-graph run (0: no graph stage)
   workers: 2                 # independent stages (the baselines, the distillers) side by side
   eta: true                  # print an ETA from short probes before the first stage
   torch_threads: 1
-  deterministic: true        # evaluate and record the expert's mean action
+  deterministic: true        # evaluate every policy with its mean action
 tiny:
   expert_budget: 20000
   num_envs: 16
@@ -58,5 +62,7 @@ tiny:
   recurrent_eval_every: 1
   recurrent_chunk: 100
   memoryless_epochs: 2
+  memoryless_rounds: 1
+  dagger_runs: 4
   graph_steps: 100
   eta: false

@@ -1,8 +1,10 @@
 """Lambda-free policies of a task from the expert's demos: a recurrent GRU (sequence BC) and
 a memoryless MLP (BC). No ROS.
 
-**Demos.** The expert's runs under Algorithm 2 (:func:`demos`): its features and its action at
-every step. The expert acts on lambda_t, and lambda_t is a function of the run's history of
+**Demos.** The expert's runs under Algorithm 2 (:func:`demos`), executing its sampled actions
+(``demo_sampled``, as the thesis's demos do; a deterministic expert shows only its own narrow
+paths), with its features and its mean action at every state: the students fit the mean.
+The expert acts on lambda_t, and lambda_t is a function of the run's history of
 constraint rewards, which are functions of the states visited; the task's features carry the
 constraint-relevant parts of the state (for ``diff_drive``: inside the dock, inside each hazard,
 the distance to each edge), so a policy with memory over the features alone can act as the
@@ -20,10 +22,23 @@ one exported), else the last is exported.
 
 **Memoryless**: an MLP on the features with the same head and loss; judged in expectation.
 
-**Imitation** (tasks with a top view): the JS divergence between the occupancy of (x, y) of the
-policy's runs and the demos', under the demos' protocol and with the same sample size: the policy
-over half the demos' runs (fresh seeds) against the demos' second half, limit twice the JS
-between the demos' two halves.
+**DAgger** (given the expert, ``dagger_runs`` > 0). Cloning the demos alone fails in closed loop:
+on ``diff_drive`` the GRU's squared error fell to 0.006 while its runs left the demos' states
+for good (imitation JS 0.86 to 0.99, no time in the dock), since deterministic demos show only
+the expert's own narrow paths. So the student drives: after every evaluation that is not
+confirmed, ``dagger_runs`` runs of the current student are labelled, state by state, with the
+expert's action pi(s_t, lambda_t), lambda_t from Algorithm 2 along the student's own run, and
+added to the data (as whole runs from step 0, for the GRU). The imitation JS still compares with
+the expert's own runs.
+
+**Imitation** (tasks with a top view), reported, not a stop condition: the JS divergence
+between the occupancy of (x, y) of the policy's runs and the expert's, under the protocol both
+are evaluated by (deterministic actions) and with the same sample size: the policy over half of
+the expert's reference runs (:func:`reference`, fresh seeds) against their second half, limit
+twice the JS between the two halves. Between deterministic policies this is far stricter than
+the task: every expert run settles on one thin patrol cycle (split-half JS 0.0024 on
+``diff_drive``), and a student that meets the per-run criterion on a cycle a few cells away
+scores a JS near 0.8.
 """
 
 from __future__ import annotations
@@ -44,33 +59,58 @@ from gail_trainer.threads import set_threads
 
 #: the seed of the demos' runs (the evaluations use others)
 DEMO_SEED = 50_000
+#: the seed of the DAgger rounds' student runs (plus the epoch)
+DAGGER_SEED = 60_000
 #: occupancy histogram cells a side
 OCC_BINS = 50
 
 
-def demos(expert: Policy, task: Task, runs: int, steps: int, deterministic: bool) -> TaskRollout:
-    """The expert's runs under Algorithm 2, with its features and actions."""
-    return rollout(expert, task, runs, steps, DEMO_SEED, deterministic, keep_demo=True)
+def demos(expert: Policy, task: Task, runs: int, steps: int, sampled: bool) -> TaskRollout:
+    """The expert's runs under Algorithm 2, with its features, its actions and its mean action
+    at every state (``labels``); ``sampled``: the runs execute its sampled actions."""
+    return rollout(
+        expert, task, runs, steps, DEMO_SEED, not sampled, keep_demo=True, labeller=expert
+    )
 
 
-def demo_arrays(demo: TaskRollout) -> dict[str, np.ndarray]:
-    """The demos as named arrays (``demos.npz``)."""
+def reference(expert: Policy, task: Task, runs: int, steps: int) -> np.ndarray:
+    """The states of the expert's deterministic runs: what imitation is judged against."""
+    return rollout(expert, task, runs, steps, DEMO_SEED + 1, True).states
+
+
+def demo_arrays(demo: TaskRollout, ref: np.ndarray) -> dict[str, np.ndarray]:
+    """The demos and the reference runs' states as named arrays (``demos.npz``)."""
     return {
         "features": demo.features,
         "actions": demo.actions,
+        "labels": demo.labels,
         "states": demo.states,
         "rewards": demo.rewards,
         "lambdas": demo.lambdas,
         "objective": demo.objective,
+        "reference": ref,
     }
 
 
-def load_demos(path) -> TaskRollout:
-    """Demos saved by :func:`demo_arrays` (plain arrays, loaded without unpickling)."""
+def load_demos(path) -> tuple[TaskRollout, np.ndarray]:
+    """Demos and reference saved by :func:`demo_arrays` (plain arrays, no unpickling)."""
     with np.load(path, allow_pickle=False) as z:
-        return TaskRollout(
-            z["rewards"], z["objective"], z["lambdas"], z["states"], z["actions"], z["features"]
+        demo = TaskRollout(
+            z["rewards"],
+            z["objective"],
+            z["lambdas"],
+            z["states"],
+            z["actions"],
+            z["features"],
+            z["labels"],
         )
+        return demo, z["reference"]
+
+
+def targets(task: Task, demo: TaskRollout) -> np.ndarray:
+    """What the students fit: the expert's mean action at every demo state, on [-1, 1]."""
+    a = demo.labels if demo.labels is not None else demo.actions
+    return scaled_actions(task, a).astype(np.float32)
 
 
 def scaled_actions(task: Task, actions: np.ndarray) -> np.ndarray:
@@ -92,28 +132,36 @@ def occupancy(task: Task, states: np.ndarray) -> np.ndarray | None:
 
 
 def imitation(
-    policy: Policy, task: Task, demo: TaskRollout, deterministic: bool, seed: int
+    policy: Policy, task: Task, ref: np.ndarray | None, deterministic: bool, seed: int
 ) -> dict[str, Any] | None:
-    """Imitation JS under the demos' protocol, against twice the demos' split-half JS."""
-    if demo.states is None or task.top_view() is None:
+    """Imitation JS against the expert's runs ``ref`` (states ``(T+1, R, d)``) under their
+    protocol, against twice their split-half JS."""
+    if ref is None or task.top_view() is None:
         return None
-    runs, steps = demo.rewards.shape[1], demo.rewards.shape[0]
+    steps, runs = ref.shape[0] - 1, ref.shape[1]
     half = runs // 2
     ro = rollout(policy, task, half, steps, seed, deterministic)
-    a, b = demo.states[:-1, :half], demo.states[:-1, half:]
+    a, b = ref[:-1, :half], ref[:-1, half:]
     limit = 2.0 * js_divergence(occupancy(task, a), occupancy(task, b))
     js = js_divergence(occupancy(task, ro.states[:-1]), occupancy(task, b))
     return {"js": round(js, 5), "limit": round(limit, 5), "met": bool(js <= limit)}
 
 
 class GRUPolicyNet(torch.nn.Module):
-    def __init__(self, k: int, hidden: int, a: int) -> None:
+    """A GRU over the features; the mean action from ``tanh(head [h_t, x_t])`` (``head`` > 0:
+    the input reaches the action directly, the memory adds what the history tells) or from
+    ``h_t`` alone."""
+
+    def __init__(self, k: int, hidden: int, a: int, head: int = 0) -> None:
         super().__init__()
         self.gru = torch.nn.GRU(k, hidden, batch_first=False)
-        self.mu = torch.nn.Linear(hidden, a)
+        self.head = torch.nn.Linear(hidden + k, head) if head else None
+        self.mu = torch.nn.Linear(head or hidden, a)
 
     def forward(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         out, h = self.gru(x, h)
+        if self.head is not None:
+            out = torch.tanh(self.head(torch.cat([out, x], dim=-1)))
         return torch.tanh(self.mu(out)), h
 
 
@@ -127,12 +175,15 @@ def _export_gru(net: GRUPolicyNet, task: Task, extra: dict[str, Any]) -> Policy:
         "mu.weight": net.mu.weight,
         "mu.bias": net.mu.bias,
     }
+    if net.head is not None:
+        w["head.weight"], w["head.bias"] = net.head.weight, net.head.bias
     weights = {k: v.detach().numpy().astype(np.float64) for k, v in w.items()}
     arch = {
         "type": "gaussian_gru",
         "activation": "tanh",
         "hidden_size": g.hidden_size,
         "obs_dim": g.input_size,
+        "head_hidden": net.head.out_features if net.head is not None else 0,
     }
     return make_task_policy("recurrent", task, arch, weights, extra)
 
@@ -166,7 +217,7 @@ def _export_mlp(net: torch.nn.Sequential, task: Task, extra: dict[str, Any]) -> 
 
 
 def _judge(
-    policy: Policy, task: Task, cfg: dict[str, Any], kind: str, demo: TaskRollout, n: int
+    policy: Policy, task: Task, cfg: dict[str, Any], kind: str, ref: np.ndarray | None, n: int
 ) -> dict[str, Any]:
     """One evaluation row: the criterion, its confirmation on fresh seeds, the imitation JS."""
     det = cfg["deterministic"]
@@ -174,11 +225,13 @@ def _judge(
         policy, task, kind, cfg["eval_runs"], seed=EVAL_SEED + n, deterministic=det
     )
     row: dict[str, Any] = {"margin": summary["margin"], **log_row(summary), "confirmed": False}
-    imit = imitation(policy, task, demo, det, EVAL_SEED + 500 + n)
+    imit = imitation(policy, task, ref, det, EVAL_SEED + 500 + n)
     if imit is not None:
         row.update(imitation_js=imit["js"], imitation_limit=imit["limit"])
-    ok = summary["meets_criterion"] and (imit is None or imit["met"])
-    if ok:
+    # the stop is the criterion, confirmed; imitation is reported beside it (between two
+    # deterministic policies, each tracing a thin limit cycle, occupancy JS is far stricter
+    # than the task: see the module)
+    if summary["meets_criterion"]:
         confirm, _ = evaluate(
             policy, task, kind, cfg["eval_runs"], seed=CONFIRM_SEED + n, deterministic=det
         )
@@ -186,21 +239,39 @@ def _judge(
     return row
 
 
-def train_recurrent(task: Task, demo: TaskRollout, cfg: dict[str, Any]) -> tuple[Policy, dict]:
-    """Sequence BC of the GRU on the demos; stops at a confirmed criterion (see the module)."""
+def dagger_round(
+    student: Policy, expert: Policy, task: Task, runs: int, steps: int, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The student's own runs, every state labelled with the expert's action (features
+    ``(T, runs, k)``, labels scaled to [-1, 1])."""
+    ro = rollout(
+        student, task, runs, steps, seed, True, keep_states=False, keep_demo=True, labeller=expert
+    )
+    return ro.features, scaled_actions(task, ro.labels).astype(np.float32)
+
+
+def train_recurrent(
+    task: Task,
+    demo: TaskRollout,
+    cfg: dict[str, Any],
+    expert: Policy | None = None,
+    ref: np.ndarray | None = None,
+) -> tuple[Policy, dict]:
+    """Sequence BC of the GRU on the demos, and with ``expert`` DAgger rounds; stops at a
+    confirmed criterion (see the module)."""
     set_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
     rng = np.random.default_rng(cfg["seed"])
     x = torch.from_numpy(demo.features.astype(np.float32))  # (T, R, k)
-    y = torch.from_numpy(scaled_actions(task, demo.actions).astype(np.float32))
-    steps, runs, k = x.shape
-    net = GRUPolicyNet(k, cfg["recurrent_hidden"], task.action_dim)
+    y = torch.from_numpy(targets(task, demo))
+    steps, runs, k = x.shape  # an epoch: as many runs as the demos, drawn from all the data
+    net = GRUPolicyNet(k, cfg["recurrent_hidden"], task.action_dim, cfg["recurrent_head"])
     opt = torch.optim.Adam(net.parameters(), lr=cfg["recurrent_lr"])
     history: list[dict[str, Any]] = []
     t0 = time.monotonic()
     chosen: Policy | None = None
     for epoch in range(1, cfg["recurrent_epochs"] + 1):
-        order = rng.permutation(runs)
+        order = rng.permutation(x.shape[1])[:runs]
         total = 0.0
         for start in range(0, runs, cfg["recurrent_batch"]):
             idx = torch.from_numpy(order[start : start + cfg["recurrent_batch"]])
@@ -224,9 +295,16 @@ def train_recurrent(task: Task, demo: TaskRollout, cfg: dict[str, Any]) -> tuple
         }
         if epoch % cfg["recurrent_eval_every"] == 0 or epoch == cfg["recurrent_epochs"]:
             pol = _export_gru(net, task, {})
-            row.update(_judge(pol, task, cfg, "recurrent", demo, epoch))
+            row.update(_judge(pol, task, cfg, "recurrent", ref, epoch))
             if row["confirmed"]:
                 chosen = pol
+            elif expert is not None and cfg["dagger_runs"]:
+                fx, fy = dagger_round(
+                    pol, expert, task, cfg["dagger_runs"], steps, DAGGER_SEED + epoch
+                )
+                x = torch.cat([x, torch.from_numpy(fx)], dim=1)
+                y = torch.cat([y, torch.from_numpy(fy)], dim=1)
+                row["dagger_runs_total"] = int(x.shape[1] - runs)
             print(
                 f"[recurrent] epoch {epoch}: mse {row['mse']:.5f}, margin {row['margin']:+.4f}, "
                 f"imitation JS {row.get('imitation_js', float('nan')):.4f} / "
@@ -238,7 +316,7 @@ def train_recurrent(task: Task, demo: TaskRollout, cfg: dict[str, Any]) -> tuple
         if chosen is not None:
             break
     report = {
-        "learner": "recurrent sequence BC (GRU)",
+        "learner": "recurrent sequence BC (GRU)" + (" with DAgger" if expert is not None else ""),
         "epochs": history,
         "stopped_at_criterion": chosen is not None,
         "wall_s": round(time.monotonic() - t0, 1),
@@ -247,23 +325,31 @@ def train_recurrent(task: Task, demo: TaskRollout, cfg: dict[str, Any]) -> tuple
     return policy, report
 
 
-def train_memoryless(task: Task, demo: TaskRollout, cfg: dict[str, Any]) -> tuple[Policy, dict]:
-    """BC of an MLP pi(s) on the demos' (features, action) pairs."""
+def train_memoryless(
+    task: Task,
+    demo: TaskRollout,
+    cfg: dict[str, Any],
+    expert: Policy | None = None,
+    ref: np.ndarray | None = None,
+) -> tuple[Policy, dict]:
+    """BC of an MLP pi(s) on the demos' (features, action) pairs; with ``expert``, a DAgger
+    round after every ``memoryless_epochs / (memoryless_rounds + 1)`` epochs."""
     set_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
     rng = np.random.default_rng(cfg["seed"])
     x = torch.from_numpy(demo.features.reshape(-1, demo.features.shape[-1]).astype(np.float32))
-    y = torch.from_numpy(
-        scaled_actions(task, demo.actions.reshape(-1, task.action_dim)).astype(np.float32)
-    )
+    y = torch.from_numpy(targets(task, demo).reshape(-1, task.action_dim))
     net = _mlp(x.shape[1], list(cfg["net_arch"]), task.action_dim)
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     history: list[dict[str, Any]] = []
     t0 = time.monotonic()
+    n, steps = len(x), demo.features.shape[0]  # an epoch: as many pairs as the demos have
+    rounds = cfg["memoryless_rounds"] if expert is not None and cfg["dagger_runs"] else 0
+    every = max(1, cfg["memoryless_epochs"] // (rounds + 1))
     for epoch in range(1, cfg["memoryless_epochs"] + 1):
-        order = torch.from_numpy(rng.permutation(len(x)))
+        order = torch.from_numpy(rng.permutation(len(x))[:n])
         total = 0.0
-        for start in range(0, len(x), 4096):
+        for start in range(0, n, 4096):
             idx = order[start : start + 4096]
             loss = ((torch.tanh(net(x[idx])) - y[idx]) ** 2).mean()
             opt.zero_grad()
@@ -273,14 +359,25 @@ def train_memoryless(task: Task, demo: TaskRollout, cfg: dict[str, Any]) -> tupl
         history.append(
             {
                 "epoch": epoch,
-                "mse": round(total / len(x), 6),
+                "mse": round(total / n, 6),
                 "wall_s": round(time.monotonic() - t0, 1),
             }
         )
+        if rounds and epoch % every == 0 and epoch // every <= rounds:
+            fx, fy = dagger_round(
+                _export_mlp(net, task, {}),
+                expert,
+                task,
+                cfg["dagger_runs"],
+                steps,
+                DAGGER_SEED + 1000 + epoch,
+            )
+            x = torch.cat([x, torch.from_numpy(fx.reshape(-1, fx.shape[-1]))])
+            y = torch.cat([y, torch.from_numpy(fy.reshape(-1, fy.shape[-1]))])
     pol = _export_mlp(net, task, {})
-    history[-1].update(_judge(pol, task, cfg, "distilled", demo, 900))
+    history[-1].update(_judge(pol, task, cfg, "distilled", ref, 900))
     report = {
-        "learner": "memoryless BC (MLP)",
+        "learner": "memoryless BC (MLP)" + (" with DAgger" if rounds else ""),
         "epochs": history,
         "wall_s": round(time.monotonic() - t0, 1),
     }

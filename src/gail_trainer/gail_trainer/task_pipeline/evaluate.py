@@ -49,6 +49,7 @@ class TaskRollout:
     states: np.ndarray | None
     actions: np.ndarray | None = None
     features: np.ndarray | None = None
+    labels: np.ndarray | None = None  #: a labeller's action at every step (DAgger)
 
     @property
     def fractions(self) -> np.ndarray:
@@ -64,8 +65,11 @@ def rollout(
     deterministic: bool = False,
     keep_states: bool = True,
     keep_demo: bool = False,
+    labeller: Policy | None = None,
 ) -> TaskRollout:
-    """Run ``policy`` under Algorithm 2 (``keep_demo``: also its features and actions)."""
+    """Run ``policy`` under Algorithm 2 (``keep_demo``: also its features and actions;
+    ``labeller``: also the deterministic action of that expert at every state, with the lambda
+    Algorithm 2 gives along this run, clipped to the expert's training range [0, lambda_max])."""
     steps = steps or task.spec.run_steps
     sim = task.make_sim(runs, seed)
     rng = np.random.default_rng(seed + 7919)
@@ -79,6 +83,9 @@ def rollout(
     feats = np.empty((steps, runs, k), dtype=np.float32) if keep_demo else None
     actions = np.empty((steps, runs, task.action_dim), dtype=np.float32) if keep_demo else None
     memory = policy.initial_memory(runs) if policy.is_recurrent else None
+    labels = None
+    if labeller is not None:
+        labels = np.empty((steps, runs, task.action_dim), dtype=np.float32)
     for t in range(steps):
         f = sim.features()
         if states is not None:
@@ -88,12 +95,15 @@ def rollout(
         a = policy.act(f, lam if policy.is_expert else None, rng, deterministic, memory=memory)
         if keep_demo:
             feats[t], actions[t] = f, a
+        if labels is not None:  # lambda within the range the expert was trained on
+            lam_l = np.minimum(lam, task.spec.lambda_max) if labeller.is_expert else None
+            labels[t] = labeller.act(f, lam_l, None, True)
         _, r0, r = sim.step(a)
         rewards[t], objective[t] = r, r0
         dual.step(r)
     if states is not None:
         states[steps] = sim.states
-    return TaskRollout(rewards, objective, lambdas, states, actions, feats)
+    return TaskRollout(rewards, objective, lambdas, states, actions, feats, labels)
 
 
 def summarize(ro: TaskRollout, task: Task, crit: dict[str, Any] | None) -> dict[str, Any]:

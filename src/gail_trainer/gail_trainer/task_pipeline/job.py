@@ -155,9 +155,9 @@ def _distil_stage(
     task: Task, cfg: dict[str, Any], kind: str, demo_path: Path, out: Path
 ) -> dict[str, Any]:
     """One lambda-free distiller from the saved demos (a stage; may run in a worker process)."""
-    demo = distill.load_demos(demo_path)
+    demo, ref = distill.load_demos(demo_path)
     trainer = distill.train_recurrent if kind == "recurrent" else distill.train_memoryless
-    policy, rep = trainer(task, demo, cfg)
+    policy, rep = trainer(task, demo, cfg, load_task_policy(out / "expert.json", task), ref)
     save_policy(policy, out / f"{kind}.json")
     return {
         "wall_s": rep["wall_s"],
@@ -216,9 +216,10 @@ def run(
         )
     expert = load_task_policy(out / "expert.json", task)
     steps = cfg["demo_steps"] or task.spec.run_steps
-    demo = distill.demos(expert, task, cfg["demo_runs"], steps, cfg["deterministic"])
+    demo = distill.demos(expert, task, cfg["demo_runs"], steps, cfg["demo_sampled"])
+    ref = distill.reference(expert, task, cfg["demo_runs"], steps)
     demo_path = out / "demos.npz"
-    np.savez_compressed(demo_path, **distill.demo_arrays(demo))
+    np.savez_compressed(demo_path, **distill.demo_arrays(demo, ref))
     trained |= st.run_many(
         [
             (kind, [base, trained["expert"]], _distil_stage, (task, cfg, kind, demo_path, out))
@@ -232,7 +233,7 @@ def run(
             s = _evaluate(task, out / f"{k}.json", j, cfg)
             pol = load_task_policy(out / f"{k}.json", task)
             s["imitation"] = distill.imitation(
-                pol, task, demo, cfg["deterministic"], FINAL_SEED + 77
+                pol, task, ref, cfg["deterministic"], FINAL_SEED + 77
             )
             return s
 
