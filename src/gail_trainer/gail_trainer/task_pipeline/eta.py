@@ -1,8 +1,9 @@
 """The task job's ETA, from short probes on this machine before any stage runs. No ROS.
 
 Each stage's time is a probe's rate times the profile's budget: SAC's transitions per second
-(updates included) for the three learners, one evaluation run's step rate for the evaluations,
-and one GRU window's rate for the recurrent epochs. The expert's budget is an upper bound (it
+(updates included) for the three learners, one evaluation run's step rate for the evaluations
+and the DAgger runs, and one GRU window's rate for the recurrent epochs. Stages that run side by
+side (``workers`` > 1) count once. The expert's budget is an upper bound (it
 stops at its confirmed criterion), so the ETA is one too; the baselines are counted at it.
 """
 
@@ -71,14 +72,17 @@ def estimate(task: Task, cfg: dict[str, Any]) -> dict[str, Any]:
     eval_s = run / ev
     demo_steps = cfg["demo_steps"] or run
     recurrent_evals = max(1, cfg["recurrent_epochs"] // cfg["recurrent_eval_every"])
+    side_by_side = 1 if cfg["workers"] > 1 else 2  # the two baselines, the two distillers
     stages = {
         "expert": cfg["expert_budget"] / sac + 2 * evals * eval_s,
-        "primal_dual": budget / sac + budget // cfg["eval_every"] * eval_s,
-        "unconstrained": budget / sac + budget // cfg["eval_every"] * eval_s,
+        "baselines": side_by_side * (budget / sac + budget // cfg["eval_every"] * eval_s),
         "evaluate": 5 * eval_s * cfg["final_runs"] / cfg["eval_runs"],
         "demos": demo_steps / ev * cfg["demo_runs"] / cfg["eval_runs"],
-        "recurrent": cfg["recurrent_epochs"] * cfg["demo_runs"] * demo_steps / gru
-        + recurrent_evals * 3 * eval_s,
+        # the memoryless learner beside the recurrent one; one after it, at the GRU's rate (an
+        # MLP step costs less: an upper bound)
+        "distillers": cfg["recurrent_epochs"] * cfg["demo_runs"] * demo_steps / gru
+        + recurrent_evals * (3 * eval_s + cfg["dagger_runs"] * demo_steps / ev / cfg["eval_runs"])
+        + (side_by_side - 1) * cfg["memoryless_epochs"] * cfg["demo_runs"] * demo_steps / gru,
         "graph": 3 * (15.0 + cfg["graph_steps"] / 100.0),
     }
     return {
