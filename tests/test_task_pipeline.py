@@ -20,8 +20,9 @@ from gail_trainer.task_pipeline.evaluate import evaluate, rollout
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def random_task_policy(task, kind="expert", seed=0, hidden=16):
-    """A task policy with random weights (no training): an MLP expert / memoryless, or a GRU."""
+def random_task_policy(task, kind="expert", seed=0, hidden=16, head=0):
+    """A task policy with random weights (no training): an MLP expert / memoryless, or a GRU
+    (with ``head`` > 0, a tanh layer over [memory, features] before the mean)."""
     rng = np.random.default_rng(seed)
     k = len(task.feature_names) + (task.num_constraints if kind == "expert" else 0)
     a = task.action_dim
@@ -34,7 +35,17 @@ def random_task_policy(task, kind="expert", seed=0, hidden=16):
             "mu.weight": rng.normal(0, 0.5, (a, hidden)),
             "mu.bias": np.zeros(a),
         }
-        arch = {"type": "gaussian_gru", "activation": "tanh", "hidden_size": hidden, "obs_dim": k}
+        if head:
+            w["head.weight"] = rng.normal(0, 0.3, (head, hidden + k))
+            w["head.bias"] = np.zeros(head)
+            w["mu.weight"] = rng.normal(0, 0.5, (a, head))
+        arch = {
+            "type": "gaussian_gru",
+            "activation": "tanh",
+            "hidden_size": hidden,
+            "obs_dim": k,
+            "head_hidden": head,
+        }
     else:
         w = {
             "hidden.0.weight": rng.normal(0, 0.5, (hidden, k)),
@@ -55,8 +66,8 @@ def random_task_policy(task, kind="expert", seed=0, hidden=16):
 
 def test_task_policy_round_trip_and_refusals(tmp_path):
     task = DiffDriveTask()
-    for kind in ("expert", "memoryless", "recurrent"):
-        pol = random_task_policy(task, kind)
+    for kind, head in (("expert", 0), ("memoryless", 0), ("recurrent", 0), ("recurrent", 8)):
+        pol = random_task_policy(task, kind, head=head)
         path = save_policy(pol, tmp_path / f"{kind}.json")
         back = load_task_policy(path, task)
         f = task.features(task.reset(np.random.default_rng(0), 5))

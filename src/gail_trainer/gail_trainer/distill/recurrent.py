@@ -281,6 +281,24 @@ def masked_nll(net: RecurrentDirectionNet, obs, bins, mask) -> torch.Tensor:
     return -(logp * mask).sum() / mask.sum()
 
 
+def gru_weights(
+    gru: torch.nn.GRU, out: tuple[str, torch.nn.Linear], head: torch.nn.Linear | None
+) -> dict[str, np.ndarray]:
+    """A one-layer GRU, its optional ``head`` layer and its output layer ``(name, layer)`` as
+    the policy file's float64 arrays (``gru.*``, ``head.*``, ``NAME.*``)."""
+    w = {
+        "gru.weight_ih": gru.weight_ih_l0,
+        "gru.weight_hh": gru.weight_hh_l0,
+        "gru.bias_ih": gru.bias_ih_l0,
+        "gru.bias_hh": gru.bias_hh_l0,
+        f"{out[0]}.weight": out[1].weight,
+        f"{out[0]}.bias": out[1].bias,
+    }
+    if head is not None:
+        w["head.weight"], w["head.bias"] = head.weight, head.bias
+    return {k: v.detach().cpu().numpy().astype(np.float64) for k, v in w.items()}
+
+
 def net_to_policy(
     net: RecurrentDirectionNet,
     task: TaskConfig,
@@ -290,17 +308,7 @@ def net_to_policy(
     """The network as a ``recurrent`` :class:`Policy` (``categorical_direction_gru``), with the
     task's discs as ``region_inputs`` when the network takes them."""
     g = net.gru
-    w = {
-        "gru.weight_ih": g.weight_ih_l0,
-        "gru.weight_hh": g.weight_hh_l0,
-        "gru.bias_ih": g.bias_ih_l0,
-        "gru.bias_hh": g.bias_hh_l0,
-        "logits.weight": net.logits.weight,
-        "logits.bias": net.logits.bias,
-    }
-    if net.head is not None:
-        w["head.weight"], w["head.bias"] = net.head.weight, net.head.bias
-    weights = {k: v.detach().cpu().numpy().astype(np.float64) for k, v in w.items()}
+    weights = gru_weights(g, ("logits", net.logits), net.head)
     arch = {
         "type": "categorical_direction_gru",
         "activation": "tanh",
@@ -415,31 +423,25 @@ def train_recurrent(
             row.update(dict.fromkeys(eval_keys, float("nan")), meets_criterion=False)
         else:
             policy = net_to_policy(ema, task, region_inputs=regions)
-            row.update(
-                evaluation_row(
-                    policy,
+
+            def judge(seed: int, pol: Policy = policy) -> dict[str, Any]:
+                return evaluation_row(
+                    pol,
                     task,
                     demos,
                     cfg["eval_runs"],
                     cfg["eval_steps"],
                     cfg["js_max_runs"],
-                    seed=10_000 + epoch,
+                    seed=seed,
                 )
-            )
+
+            row.update(judge(10_000 + epoch))
             if best is None or row["margin"] > best[0]:
                 best = (row["margin"], dict(row), policy)
             if row["meets_criterion"] and reached_at is None:
                 confirmed = True
                 if cfg["stop_on_criterion"]:  # a stop needs the criterion on fresh seeds too
-                    check = evaluation_row(
-                        policy,
-                        task,
-                        demos,
-                        cfg["eval_runs"],
-                        cfg["eval_steps"],
-                        cfg["js_max_runs"],
-                        seed=CONFIRM_SEED + epoch,
-                    )
+                    check = judge(CONFIRM_SEED + epoch)
                     confirmed = bool(check["meets_criterion"])
                     confirmations.append(
                         {"epoch": epoch, "margin": check["margin"], "meets_criterion": confirmed}

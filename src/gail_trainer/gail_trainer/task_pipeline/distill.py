@@ -52,6 +52,7 @@ import torch
 from acrl_policy.policy_file import LOG_STD_MIN, Policy
 from acrl_policy.task_policy import make_task_policy
 from acrl_sim.tasks.api import Task
+from gail_trainer.distill.recurrent import gru_weights
 from gail_trainer.report.evaluation import js_divergence
 from gail_trainer.task_pipeline.evaluate import TaskRollout, evaluate, log_row, rollout
 from gail_trainer.task_pipeline.learners import CONFIRM_SEED, EVAL_SEED
@@ -167,17 +168,7 @@ class GRUPolicyNet(torch.nn.Module):
 
 def _export_gru(net: GRUPolicyNet, task: Task, extra: dict[str, Any]) -> Policy:
     g = net.gru
-    w = {
-        "gru.weight_ih": g.weight_ih_l0,
-        "gru.weight_hh": g.weight_hh_l0,
-        "gru.bias_ih": g.bias_ih_l0,
-        "gru.bias_hh": g.bias_hh_l0,
-        "mu.weight": net.mu.weight,
-        "mu.bias": net.mu.bias,
-    }
-    if net.head is not None:
-        w["head.weight"], w["head.bias"] = net.head.weight, net.head.bias
-    weights = {k: v.detach().numpy().astype(np.float64) for k, v in w.items()}
+    weights = gru_weights(g, ("mu", net.mu), net.head)
     arch = {
         "type": "gaussian_gru",
         "activation": "tanh",
