@@ -221,3 +221,33 @@ def test_fixed_rate_mode_steps_on_its_clock_and_counts_the_step_gap(installed, t
     # every step applied the latest command; its gap is counted, never negative
     assert sim.get("step_gap", 0) >= 0 and sim.get("actions", 0) >= 50
     assert g["wall_s"] >= 60 / 20.0 * 0.9  # on the sim's clock, not as fast as it can
+
+
+def test_half_cheetah_velocity_tiny_profile_end_to_end(tmp_path):
+    """The MuJoCo task through every offline stage (a smoke run: the tiny budget learns little)."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "gail_trainer.pipeline.main_job",
+        "--task",
+        "half_cheetah_velocity",
+        "--profile",
+        "tiny",
+        "--out",
+        str(tmp_path),
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads((tmp_path / "half_cheetah_velocity-tiny" / "summary.json").read_text())
+    assert set(summary["policies"]) == {
+        "expert",
+        "primal_dual",
+        "unconstrained",
+        "recurrent",
+        "memoryless",
+    }
+    for s in summary["policies"].values():
+        r = s["regions"]["speed_ok"]
+        assert r["requirement"] == 0.975 and 0.0 <= r["worst"] <= r["mean"] <= 1.0
+        assert s["steps"] == 1000 and np.isfinite(s["objective"]["mean"])
+    assert summary["graph"] == {}  # a black-box task has no live graph
