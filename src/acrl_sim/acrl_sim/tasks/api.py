@@ -21,7 +21,7 @@ stage steps a task through the :class:`BatchSim` it returns, never through ``ste
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -300,12 +300,3 @@ class Task:
     def to_dict(self) -> dict[str, Any]:
         """The whole config as plain data (metadata, hashing, the policy file's check)."""
         return {"task": self.name, **self.config(), **self.spec.to_dict()}
-
-
-@dataclass
-class TaskInfo:
-    """The registry's entry of a task: its class and where its default config lives."""
-
-    cls: type[Task]
-    default_config: str | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
