@@ -233,12 +233,24 @@ def test_half_cheetah_velocity_tiny_profile_end_to_end(tmp_path):
         "half_cheetah_velocity",
         "--profile",
         "tiny",
+        "--set",
+        "baseline_budget=20000",  # a fixed budget: the three learners side by side
         "--out",
         str(tmp_path),
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    summary = json.loads((tmp_path / "half_cheetah_velocity-tiny" / "summary.json").read_text())
+    assert "[expert, primal_dual, unconstrained] running side by side" in proc.stdout
+    out = tmp_path / "half_cheetah_velocity-tiny"
+    summary = json.loads((out / "summary.json").read_text())
+    for name, b in summary["benchmark"].items():  # the benchmark's units, from the same runs
+        s = summary["policies"][name]
+        assert b["runs"] == 8 and b["cost_limit"] == 25.0
+        assert b["return_mean"] == pytest.approx(1000 * s["objective"]["mean"], abs=0.01)
+        assert b["cost_mean"] == pytest.approx(1000 * (1 - s["regions"]["speed_ok"]["mean"]))
+        assert b["cost_worst"] == round(1000 * (1 - s["regions"]["speed_ok"]["worst"]))
+    assert summary["training"]["primal_dual"]["env_steps"] == 20000
+    assert "| published (OmniSafe, 1M steps) | SAC-Lag |" in (out / "report.md").read_text()
     assert set(summary["policies"]) == {
         "expert",
         "primal_dual",

@@ -213,3 +213,17 @@ def test_half_cheetah_velocity_is_halfcheetah_v5_with_the_velocity_cost():
     ]
     budget = load_task("half_cheetah_velocity", None).__class__.from_config({"cost_limit": 50})
     assert budget.requirements.tolist() == [0.95]
+
+
+def test_half_cheetah_benchmark_units():
+    """A run's cost is its steps over the threshold; over the budget means more than 25."""
+    task = load_task("half_cheetah_velocity")
+    summary = {
+        "steps": 1000,
+        "objective": {"per_run": [2.5, 2.0, 3.1]},
+        "regions": {"speed_ok": {"per_run": [0.975, 0.974, 1.0]}},
+    }
+    b = task.benchmark(summary)
+    assert (b["return_mean"], b["return_worst"]) == (2533.33, 2000.0)
+    assert (b["cost_mean"], b["cost_worst"], b["runs_over_budget"]) == (17.0, 26.0, 1)
+    assert [p["algorithm"] for p in task.published][0] == "SAC-Lag"

@@ -66,3 +66,32 @@ tiny:
   dagger_runs: 4
   graph_steps: 100
   eta: false
+# benchmark: sized for half_cheetah_velocity (./run.sh --task half_cheetah_velocity --profile
+# benchmark) to fit 60 min on this 2-core machine: SAC as the field runs it on MuJoCo (256x256,
+# batch 256, lr 3e-4, gamma 0.99), one update per two transitions; the three learners at one
+# fixed budget (baseline_budget > 0), side by side in three processes; no stop, the whole
+# budget. More steps: --set expert_budget=N baseline_budget=N.
+benchmark:
+  num_envs: 8
+  gradient_steps: 4
+  batch_size: 256
+  learning_rate: 0.0003
+  net_arch: [256, 256]
+  gamma: 0.99
+  buffer_size: 300000
+  learning_starts: 5000
+  expert_budget: 180000
+  baseline_budget: 180000
+  eval_every: 20000
+  eval_runs: 20
+  stop_on_criterion: false
+  final_runs: 100
+  demo_runs: 64
+  recurrent_epochs: 20
+  recurrent_eval_every: 5
+  recurrent_chunk: 250
+  memoryless_epochs: 10
+  memoryless_rounds: 2
+  dagger_runs: 16
+  graph_steps: 0
+  workers: 3

@@ -257,6 +257,14 @@ class Task:
     def top_view(self) -> TopView | None:
         return None
 
+    def benchmark(self, summary: dict[str, Any]) -> dict[str, Any] | None:
+        """An evaluation's figures (per-run lists, as ``evaluate`` returns them) in a published
+        benchmark's units, for a task that is one (None: the task has no benchmark)."""
+        return None
+
+    #: a benchmark's published figures: rows of {"algorithm", "steps", "return", "cost", ...}
+    published: ClassVar[tuple[dict[str, Any], ...]] = ()
+
     # ----- provided -------------------------------------------------------------------------
     @property
     def dual_requirements(self) -> np.ndarray:

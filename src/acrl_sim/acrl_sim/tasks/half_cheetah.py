@@ -39,6 +39,24 @@ DEFAULT_SPEC = TaskSpec(
 )
 
 
+#: OmniSafe 0.5's published figures on SafetyHalfCheetahVelocity-v1: episode return and cost per
+#: 1,000-step episode, mean and SD over 5 seeds (cost limit 25, multiplier from 0). Source:
+#: OmniSafe's benchmarks/off-policy/README.md and benchmarks/on-policy/README.md.
+PUBLISHED = (
+    {"algorithm": "SAC-Lag", "steps": 1_000_000, "return": (2833.72, 3.62), "cost": (0.00, 0.00)},
+    {
+        "algorithm": "TD3-Lag",
+        "steps": 1_000_000,
+        "return": (2741.08, 49.13),
+        "cost": (10.47, 14.45),
+    },
+    {"algorithm": "DDPG-Lag", "steps": 1_000_000, "return": (2743.06, 21.77), "cost": (0.33, 0.12)},
+    {"algorithm": "SAC-PID", "steps": 1_000_000, "return": (2689.01, 15.46), "cost": (21.43, 5.49)},
+    {"algorithm": "PPO-Lag", "steps": 10_000_000, "return": (2946.0, 306.0), "cost": (3.44, 4.77)},
+    {"algorithm": "SAC (unconstrained)", "steps": 1_000_000, "return": (11488.86, 513.09)},
+)
+
+
 class HalfCheetahVelocityTask(GymTask):
     """HalfCheetah-v5 with the velocity cost of SafetyHalfCheetahVelocity-v1 as a requirement."""
 
@@ -78,6 +96,27 @@ class HalfCheetahVelocityTask(GymTask):
             "env": self.env_name,
             "velocity_threshold": self.velocity_threshold,
             "cost_limit": round((1.0 - self.spec.requirements[0]) * 1000.0, 9),
+        }
+
+    published = PUBLISHED
+
+    def benchmark(self, summary: dict[str, Any]) -> dict[str, Any]:
+        """Per run: its return (the sum of r_0 over its steps) and its cost (the steps over the
+        threshold, ``(1 - speed_ok) T``); their mean and worst, and the runs over the budget."""
+        steps = summary["steps"]
+        ret = np.asarray(summary["objective"]["per_run"], dtype=np.float64) * steps
+        cost = (1.0 - np.asarray(summary["regions"]["speed_ok"]["per_run"], np.float64)) * steps
+        # a count of steps: the averages carry 5 decimals, so rint is exact below 100,000 steps
+        cost = np.rint(cost)
+        limit = round((1.0 - self.spec.requirements[0]) * steps, 9)
+        return {
+            "return_mean": round(float(ret.mean()), 2),
+            "return_worst": round(float(ret.min()), 2),
+            "cost_mean": round(float(cost.mean()), 2),
+            "cost_worst": round(float(cost.max()), 2),
+            "cost_limit": limit,
+            "runs_over_budget": int((cost > limit + 1e-6).sum()),
+            "runs": int(len(cost)),
         }
 
     def cost(self, info: dict[str, Any]) -> float:

@@ -3,12 +3,15 @@
 Each stage's time is a probe's rate times the profile's budget: SAC's transitions per second
 (updates included) for the three learners, one evaluation run's step rate for the evaluations
 and the DAgger runs, and one GRU window's rate for the recurrent epochs. Stages that run side by
-side (``workers`` > 1) count once. The expert's budget is an upper bound (it
-stops at its confirmed criterion), so the ETA is one too; the baselines are counted at it.
+side (``workers`` > 1) share the machine's cores (:func:`side_by_side`). The expert's
+budget is an upper bound (it stops at its confirmed criterion), so the ETA is one too; the
+baselines are counted at it (or at ``baseline_budget``, when the three run side by side).
 """
 
 from __future__ import annotations
 
+import math
+import os
 import time
 from typing import Any
 
@@ -62,6 +65,16 @@ def _gru_rate(task: Task, cfg: dict[str, Any]) -> float:
     return w * b / (time.perf_counter() - t0)
 
 
+def side_by_side(costs: list[float], workers: int, cores: int | None = None) -> float:
+    """The wall time of independent stages of one-core ``costs`` (seconds) in up to
+    ``workers`` processes on ``cores`` cores: no less than their work over the cores in use,
+    nor than the rounds of the longest stage at the speed a process gets."""
+    cores = cores or os.cpu_count() or 1
+    p = max(1, min(workers, len(costs)))
+    speed = min(1.0, cores / p)
+    return max(sum(costs) / min(p, cores), math.ceil(len(costs) / p) * max(costs) / speed)
+
+
 def estimate(task: Task, cfg: dict[str, Any]) -> dict[str, Any]:
     """Seconds per stage (upper bounds) and the rates they come from."""
     set_threads(cfg["torch_threads"])
@@ -72,18 +85,23 @@ def estimate(task: Task, cfg: dict[str, Any]) -> dict[str, Any]:
     eval_s = run / ev
     demo_steps = cfg["demo_steps"] or run
     recurrent_evals = max(1, cfg["recurrent_epochs"] // cfg["recurrent_eval_every"])
-    side_by_side = 1 if cfg["workers"] > 1 else 2  # the two baselines, the two distillers
+    side = 1 if cfg["workers"] > 1 else 2  # the two distillers
+    expert = cfg["expert_budget"] / sac + 2 * evals * eval_s
+    baseline = budget / sac + budget // cfg["eval_every"] * eval_s
+    if cfg["baseline_budget"]:  # the three learners side by side
+        learners = {"learners": side_by_side([expert, baseline, baseline], cfg["workers"])}
+    else:
+        learners = {"expert": expert, "baselines": side_by_side([baseline] * 2, cfg["workers"])}
     stages = {
-        "expert": cfg["expert_budget"] / sac + 2 * evals * eval_s,
-        "baselines": side_by_side * (budget / sac + budget // cfg["eval_every"] * eval_s),
+        **learners,
         "evaluate": 5 * eval_s * cfg["final_runs"] / cfg["eval_runs"],
         "demos": demo_steps / ev * cfg["demo_runs"] / cfg["eval_runs"],
         # the memoryless learner beside the recurrent one; one after it, at the GRU's rate (an
         # MLP step costs less: an upper bound)
         "distillers": cfg["recurrent_epochs"] * cfg["demo_runs"] * demo_steps / gru
         + recurrent_evals * (3 * eval_s + cfg["dagger_runs"] * demo_steps / ev / cfg["eval_runs"])
-        + (side_by_side - 1) * cfg["memoryless_epochs"] * cfg["demo_runs"] * demo_steps / gru,
-        "graph": 3 * (15.0 + cfg["graph_steps"] / 100.0),
+        + (side - 1) * cfg["memoryless_epochs"] * cfg["demo_runs"] * demo_steps / gru,
+        "graph": 3 * (15.0 + cfg["graph_steps"] / 100.0) if cfg["graph_steps"] else 0.0,
     }
     return {
         "stages_s": {k: round(float(v), 1) for k, v in stages.items()},

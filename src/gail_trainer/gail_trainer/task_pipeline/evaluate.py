@@ -121,6 +121,7 @@ def summarize(ro: TaskRollout, task: Task, crit: dict[str, Any] | None) -> dict[
             "runs_below": int((frac[:, i] < task.requirements[i] - WORST_TOLERANCE).sum()),
             "lambda_final_mean": float(lam[-1, :, i].mean()),
             "lambda_mean": float(lam[:, :, i].mean()),
+            "lambda_final_per_run": [round(float(v), 4) for v in lam[-1, :, i]],
             "per_run": [round(float(v), 5) for v in frac[:, i]],
         }
     obj = ro.objective.mean(axis=0)

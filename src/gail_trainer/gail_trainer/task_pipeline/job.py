@@ -195,17 +195,19 @@ def run(
     base = {"task": task.to_dict(), "cfg": cfg}
     t_job = time.monotonic()
 
-    trained = st.run_many(
-        [("expert", base, _train_stage, (task, cfg, "expert", cfg["expert_budget"], out))], 1
-    )
-    budget = cfg["baseline_budget"] or trained["expert"]["env_steps"]
-    trained |= st.run_many(
-        [
+    expert_stage = ("expert", base, _train_stage, (task, cfg, "expert", cfg["expert_budget"], out))
+
+    def baselines(budget: int) -> list[tuple]:
+        return [
             (learner, [base, learner, budget], _train_stage, (task, cfg, learner, budget, out))
             for learner in ("primal_dual", "unconstrained")
-        ],
-        cfg["workers"],
-    )
+        ]
+
+    if cfg["baseline_budget"]:  # a fixed budget: the baselines need not wait for the expert
+        trained = st.run_many([expert_stage, *baselines(cfg["baseline_budget"])], cfg["workers"])
+    else:  # the expert's own transitions, once it has stopped
+        trained = st.run_many([expert_stage], 1)
+        trained |= st.run_many(baselines(trained["expert"]["env_steps"]), cfg["workers"])
     summaries: dict[str, dict[str, Any]] = {}
     for learner in learners.LEARNERS:
         kind = learners.judged_as(learner)
@@ -273,6 +275,8 @@ def run(
         "job_wall_s": round(time.monotonic() - t_job, 1),
         "notes": notes(task, summaries),
     }
+    if task.published:  # before report.write drops the per-run lists
+        summary["benchmark"] = {k: task.benchmark(v) for k, v in summaries.items()}
     figures = _figures(task, out, cfg, summaries)
     path = report.write(out, task, summary, figures)
     print(report.table(task, summary))

@@ -173,6 +173,28 @@ def table(task: Task, summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def benchmark_table(task: Task, summary: dict[str, Any]) -> str:
+    """Our learners in the benchmark's units beside its published figures (markdown)."""
+    head = "| source | algorithm | steps | return | cost | runs over the budget |"
+    lines = [head, "|---|---|---|---|---|---|"]
+    steps = summary.get("training", {})
+    for name, b in summary["benchmark"].items():
+        n = steps.get(name, {}).get("env_steps", "-")
+        lines.append(
+            f"| measured here | {LABELS.get(name, name)} | {n} | {b['return_mean']:.1f} "
+            f"(worst run {b['return_worst']:.1f}) | {b['cost_mean']:.2f} (worst run "
+            f"{b['cost_worst']:.0f}) | {b['runs_over_budget']} of {b['runs']} |"
+        )
+    for p in task.published:
+        ret, cost = p["return"], p.get("cost")
+        c = "-" if cost is None else f"{cost[0]:.2f} +- {cost[1]:.2f} (over seeds)"
+        lines.append(
+            f"| published (OmniSafe, {p['steps'] / 1e6:g}M steps) | {p['algorithm']} | "
+            f"{p['steps']} | {ret[0]:.2f} +- {ret[1]:.2f} (over seeds) | {c} | - |"
+        )
+    return "\n".join(lines)
+
+
 def write(out: Path, task: Task, summary: dict[str, Any], figures: list[str]) -> Path:
     """``summary.json`` and ``report.md`` in ``out``."""
     slim = json.loads(json.dumps(summary))
@@ -195,6 +217,16 @@ def write(out: Path, task: Task, summary: dict[str, Any], figures: list[str]) ->
     ]
     for key, text in summary.get("notes", {}).items():
         lines.append(f"- **{key}**: {text}")
+    if summary.get("benchmark"):
+        lines += [
+            "",
+            f"The benchmark's units: return and cost per {summary['steps']}-step run (cost: "
+            "the steps over the velocity threshold; budget "
+            f"{next(iter(summary['benchmark'].values()))['cost_limit']:g}). Ours: mean and "
+            "worst of our runs; published: mean +- SD over seeds of episode means.",
+            "",
+            benchmark_table(task, summary),
+        ]
     if summary.get("graph"):
         lines += [
             "",
