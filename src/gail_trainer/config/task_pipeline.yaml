@@ -80,8 +80,8 @@ benchmark:
   gamma: 0.99
   buffer_size: 300000
   learning_starts: 5000
-  expert_budget: 180000
-  baseline_budget: 180000
+  expert_budget: 100000
+  baseline_budget: 100000
   eval_every: 20000
   eval_runs: 20
   stop_on_criterion: false
