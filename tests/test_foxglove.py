@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from test_task_pipeline import random_task_policy
 
 from acrl_sim.foxglove_client import FoxgloveClient, start_bridge
 from acrl_sim.launch import NodeProcess, graph_env, wait_until
@@ -198,3 +199,106 @@ def test_bad_input_is_dropped_counted_and_the_bridge_keeps_serving(installed, do
     ), text
     assert "Exception" not in text and "Traceback" not in text  # and a clean shutdown
     assert bridge.proc.returncode == 0
+
+
+def test_task_live_view_follows_a_run_as_the_offline_core_has_it():
+    """The task view's payloads of an offline diff_drive run: its states, commands, lambda, and
+    running averages equal to the run's own; the scene draws the top view."""
+    from acrl_sim.task_live_view import TaskLiveView
+    from acrl_sim.tasks.diff_drive import DiffDriveTask
+    from gail_trainer.task_pipeline.evaluate import rollout
+
+    task = DiffDriveTask()
+    pol = random_task_policy(task)
+    ro = rollout(pol, task, 1, 120, seed=3, keep_demo=True)
+    view = TaskLiveView(task, round(task.step_period * 1e9), path_length=50)
+    for t in range(120):
+        s = view.on_state(t, ro.states[t, 0])
+        named = zip(task.state_names, map(float, ro.states[t, 0]), strict=True)
+        assert s == {"step": t, **dict(named)}
+        assert view.on_command(t, ro.actions[t, 0])["v"] == float(ro.actions[t, 0, 0])
+        assert view.on_lambda(t, ro.lambdas[t, 0].tolist())["dock"] == float(ro.lambdas[t, 0, 0])
+        avg = view.on_rewards(t, ro.rewards[t, 0].tolist())
+    assert avg["step"] == 119 and avg["from_step"] == 0
+    for i, name in enumerate(task.constraint_names):
+        assert avg[name] == pytest.approx(
+            float(ro.rewards[:, 0, i].astype(float).mean()), abs=1e-12
+        )
+        assert avg["met"][name] == (avg[name] >= task.requirements[i])
+    assert view.on_rewards(119, [1.0, 1.0]) is None  # a re-send counts once
+    assert view.on_rewards(50, [1.0, 1.0]) is None  # an older step is dropped
+    assert view.on_rewards(125, [1.0, 0.0])["from_step"] == 125  # a gap restarts the count
+    assert view.counters == {
+        "run_starts": 1,
+        "reward_gaps": 1,
+        "repeated_rewards": 1,
+        "dropped_stale_rewards": 1,
+    }
+    scene = view.scene().encode()  # protobuf: the entities' ids are in it as text
+    for eid in (b"bounds", b"route", b"disc/dock", b"disc/hazard 0", b"robot", b"odom"):
+        assert eid in scene, eid
+    assert len(view.path) == 50
+
+
+def test_shipped_task_layout_is_the_one_the_code_makes(installed):
+    from acrl_sim.task_live_view import layout
+    from acrl_sim.tasks.diff_drive import DiffDriveTask
+
+    share = installed / "acrl_sim" / "share" / "acrl_sim" / "config"
+    text = (share / "foxglove_layout_diff_drive.json").read_text()
+    assert text == json.dumps(json.loads(layout(DiffDriveTask()).to_json()), indent=2) + "\n"
+    assert "/acrl/requirements.dock" in text and "/acrl/lambda.safe" in text
+
+
+@pytest.mark.graph
+def test_bridge_with_a_task_serves_the_diff_drive_graph_as_its_bag_has_it(
+    installed, domain_id, tmp_path
+):
+    """``foxglove_bridge task:=diff_drive`` on a live graph over /odom and /cmd_vel: every
+    step's state, command and lambda, and the running averages, equal to the recorded bag."""
+    from acrl_policy.policy_file import save_policy
+    from acrl_sim.task_recorder import read_task_bag
+    from acrl_sim.tasks.diff_drive import DiffDriveTask
+    from gail_trainer.task_pipeline.graph import run_task_graph
+
+    task, steps = DiffDriveTask(), 150
+    topics = {"/acrl/state", "/acrl/command", "/acrl/lambda", "/acrl/requirements"}
+    log = tmp_path / "bridge.log"
+    bridge, url = start_bridge(graph_env(domain_id), log, task="diff_drive", scene_rate_hz=20.0)
+    try:
+        with FoxgloveClient(url) as client:
+            assert client.wait_for_channels(topics | {"/acrl/scene"}, 10)
+            assert wait_until(lambda: subscribed(log, topics | {"/acrl/scene"}), 10)
+            path = save_policy(random_task_policy(task, seed=2), tmp_path / "expert.json")
+            run_task_graph(
+                "diff_drive",
+                path,
+                steps,
+                tmp_path / "bag",
+                seed=5,
+                domain_id=domain_id,
+                extra_subscribers=2,  # the bridge's state and rewards readers
+            )
+            run = read_task_bag(tmp_path / "bag", task, steps)
+
+            def by_step(topic: str) -> dict[int, dict]:
+                return {p["step"]: p for p in client.json(topic)}
+
+            assert wait_until(lambda: len(by_step("/acrl/requirements")) >= steps, 30)
+            states, lams = by_step("/acrl/state"), by_step("/acrl/lambda")
+            for t in range(steps + 1):
+                assert [states[t][n] for n in task.state_names] == run.states[t].tolist()
+            for t in range(steps):
+                assert [lams[t][n] for n in task.constraint_names] == run.lambdas[t].tolist()
+            cmds = by_step("/acrl/command")
+            assert [cmds[t]["v"] for t in range(steps)] == run.actions[:, 0].tolist()
+            last = by_step("/acrl/requirements")[steps - 1]
+            assert last["from_step"] == 0
+            for i, name in enumerate(task.constraint_names):
+                assert last[name] == pytest.approx(run.rewards[:, i].mean(), abs=1e-12)
+            assert wait_until(lambda: client.raw("/acrl/scene"), 10)
+            scenes = [p for _, p in client.raw("/acrl/scene")]
+            assert all(b"disc/dock" in p for p in scenes) and b"robot" in scenes[-1]
+    finally:
+        bridge.stop()
+    assert "dropped" not in log.read_text()

@@ -299,3 +299,52 @@ def test_trial_failing_twice_ends_the_sweep_with_one_line(tmp_path):
     (d,) = trial_dirs(tmp_path / "out" / "fails")
     assert len((d / "attempts.log").read_text().splitlines()) == 2
     assert not (d / TRIAL_RESULT).exists()
+
+
+def test_a_task_api_sweep_runs_the_task_pipeline_per_trial(tmp_path):
+    """A grid with ``task``: each trial is the task pipeline's offline job at its point; the
+    table's rows are the trials' own summaries, the objective one more region."""
+    grid = {
+        "name": "dd",
+        "task": "diff_drive",
+        "profile": "tiny",
+        "seeds": [0],
+        "set": {"job.demo_runs": 4, "job.final_runs": 6},
+        "grid": {"job.expert_budget": [10000, 20000]},
+    }
+    path = tmp_path / "dd.yaml"
+    path.write_text(yaml.safe_dump(grid))
+    p = subprocess.run(
+        sweep_cmd(path, tmp_path / "out"), capture_output=True, text=True, timeout=1800
+    )
+    assert p.returncode == 0, p.stderr[-3000:]
+    exp = tmp_path / "out" / "dd"
+    rows = results(exp)
+    methods = ("expert", "primal_dual", "unconstrained", "recurrent", "memoryless")
+    assert len(rows) == 2 * len(methods) * 3  # trials x methods x (dock, safe, objective)
+    for d in trial_dirs(exp):
+        point = json.loads((d / TRIAL_RESULT).read_text())["point"]
+        summary = json.loads((d / "summary.json").read_text())
+        assert summary["profile"]["expert_budget"] == point["job.expert_budget"]
+        assert summary["profile"]["demo_runs"] == 4 and summary["graph"] == {}
+        assert summary["training"]["expert"]["env_steps"] <= point["job.expert_budget"]
+        for m in methods:
+            s = summary["policies"][m]
+            mine = {r["region"]: r for r in rows if r["trial"] == d.name and r["method"] == m}
+            assert float(mine["objective"]["mean"]) == s["objective"]["mean"]
+            assert float(mine["objective"]["worst"]) == s["objective"]["worst"]
+            for region in ("dock", "safe"):
+                assert float(mine[region]["mean"]) == s["regions"][region]["mean"]
+                assert float(mine[region]["worst"]) == s["regions"][region]["worst"]
+                assert float(mine[region]["requirement"]) == s["regions"][region]["requirement"]
+    md = (exp / "results.md").read_text()
+    assert "| 10000 | expert |" in md and "| 20000 | memoryless |" in md
+    # a task-API grid takes task.config and job.* only; a bad one is one line, nothing written
+    bad = {**grid, "name": "bad", "set": {"expert.total_steps": 1}}
+    path.write_text(yaml.safe_dump(bad))
+    p = subprocess.run(sweep_cmd(path, tmp_path / "out2"), capture_output=True, text=True)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr
+    assert "expert.total_steps" in p.stderr and not (tmp_path / "out2").exists()
+    path.write_text(yaml.safe_dump({**grid, "name": "bad", "task": "no_such_task"}))
+    p = subprocess.run(sweep_cmd(path, tmp_path / "out2"), capture_output=True, text=True)
+    assert p.returncode == 2 and "no_such_task" in p.stderr and not (tmp_path / "out2").exists()

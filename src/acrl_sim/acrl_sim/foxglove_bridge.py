@@ -17,6 +17,13 @@ after a run at full speed without losing a message. The scene goes out on a wall
 graph with and without it.
 
     ros2run acrl_sim foxglove_bridge [--ros-args -p port:=8765 -p task_config:=TASK.yaml]
+
+With ``task:=NAME`` (a task of :mod:`acrl_sim.tasks`, e.g. ``diff_drive``) it follows a task
+graph instead: the task's state and action topics (``/odom``, ``/cmd_vel`` for
+``diff_drive``; ``state_topic`` / ``action_topic`` remap them), the constraint rewards and
+lambda, served as :mod:`acrl_sim.task_live_view` says; the step period is the task's.
+
+    ros2run acrl_sim foxglove_bridge --ros-args -p task:=diff_drive [-p task_config:=T.yaml]
 """
 
 from __future__ import annotations
@@ -31,8 +38,12 @@ from foxglove.channels import SceneUpdateChannel
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from acrl_sim import interfaces as itf
+from acrl_sim import task_messages as tm
 from acrl_sim.live_view import LiveView
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
+from acrl_sim.task_live_view import TaskLiveView
+from acrl_sim.tasks.api import TaskError
+from acrl_sim.tasks.registry import load_task
 from acrl_sim.world import ConfigError, load_task_config
 
 CHANNELS = {
@@ -40,6 +51,13 @@ CHANNELS = {
     "action": "/acrl/action",
     "lambda": "/acrl/lambda",
     "time_fraction": "/acrl/time_fraction",
+}
+#: the channels with ``task:=NAME``
+TASK_CHANNELS = {
+    "state": "/acrl/state",
+    "command": "/acrl/command",
+    "lambda": "/acrl/lambda",
+    "requirements": "/acrl/requirements",
 }
 SCENE_CHANNEL = "/acrl/scene"
 POSE_WARNINGS = {
@@ -66,7 +84,14 @@ class SubscriptionLog:
 class FoxgloveBridge(AcrlNode):
     def __init__(self) -> None:
         super().__init__("foxglove_bridge")
-        task_path = self.param("task_config", "", "Task YAML; empty: the installed thesis task.")
+        task_name = self.param("task", "", "A task of the task API; empty: the thesis graph.")
+        task_path = self.param(
+            "task_config", "", "Task YAML; empty: the installed thesis task (or the task's own)."
+        )
+        state_topic = self.param("state_topic", "", "With task: its state topic (empty: default).")
+        action_topic = self.param(
+            "action_topic", "", "With task: its action topic (empty: the task's default)."
+        )
         host = self.param("host", "127.0.0.1", "Address the WebSocket server binds to.")
         port = self.param("port", 8765, "WebSocket port (0: any free port, logged).")
         period = self.param("step_period", 0.1, "Sim-time seconds per step (pose stamp -> step).")
@@ -85,12 +110,19 @@ class FoxgloveBridge(AcrlNode):
         if not (period > 0 and poll_hz > 0 and queue_depth > 0):
             raise FatalNodeError("parameters step_period, poll_hz and queue_depth must be > 0")
         try:
-            self.task = load_task_config(task_path)
-        except ConfigError as exc:
+            if task_name:
+                self.task = load_task(task_name, task_path or None)
+                period = self.task.step_period
+                self.view = TaskLiveView(self.task, round(period * 1e9), path_length)
+                self.m = self.task.num_constraints
+            else:
+                self.task = load_task_config(task_path)
+                self.view = LiveView(self.task, round(period * 1e9), path_length)
+                self.m = self.task.num_regions
+        except (ConfigError, TaskError) as exc:
             raise FatalNodeError(str(exc)) from None
         self.period_ns = round(period * 1e9)
-        self.view = LiveView(self.task, self.period_ns, path_length)
-        self.m = self.task.num_regions
+        names = TASK_CHANNELS if task_name else CHANNELS
         try:
             self.server = foxglove.start_server(
                 name="acrl",
@@ -112,14 +144,14 @@ class FoxgloveBridge(AcrlNode):
                 message_encoding="json",
             )
             for (key, topic), schema in zip(
-                CHANNELS.items(), self.view.schemas().values(), strict=True
+                names.items(), self.view.schemas().values(), strict=True
             )
         }
         self.scene = SceneUpdateChannel(SCENE_CHANNEL)
         # said before the readers exist: once the graph sees them matched, the line is written
         self.get_logger().info(
             f"serving ws://{host}:{self.server.port} (Foxglove WebSocket): "
-            f"{', '.join([*CHANNELS.values(), SCENE_CHANNEL])}"
+            f"{', '.join([*names.values(), SCENE_CHANNEL])}"
         )
         # The readers live on a node no executor spins: a timer takes what they hold in batches
         # (no per-message callback). Deeper than the writers' history, so a bridge that
@@ -131,13 +163,31 @@ class FoxgloveBridge(AcrlNode):
             reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
-        self.readers = [
-            (self.reader.create_subscription(t, topic, _never_called, qos), handler)
-            for t, topic, handler in (
+        if task_name:
+            default_state, default_action = tm.default_topics(self.task)
+            topics = (
+                (itf.Float64MultiArray, itf.LAMBDA_TOPIC, self.on_lambda),
+                (itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC, self.on_task_rewards),
+                (
+                    tm.message_type(tm.state_type(self.task)),
+                    state_topic or default_state,
+                    self.on_task_state,
+                ),
+                (
+                    tm.message_type(tm.action_type(self.task)),
+                    action_topic or default_action,
+                    self.on_task_command,
+                ),
+            )
+        else:
+            topics = (
                 (itf.Float64MultiArray, itf.LAMBDA_TOPIC, self.on_lambda),
                 (itf.PoseStamped, itf.POSE_TOPIC, self.on_pose),
                 (itf.Vector3Stamped, itf.ACTION_TOPIC, self.on_action),
             )
+        self.readers = [
+            (self.reader.create_subscription(t, topic, _never_called, qos), handler)
+            for t, topic, handler in topics
         ]
         self.create_timer(1.0 / poll_hz, self.take_all)
         if rate > 0:
@@ -206,10 +256,40 @@ class FoxgloveBridge(AcrlNode):
             return self.drop("lambda", str(exc))
         self._log("lambda", self.view.on_lambda(step, values))
 
+    def on_task_state(self, msg, _info=None) -> None:
+        try:
+            step, state = tm.read_state(self.task, msg, self.period_ns)
+        except itf.BadMessage as exc:
+            return self.drop("state", str(exc))
+        self._log("state", self.view.on_state(step, state))
+
+    def on_task_command(self, msg, _info=None) -> None:
+        try:
+            step, action = tm.read_action(self.task, msg, self.period_ns)
+        except itf.BadMessage as exc:
+            return self.drop("command", str(exc))
+        if step is None:  # an unstamped Twist: the step of the latest state
+            step = self.view.state_step or 0
+        self._log("command", self.view.on_command(step, action))
+
+    def on_task_rewards(self, msg, _info=None) -> None:
+        try:
+            _, step, values = itf.read_array(msg, self.m, "rewards")
+        except itf.BadMessage as exc:
+            return self.drop("rewards", str(exc))
+        out = self.view.on_rewards(step, values)
+        if self.view.event is not None:
+            self.count(self.view.event)
+        if out is not None:
+            self._log("requirements", out)
+
     def publish_scene(self) -> None:
         """The whole scene, while a client is subscribed (so a viewer that joins gets it)."""
         if self.scene.has_sinks():
-            self.scene.log(self.view.scene(), log_time=self.view.log_time(self.view.step or 0))
+            scene = self.view.scene()
+            step = self.view.state_step if isinstance(self.view, TaskLiveView) else self.view.step
+            if scene is not None:
+                self.scene.log(scene, log_time=self.view.log_time(step or 0))
 
     def destroy_node(self) -> None:
         self.server.stop()

@@ -231,23 +231,29 @@ class LiveView:
 def layout(task: TaskConfig):
     """A Foxglove layout for the bridge's channels: the 3D scene beside plots of each region's
     running time fraction against its c_i, and of lambda."""
+    return plot_layout(task.region_names, "/acrl/time_fraction", "time fraction", FRAME_ID)
+
+
+def plot_layout(names, averages: str, what: str, frame: str):
+    """The 3D scene beside plots of each requirement's running average on channel
+    ``averages`` against its c_i, and of lambda (``/acrl/lambda``)."""
     import foxglove.layouts as fl
 
     fraction = [
         s
-        for n in task.region_names
+        for n in names
         for s in (
-            fl.PlotSeries(value=f"/acrl/time_fraction.{n}", label=f"{n} time fraction"),
-            fl.PlotSeries(value=f"/acrl/time_fraction.requirement.{n}", label=f"{n} c"),
+            fl.PlotSeries(value=f"{averages}.{n}", label=f"{n} {what}"),
+            fl.PlotSeries(value=f"{averages}.requirement.{n}", label=f"{n} c"),
         )
     ]
-    lam = [fl.PlotSeries(value=f"/acrl/lambda.{n}", label=f"{n} lambda") for n in task.region_names]
+    lam = [fl.PlotSeries(value=f"/acrl/lambda.{n}", label=f"{n} lambda") for n in names]
     plots = fl.SplitContainer(
         direction="column",
         items=[
             fl.SplitItem(
                 content=fl.PlotPanel(
-                    title="time fraction vs requirement",
+                    title=f"{what} vs requirement",
                     config=fl.PlotConfig(paths=fraction, min_y_value=0.0, max_y_value=1.0),
                 )
             ),
@@ -255,7 +261,7 @@ def layout(task: TaskConfig):
         ],
     )
     scene = fl.ThreeDeePanel(
-        title="acrl scene", config=fl.ThreeDeeConfig(fixed_frame=FRAME_ID, follow_tf=FRAME_ID)
+        title="acrl scene", config=fl.ThreeDeeConfig(fixed_frame=frame, follow_tf=frame)
     )
     return fl.Layout(
         content=fl.SplitContainer(
@@ -269,7 +275,8 @@ def layout(task: TaskConfig):
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m acrl_sim.live_view --layout FILE [--task-config T]``: write the layout."""
+    """``python -m acrl_sim.live_view --layout FILE [--task NAME] [--task-config T]``: write
+    the layout (``--task``: a task of the task API's, for ``foxglove_bridge task:=NAME``)."""
     import argparse
     import sys
     from pathlib import Path
@@ -278,8 +285,21 @@ def main(argv: list[str] | None = None) -> None:
 
     ap = argparse.ArgumentParser(description="Write the Foxglove layout for a task.")
     ap.add_argument("--layout", required=True, help="layout JSON to write")
+    ap.add_argument("--task", default=None, help="a task of the task API (NAME|module:Class)")
     ap.add_argument("--task-config", default=None)
     args = ap.parse_args(argv)
+    if args.task:
+        from acrl_sim.task_live_view import layout as task_layout
+        from acrl_sim.tasks.api import TaskError
+        from acrl_sim.tasks.registry import load_task
+
+        try:
+            t = load_task(args.task, args.task_config)
+        except TaskError as exc:
+            sys.exit(f"live_view: error: {exc}")
+        Path(args.layout).write_text(_json(task_layout(t)))
+        print(f"layout for {t.name}'s {', '.join(t.constraint_names)}: {args.layout}")
+        return
     try:
         task = load_task_config(args.task_config)
     except ConfigError as exc:
@@ -290,9 +310,13 @@ def main(argv: list[str] | None = None) -> None:
 
 def layout_json(task: TaskConfig) -> str:
     """The layout as the app imports it (indented, one trailing newline)."""
+    return _json(layout(task))
+
+
+def _json(lay) -> str:
     import json
 
-    return json.dumps(json.loads(layout(task).to_json()), indent=2) + "\n"
+    return json.dumps(json.loads(lay.to_json()), indent=2) + "\n"
 
 
 if __name__ == "__main__":

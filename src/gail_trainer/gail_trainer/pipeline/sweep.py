@@ -14,11 +14,19 @@ A grid file (``config/sweeps/frontier.yaml`` is the shipped one)::
     set: {expert.total_steps: 200000}          # the same for every trial
     grid: {task.requirement: [0.3, 0.4]}       # every combination, for every seed
 
-Keys of ``set`` and ``grid``: ``task.requirement`` (every region's c), ``task.<region>.
-requirement``, ``task.eta``, ``task.epoch``, ``task.config`` (a task file), ``job.<key>`` (a
-main-job profile key: ``baseline_steps``, ``demo_runs``, ``eval_runs`` ...), ``expert.<key>``,
-``gail.<key>``, ``recurrent.<key>`` (training profile keys). Every trial is resolved and
-checked before Ray starts; a bad key or value is one line and exit 2.
+**A task of the task API** (``task: NAME|module:Class``, e.g. ``diff_drive``): each trial
+runs the task pipeline's offline stages (:mod:`gail_trainer.task_pipeline.job`: the three SAC
+learners, their evaluation, demos, both lambda-free distillers; no live graph, no ETA) with a
+task-pipeline ``profile`` (default ``default``); ``task_config`` is that task's YAML; ``stages``
+is not given. Keys of ``set`` and ``grid`` are then ``task.config`` (a task file) and
+``job.<key>`` (a task-pipeline profile key, e.g. ``job.expert_budget``); the results have one
+row per policy and requirement, and one for the objective (region ``objective``).
+
+Keys of ``set`` and ``grid`` (the thesis task): ``task.requirement`` (every region's c),
+``task.<region>.requirement``, ``task.eta``, ``task.epoch``, ``task.config`` (a task file),
+``job.<key>`` (a main-job profile key: ``baseline_steps``, ``demo_runs``, ``eval_runs`` ...),
+``expert.<key>``, ``gail.<key>``, ``recurrent.<key>`` (training profile keys). Every trial is
+resolved and checked before Ray starts; a bad key or value is one line and exit 2.
 
 Each trial runs its stages in its own Tune trial folder with the main job's own stage functions
 (:mod:`gail_trainer.pipeline.main_job`; ``expert`` includes its 100 x 5,000 evaluation, ``gail``
@@ -77,7 +85,13 @@ METHODS = {
 }
 TRIAL_RESULT = "trial_result.json"  #: written last by a trial that finished
 GRID_FILE = "acrl_grid.json"  #: the resolved grid an experiment folder was started with
-_GRID_KEYS = {"name", "profile", "stages", "seeds", "task_config", "set", "grid"}
+_GRID_KEYS = {"name", "profile", "stages", "seeds", "task", "task_config", "set", "grid"}
+#: the stages of a task-API grid: the task pipeline's offline job, whole
+TASK_STAGES = ["task_job"]
+#: the region of a task-API grid's rows that holds the objective (no requirement, no lambda)
+OBJECTIVE_REGION = "objective"
+#: the task-API methods, from the job's summary
+TASK_METHODS = ("expert", "primal_dual", "unconstrained", "recurrent", "memoryless")
 
 
 @dataclasses.dataclass
@@ -90,6 +104,7 @@ class Grid:
     fixed: dict[str, Any]
     axes: dict[str, list[Any]]
     source: str
+    task: str | None = None  #: a task of the task API (None: the thesis task)
 
     def points(self) -> list[dict[str, Any]]:
         """Every trial's values: the axes' product (first axis slowest), then the seed."""
@@ -101,8 +116,12 @@ class Grid:
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data (``Grid(**d)`` rebuilds it), for Tune's trial config and the hash."""
-        return dataclasses.asdict(self)
+        """Plain data (``Grid(**d)`` rebuilds it), for Tune's trial config and the hash (a
+        thesis-task grid's without ``task``, as before the task API)."""
+        d = dataclasses.asdict(self)
+        if d["task"] is None:
+            del d["task"]
+        return d
 
 
 def load_grid(path: str | Path) -> Grid:
@@ -120,6 +139,9 @@ def load_grid(path: str | Path) -> Grid:
     name = str(data.get("name") or p.stem)
     if not name.replace("-", "").replace("_", "").isalnum():
         raise ConfigError(f"{p}: name {name!r}: letters, digits, - and _ only")
+    task = data.get("task")
+    if task is not None:
+        return _load_task_grid(p, data, name)
     profile = data.get("profile", "quick")
     if profile not in PROFILES:
         raise ConfigError(f"{p}: profile {profile!r} is not one of {sorted(PROFILES)}")
@@ -128,6 +150,15 @@ def load_grid(path: str | Path) -> Grid:
         raise ConfigError(f"{p}: stages must be a list of {list(STAGES)}, got {stages!r}")
     needed = {d for s in stages for d in STAGES[s]} | set(stages)
     stages = [s for s in STAGES if s in needed]  # prerequisites added, pipeline order
+    seeds, fixed, axes, task_config = _grid_parts(p, data)
+    grid = Grid(name, profile, stages, seeds, task_config, fixed, axes, str(p.resolve()))
+    for point in grid.points():
+        resolve(grid, point)
+    return grid
+
+
+def _grid_parts(p: Path, data: dict[str, Any]) -> tuple[list[int], dict, dict, str | None]:
+    """A grid file's seeds, ``set``, ``grid`` and task file, checked."""
     seeds = data.get("seeds", [0])
     if not isinstance(seeds, list) or not seeds or not all(type(s) is int for s in seeds):
         raise ConfigError(f"{p}: seeds must be a list of integers, got {seeds!r}")
@@ -144,10 +175,64 @@ def load_grid(path: str | Path) -> Grid:
     task_config = data.get("task_config")
     if task_config is not None:
         task_config = str((p.parent / task_config).resolve())
-    grid = Grid(name, profile, stages, seeds, task_config, fixed, axes, str(p.resolve()))
+    return seeds, fixed, axes, task_config
+
+
+def _load_task_grid(p: Path, data: dict[str, Any], name: str) -> Grid:
+    if "stages" in data:
+        raise ConfigError(f"{p}: stages: a task-API grid runs the task pipeline's offline job")
+    seeds, fixed, axes, task_config = _grid_parts(p, data)
+    profile = str(data.get("profile", "default"))
+    grid = Grid(
+        name,
+        profile,
+        TASK_STAGES,
+        seeds,
+        task_config,
+        fixed,
+        axes,
+        str(p.resolve()),
+        str(data["task"]),
+    )
     for point in grid.points():
-        resolve(grid, point)
+        resolve_task(grid, point)
     return grid
+
+
+@dataclasses.dataclass
+class TaskTrial:
+    """One point of a task-API grid resolved: the task and the task pipeline's settings."""
+
+    task: Any  #: an ``acrl_sim.tasks.api.Task``
+    task_config: str | None
+    cfg: dict[str, Any]
+    seed: int
+
+
+def resolve_task(grid: Grid, point: dict[str, Any]) -> TaskTrial:
+    from acrl_sim.tasks.api import TaskError
+    from acrl_sim.tasks.registry import load_task
+    from gail_trainer.pipeline.profiles import config_dir, load_profile
+
+    values = {**grid.fixed, **{k: v for k, v in point.items() if k != "seed"}}
+    where = f"{Path(grid.source).name}: point {point}"
+    task_file = values.pop("task.config", None)
+    if task_file is not None:
+        task_file = str((Path(grid.source).parent / task_file).resolve())
+    # one CPU per trial: its stages one after another
+    sets = [f"seed={point['seed']}", "graph_steps=0", "eta=false", "workers=1"]
+    for key, value in values.items():
+        head, _, rest = key.partition(".")
+        if head != "job" or not rest:
+            raise ConfigError(f"{where}: {key}: unknown (a task-API grid: task.config, job.*)")
+        sets.append(f"{rest}={json.dumps(value)}")
+    task_file = task_file or grid.task_config
+    try:
+        task = load_task(grid.task, task_file)
+        cfg = load_profile(config_dir() / "task_pipeline.yaml", grid.profile, sets)
+    except (TaskError, ConfigError) as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    return TaskTrial(task, task_file, cfg, point["seed"])
 
 
 @dataclasses.dataclass
@@ -249,8 +334,13 @@ def run_trial(config: dict[str, Any]) -> None:
         f.write(f"{time.time():.3f} pid {os.getpid()} node {ray.util.get_node_ip_address()}\n")
     (out / "worker.pid").write_text(f"{os.getpid()}\n")
     grid = Grid(**config["grid"])
-    trial = resolve(grid, point)
-    run_stages(grid.stages, trial, out)
+    if grid.task is not None:
+        from gail_trainer.task_pipeline import job
+
+        tt = resolve_task(grid, point)
+        job.run(tt.task, tt.cfg, out, task_spec=grid.task, task_config=tt.task_config)
+    else:
+        run_stages(grid.stages, resolve(grid, point), out)
     result = {"point": point, **trial_metrics(out, grid.stages)}
     tmp = out / f".{TRIAL_RESULT}.partial"
     tmp.write_text(json.dumps(result, indent=1) + "\n")
@@ -298,7 +388,10 @@ def run_stages(stages: list[str], trial: Trial, out: Path) -> None:
 
 
 def trial_metrics(out: Path, stages: list[str]) -> dict[str, Any]:
-    """Per method the evaluation's per-region figures, read from its file in ``out``."""
+    """Per method the evaluation's per-region figures, read from its file in ``out`` (a task
+    grid's: from the job's ``summary.json``, the objective as one more region)."""
+    if stages == TASK_STAGES:
+        return _task_metrics(out)
     methods = {}
     for label, (stage, rel) in METHODS.items():
         if stage not in stages:
@@ -316,6 +409,30 @@ def trial_metrics(out: Path, stages: list[str]) -> dict[str, Any]:
     return {"methods": methods}
 
 
+def _task_metrics(out: Path) -> dict[str, Any]:
+    policies = json.loads((out / "summary.json").read_text())["policies"]
+    methods = {}
+    for label in TASK_METHODS:
+        s = policies[label]
+        regions = {
+            name: {k: r[k] for k in ("requirement", "mean", "worst", "lambda_final_mean")}
+            for name, r in s["regions"].items()
+        }
+        o = s["objective"]
+        regions[OBJECTIVE_REGION] = {
+            "requirement": None,
+            "mean": o["mean"],
+            "worst": o["worst"],
+            "lambda_final_mean": None,
+        }
+        methods[label] = {
+            "meets_criterion": bool(s.get("meets_criterion", False)),
+            "criterion": s["criterion"]["name"] if s["criterion"] else "none",
+            "regions": regions,
+        }
+    return {"methods": methods}
+
+
 def flat_metrics(result: dict[str, Any]) -> dict[str, Any]:
     """Tune's metrics: ``<method>/<region>/<figure>`` and ``<method>/meets``."""
     flat: dict[str, Any] = {}
@@ -323,7 +440,8 @@ def flat_metrics(result: dict[str, Any]) -> dict[str, Any]:
         flat[f"{label}/meets"] = int(m["meets_criterion"])
         for region, r in m["regions"].items():
             for k in ("mean", "worst", "lambda_final_mean"):
-                flat[f"{label}/{region}/{k}"] = r[k]
+                if r[k] is not None:
+                    flat[f"{label}/{region}/{k}"] = r[k]
     return flat
 
 

@@ -26,7 +26,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from gail_trainer.pipeline.sweep import TRIAL_RESULT, Grid, finished_trials, trial_metrics  # noqa: E402
+from gail_trainer.pipeline.sweep import (  # noqa: E402
+    OBJECTIVE_REGION,
+    TRIAL_RESULT,
+    Grid,
+    finished_trials,
+    trial_metrics,
+)
 from gail_trainer.report.figures import _save  # noqa: E402
 
 #: one colour per method (not the regions' red and blue)
@@ -147,10 +153,11 @@ def write_sweep_report(exp_dir: Path, grid: Grid) -> list[str]:
         cells.append(method)
         for reg in regions:
             rr = [r for r in trial_rows if r["region"] == reg]
+            lams = [r["lambda_final_mean"] for r in rr]
             cells += [
                 f"{np.mean([r['mean'] for r in rr]):.3f}",
                 f"{min(r['worst'] for r in rr):.3f}",
-                f"{np.mean([r['lambda_final_mean'] for r in rr]):.2f}",
+                "-" if None in lams else f"{np.mean(lams):.2f}",  # the objective has no lambda
             ]
         met = sum(all(r["meets_criterion"] for r in rs) for rs in per_seed.values())
         cells.append(f"{met}/{len(per_seed)}")
@@ -170,6 +177,7 @@ def write_sweep_report(exp_dir: Path, grid: Grid) -> list[str]:
 
 
 def _figures(exp_dir: Path, rows, axis: str, xs: list[Any], best) -> None:
+    rows = [r for r in rows if r["region"] != OBJECTIVE_REGION]  # time fractions, lambda
     numeric = all(isinstance(x, int | float) and not isinstance(x, bool) for x in xs)
     pos = {x: (float(x) if numeric else i) for i, x in enumerate(xs)}
     methods = list(dict.fromkeys(r["method"] for r in rows))

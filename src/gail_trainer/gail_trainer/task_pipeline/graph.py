@@ -50,16 +50,20 @@ def run_task_graph(
     log_dir: str | Path | None = None,
     timeout: float = 600.0,
     sim_params: dict[str, Any] | None = None,
+    domain_id: int | None = None,
+    extra_subscribers: int = 0,
 ) -> dict[str, Any]:
     """Run the graph for ``steps`` steps, write the bag, return what it did (with every node's
     last ``/diagnostics`` counters). ``sim_params`` override the sim's parameters, e.g.
     ``{"mode": "fixed_rate", "rate_hz": 20.0}``: the check is then expected to fail, since a
-    fixed-rate graph applies the latest action, not the one of each step."""
+    fixed-rate graph applies the latest action, not the one of each step. ``domain_id`` (default:
+    a random one) and ``extra_subscribers`` let other readers, a ``foxglove_bridge`` with
+    ``task:=...`` for one, follow the run from its step 0."""
     task = load_task(task_name, task_config)
     policy = load_task_policy(policy_path, task)
     default_state, default_action = tm.default_topics(task)
     state_topic, action_topic = state_topic or default_state, action_topic or default_action
-    domain = random.Random().randrange(1, 200)
+    domain = domain_id if domain_id is not None else random.Random().randrange(1, 200)
     env = graph_env(domain)
     common = {"task": task_name, "task_config": str(task_config or "")}
     topics = {"state_topic": state_topic, "action_topic": action_topic}
@@ -102,7 +106,7 @@ def run_task_graph(
                     **topics,
                     "seed": seed,
                     "max_steps": steps,
-                    "wait_subscribers": 4,
+                    "wait_subscribers": 4 + extra_subscribers,
                     **(sim_params or {}),
                 },
                 env=env,
