@@ -263,3 +263,59 @@ def test_half_cheetah_velocity_tiny_profile_end_to_end(tmp_path):
         assert r["requirement"] == 0.975 and 0.0 <= r["worst"] <= r["mean"] <= 1.0
         assert s["steps"] == 1000 and np.isfinite(s["objective"]["mean"])
     assert summary["graph"] == {}  # a black-box task has no live graph
+
+
+def test_a_recurrent_policy_distilled_from_recorded_graph_bags(installed, tmp_path):
+    """Bags of an expert's live diff_drive graph are demos: equal to the offline core's run of
+    the same seed, and the CLI distils a policy from them; bad input is one line, exit 2."""
+    from gail_trainer.task_pipeline.bag_demos import demos_from_bags
+    from gail_trainer.task_pipeline.graph import run_task_graph
+
+    task = DiffDriveTask()
+    expert = save_policy(random_task_policy(task, "expert", seed=2), tmp_path / "expert.json")
+    bags = []
+    for seed in (5, 6):
+        bags.append(tmp_path / f"bag_{seed}")
+        run_task_graph("diff_drive", expert, 120, bags[-1], seed=seed)
+    pol = load_task_policy(expert, task)
+    demo = demos_from_bags(task, pol, bags)
+    for i, seed in enumerate((5, 6)):
+        ro = rollout(pol, task, 1, 120, seed=seed, deterministic=True, keep_demo=True, labeller=pol)
+        for name in ("features", "actions", "labels", "lambdas", "rewards"):
+            np.testing.assert_allclose(
+                getattr(demo, name)[:, i], getattr(ro, name)[:, 0], atol=1e-6, err_msg=name
+            )
+        np.testing.assert_allclose(demo.objective[:, i], ro.objective[:, 0], atol=1e-9)
+    out = tmp_path / "recurrent.json"
+    cmd = [
+        sys.executable,
+        "-m",
+        "gail_trainer.task_pipeline.bag_demos",
+        "--task",
+        "diff_drive",
+        "--expert",
+        str(expert),
+        "--bags",
+        *map(str, bags),
+        "--out",
+        str(out),
+        "--profile",
+        "tiny",
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    made = load_task_policy(out, task)  # checked against the task
+    assert made.is_recurrent and made.metadata["demos"] == {
+        "bags": [str(b) for b in bags],
+        "runs": 2,
+        "steps": 120,
+    }
+    before = out.read_bytes()
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert again.returncode == 2 and again.stderr.count("\n") == 1 and "exists" in again.stderr
+    assert out.read_bytes() == before  # nothing overwritten
+    cmd[cmd.index("--expert") + 1] = str(out)  # a lambda-free policy did not drive the runs
+    cmd[cmd.index("--out") + 1] = str(tmp_path / "other.json")
+    bad = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert bad.returncode == 2 and "not an expert" in bad.stderr, bad.stderr
+    assert not (tmp_path / "other.json").exists()

@@ -32,6 +32,9 @@ setup(
             "sweep = gail_trainer.pipeline.sweep:main",
             "train_gail = gail_trainer.distill.train_distilled:main_gail",
             "train_distilled = gail_trainer.distill.train_distilled:main",
+            "task_job = gail_trainer.task_pipeline.job:main",
+            "task_graph = gail_trainer.task_pipeline.graph:main",
+            "distill_from_bags = gail_trainer.task_pipeline.bag_demos:main",
         ],
     },
 )

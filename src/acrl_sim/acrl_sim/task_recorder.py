@@ -148,8 +148,9 @@ def _by_step(items: list[tuple[int, np.ndarray]], first: int, n: int, what: str)
     return np.stack([held[s] for s in range(first, first + n)])
 
 
-def read_task_bag(path: str | Path, task: Task, steps: int) -> TaskRun:
-    """A recorded run of ``steps`` steps from a bag, decoded by rosbags (no ROS runtime)."""
+def read_task_bag(path: str | Path, task: Task, steps: int | None = None) -> TaskRun:
+    """A recorded run of ``steps`` steps (None: as many as it has rewards for) from a bag,
+    decoded by rosbags (no ROS runtime)."""
     period = round(task.step_period * 1e9)
     got: dict[str, list] = {"state": [], "action": [], "rewards": [], "lambda": []}
     with Reader(Path(path)) as plain:
@@ -179,6 +180,8 @@ def read_task_bag(path: str | Path, task: Task, steps: int) -> TaskRun:
     if len(runs) > 1:
         raise TaskBagError(f"{path}: rewards and lambda of {len(runs)} runs ({sorted(runs)})")
     m = task.num_constraints
+    if steps is None:
+        steps = 1 + max((t for t, _ in got["rewards"]), default=-1)
     lambdas = _by_step(got["lambda"] + [(0, np.zeros(m))], 0, steps, "lambda")
     return TaskRun(
         _by_step(got["state"], 0, steps + 1, "state"),
