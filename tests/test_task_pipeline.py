@@ -268,6 +268,7 @@ def test_half_cheetah_velocity_tiny_profile_end_to_end(tmp_path):
 def test_a_recurrent_policy_distilled_from_recorded_graph_bags(installed, tmp_path):
     """Bags of an expert's live diff_drive graph are demos: equal to the offline core's run of
     the same seed, and the CLI distils a policy from them; bad input is one line, exit 2."""
+    from acrl_sim.task_recorder import TaskBagError
     from gail_trainer.task_pipeline.bag_demos import demos_from_bags
     from gail_trainer.task_pipeline.graph import run_task_graph
 
@@ -286,6 +287,9 @@ def test_a_recurrent_policy_distilled_from_recorded_graph_bags(installed, tmp_pa
                 getattr(demo, name)[:, i], getattr(ro, name)[:, 0], atol=1e-6, err_msg=name
             )
         np.testing.assert_allclose(demo.objective[:, i], ro.objective[:, 0], atol=1e-9)
+    other = DiffDriveTask.from_config({"requirements": [0.3, 0.99]})
+    with pytest.raises(TaskBagError, match="recorded for another task config"):
+        demos_from_bags(other, pol, bags)
     out = tmp_path / "recurrent.json"
     cmd = [
         sys.executable,
