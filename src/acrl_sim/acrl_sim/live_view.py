@@ -275,8 +275,8 @@ def plot_layout(names, averages: str, what: str, frame: str):
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m acrl_sim.live_view --layout FILE [--task NAME] [--task-config T]``: write
-    the layout (``--task``: a task of the task API's, for ``foxglove_bridge task:=NAME``)."""
+    """``python -m acrl_sim.live_view --layout FILE [--task-config T]``: write the layout (a
+    task of the task API's: ``python -m acrl_sim.task_live_view``)."""
     import argparse
     import sys
     from pathlib import Path
@@ -285,21 +285,8 @@ def main(argv: list[str] | None = None) -> None:
 
     ap = argparse.ArgumentParser(description="Write the Foxglove layout for a task.")
     ap.add_argument("--layout", required=True, help="layout JSON to write")
-    ap.add_argument("--task", default=None, help="a task of the task API (NAME|module:Class)")
     ap.add_argument("--task-config", default=None)
     args = ap.parse_args(argv)
-    if args.task:
-        from acrl_sim.task_live_view import layout as task_layout
-        from acrl_sim.tasks.api import TaskError
-        from acrl_sim.tasks.registry import load_task
-
-        try:
-            t = load_task(args.task, args.task_config)
-        except TaskError as exc:
-            sys.exit(f"live_view: error: {exc}")
-        Path(args.layout).write_text(_json(task_layout(t)))
-        print(f"layout for {t.name}'s {', '.join(t.constraint_names)}: {args.layout}")
-        return
     try:
         task = load_task_config(args.task_config)
     except ConfigError as exc:
@@ -310,10 +297,11 @@ def main(argv: list[str] | None = None) -> None:
 
 def layout_json(task: TaskConfig) -> str:
     """The layout as the app imports it (indented, one trailing newline)."""
-    return _json(layout(task))
+    return layout_text(layout(task))
 
 
-def _json(lay) -> str:
+def layout_text(lay) -> str:
+    """A ``foxglove.layouts.Layout`` as the app imports it (indented, one trailing newline)."""
     import json
 
     return json.dumps(json.loads(lay.to_json()), indent=2) + "\n"

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from acrl_sim.interfaces import REGION_COLORS
-from acrl_sim.live_view import json_schema, plot_layout
+from acrl_sim.live_view import json_schema, layout_text, plot_layout
 from acrl_sim.tasks.api import Task
 
 #: the scene's frame: the task's state is in its odometry frame
@@ -229,3 +229,30 @@ def layout(task: Task):
     """A Foxglove layout for the bridge's task channels: the scene beside plots of each
     requirement's running average against c_i, and of lambda."""
     return plot_layout(task.constraint_names, "/acrl/requirements", "running average", FRAME_ID)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m acrl_sim.task_live_view --task NAME --layout FILE [--task-config T]``:
+    write the Foxglove layout for ``foxglove_bridge task:=NAME``."""
+    import argparse
+    import sys
+    from pathlib import Path
+
+    from acrl_sim.tasks.api import TaskError
+    from acrl_sim.tasks.registry import load_task
+
+    ap = argparse.ArgumentParser(description="Write the Foxglove layout for a task's bridge.")
+    ap.add_argument("--task", required=True, help="NAME or module:Class")
+    ap.add_argument("--task-config", default=None)
+    ap.add_argument("--layout", required=True, help="layout JSON to write")
+    args = ap.parse_args(argv)
+    try:
+        task = load_task(args.task, args.task_config)
+    except TaskError as exc:
+        sys.exit(f"task_live_view: error: {exc}")
+    Path(args.layout).write_text(layout_text(layout(task)))
+    print(f"layout for {task.name}'s {', '.join(task.constraint_names)}: {args.layout}")
+
+
+if __name__ == "__main__":
+    main()

@@ -254,7 +254,7 @@ def plan(
     transitions = prof["demo_runs"] * prof["demo_steps"]
     read = transitions * cost["demo_read"]
     evaluation = prof["eval_steps"] * cost["eval_step"]
-    from gail_trainer.pipeline.main_job import BAG_CHECK_RUNS
+    from gail_trainer.report.evaluation import BAG_CHECK_RUNS
 
     graph_check = prof["graph_steps"] * cost["eval_step"] * BAG_CHECK_RUNS / prof["eval_runs"]
     graph = cost["graph_startup"] + prof["graph_steps"] * cost["graph_step"] + graph_check

@@ -57,7 +57,7 @@ from acrl_sim.world import ConfigError, load_task_config
 from gail_trainer.pipeline.profiles import config_dir, content_hash, load_profile
 from gail_trainer.report import figures
 from gail_trainer.report.evaluate import write_json, write_report
-from gail_trainer.report.evaluation import distilled_criterion, evaluate
+from gail_trainer.report.evaluation import BAG_CHECK_RUNS, distilled_criterion, evaluate
 
 #: The evaluation.json layout: a stage made with another version is redone (v2: per-run
 #: fractions and criteria from the task).
@@ -686,10 +686,6 @@ def distilled_stages(
     walls[f"graph_{file_name}"] = graph_stage(
         out, f"graph_{file_name}", path, KINDS[kind][1], st.hash, prof, args, task
     )
-
-
-#: runs of ``evaluate`` a live graph's recording is checked against
-BAG_CHECK_RUNS = 200
 
 
 def bag_vs_evaluate(

@@ -433,6 +433,33 @@ def _task_metrics(out: Path) -> dict[str, Any]:
     return {"methods": methods}
 
 
+def sweep_rows(exp_dir: Path, grid: Grid) -> list[dict[str, Any]]:
+    """One row per finished trial, method and region, from the trials' evaluation files, in
+    the grid's order of points."""
+    order = {json.dumps(p, sort_keys=True): i for i, p in enumerate(grid.points())}
+    trials = []
+    for folder in finished_trials(exp_dir):
+        point = json.loads((folder / TRIAL_RESULT).read_text())["point"]
+        trials.append((order.get(json.dumps(point, sort_keys=True), len(order)), folder, point))
+    rows = []
+    for _, folder, point in sorted(trials, key=lambda t: t[0]):
+        axes = {k: v for k, v in point.items() if k != "seed"}
+        for method, m in trial_metrics(folder, grid.stages)["methods"].items():
+            for region, r in m["regions"].items():
+                rows.append(
+                    {
+                        "trial": folder.name,
+                        **axes,
+                        "seed": point["seed"],
+                        "method": method,
+                        "region": region,
+                        **{k: r[k] for k in ("requirement", "mean", "worst", "lambda_final_mean")},
+                        "meets_criterion": m["meets_criterion"],
+                    }
+                )
+    return rows
+
+
 def flat_metrics(result: dict[str, Any]) -> dict[str, Any]:
     """Tune's metrics: ``<method>/<region>/<figure>`` and ``<method>/meets``."""
     flat: dict[str, Any] = {}
@@ -610,7 +637,7 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(130)
     from gail_trainer.report.sweep_report import write_sweep_report
 
-    for line in write_sweep_report(exp_dir, grid):
+    for line in write_sweep_report(exp_dir, grid, sweep_rows(exp_dir, grid)):
         print(line)
 
 

@@ -33,6 +33,8 @@ from dual_updater.dual import DualDynamics
 
 #: the expert's per-run criterion: worst run >= c_i - WORST_TOLERANCE
 WORST_TOLERANCE = 0.01
+#: runs of ``evaluate`` a live graph's recording is checked against (``main_job``, its ETA)
+BAG_CHECK_RUNS = 200
 
 
 def expert_criterion(task: TaskConfig) -> dict[str, Any]:

@@ -26,13 +26,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from gail_trainer.pipeline.sweep import (  # noqa: E402
-    OBJECTIVE_REGION,
-    TRIAL_RESULT,
-    Grid,
-    finished_trials,
-    trial_metrics,
-)
 from gail_trainer.report.figures import _save  # noqa: E402
 
 #: one colour per method (not the regions' red and blue)
@@ -56,34 +49,7 @@ COLUMNS = [
 ]
 
 
-def sweep_rows(exp_dir: Path, grid: Grid) -> list[dict[str, Any]]:
-    """One row per finished trial, method and region, from the trials' evaluation files, in
-    the grid's order of points."""
-    order = {json.dumps(p, sort_keys=True): i for i, p in enumerate(grid.points())}
-    trials = []
-    for folder in finished_trials(exp_dir):
-        point = json.loads((folder / TRIAL_RESULT).read_text())["point"]
-        trials.append((order.get(json.dumps(point, sort_keys=True), len(order)), folder, point))
-    rows = []
-    for _, folder, point in sorted(trials, key=lambda t: t[0]):
-        axes = {k: v for k, v in point.items() if k != "seed"}
-        for method, m in trial_metrics(folder, grid.stages)["methods"].items():
-            for region, r in m["regions"].items():
-                rows.append(
-                    {
-                        "trial": folder.name,
-                        **axes,
-                        "seed": point["seed"],
-                        "method": method,
-                        "region": region,
-                        **{k: r[k] for k in ("requirement", "mean", "worst", "lambda_final_mean")},
-                        "meets_criterion": m["meets_criterion"],
-                    }
-                )
-    return rows
-
-
-def _x_axis(grid: Grid) -> tuple[str | None, list[Any]]:
+def _x_axis(grid) -> tuple[str | None, list[Any]]:
     if not grid.axes:
         return None, []
     name = next(iter(grid.axes))
@@ -115,9 +81,9 @@ def largest_met(rows, axis) -> dict[str, dict[int, Any]]:
     }
 
 
-def write_sweep_report(exp_dir: Path, grid: Grid) -> list[str]:
-    """Write the tables and figures; returns the summary lines printed by ``sweep``."""
-    rows = sweep_rows(exp_dir, grid)
+def write_sweep_report(exp_dir: Path, grid, rows: list[dict[str, Any]]) -> list[str]:
+    """Write the tables and figures of ``rows`` (``sweep.sweep_rows``) for ``grid`` (a
+    ``sweep.Grid``); returns the summary lines printed by ``sweep``."""
     axes = list(grid.axes)
     cols = COLUMNS[:1] + axes + COLUMNS[1:]
     with open(exp_dir / "results.csv", "w", newline="") as f:
@@ -177,7 +143,7 @@ def write_sweep_report(exp_dir: Path, grid: Grid) -> list[str]:
 
 
 def _figures(exp_dir: Path, rows, axis: str, xs: list[Any], best) -> None:
-    rows = [r for r in rows if r["region"] != OBJECTIVE_REGION]  # time fractions, lambda
+    rows = [r for r in rows if r["lambda_final_mean"] is not None]  # not the objective
     numeric = all(isinstance(x, int | float) and not isinstance(x, bool) for x in xs)
     pos = {x: (float(x) if numeric else i) for i, x in enumerate(xs)}
     methods = list(dict.fromkeys(r["method"] for r in rows))
