@@ -87,11 +87,8 @@ class BinnedActions:
     """A policy whose every action is put into ``k`` direction bins and redrawn uniformly
     within its bin: the action form of both lambda-free learners applied to ``policy`` (the
     expert). Its imitation JS is the floor that action form sets: no K-bin policy imitates the
-    expert better than the expert itself does through the same bins. On the three-region task
-    (one disc on the way between the other two) the expert through 16 bins has imitation JS
-    0.00427 against a limit of 0.00195, and through 32 bins 0.00130; on the thesis task through
-    16 bins 0.00111 against a limit of 0.00209 (``bench/distill_recurrent.py`` prints it,
-    2026-12-17)."""
+    expert better than the expert itself does through the same bins
+    (``bench/distill_recurrent.py`` prints it)."""
 
     def __init__(self, policy: Policy, k: int) -> None:
         self.policy, self.k = policy, k

@@ -39,14 +39,9 @@ With ``stop_on_criterion`` training ends at the first evaluation that meets the 
 whose evaluation on fresh seeds (``CONFIRM_SEED``) meets it too, the one exported (``epochs`` is
 then a budget).
 
-**What it achieved** (quick expert, 2,000 x 1,000 demos, ``bench/distill_recurrent.py`` on
-2026-12-17 beside another training: 3 seeds of 16 epochs in 194-214 s each): held-out NLL
-2.574-2.575 nats, against the expert's own 2.571 (its bin entropy given s and lambda: no
-lambda-free policy can go below it) and the uniform 2.773; over 100 runs x 5,000 steps, five
-times the demo length, red 0.495-0.499 / worst 0.439-0.446 and blue 0.462-0.465 / 0.404-0.421,
-the expert 0.496 / 0.438 and 0.465 / 0.420: the expert's own per-run criterion, without lambda.
-Imitation JS 0.0016-0.0017 against a limit of 0.0022; a linear readout of the hidden state
-gives lambda with R^2 0.98.
+``bench/distill_recurrent.py`` measures what it achieves (``docs/experiments``): the held-out
+likelihood against the expert's own, the per-run figures over runs five times the demos'
+length, the imitation JS, and how well a linear readout of the hidden state gives lambda.
 """
 
 from __future__ import annotations
