@@ -148,7 +148,7 @@ myopic:                      # scratch with a myopic learner (gamma 0: its advan
   disc_tilings: 4            #   the tile coding of the position
 polish:                      # fine-tune a distilled pi(s) by GAIL alone: --set init_policy=F.json
   bc_epochs: 0               #   (no warm start, no BC term) at the small rate at which these
-  bc_anchor_updates: 0       #   updates hold the expert's occupancy (README, "Polishing a
+  bc_anchor_updates: 0       #   updates hold the expert's occupancy (docs/experiments, "Polishing a
   learning_rate: 3.0e-5      #   from-scratch export"), with myopic's discriminator
   disc_tilings: 4
   total_steps: 300000

@@ -53,68 +53,17 @@ episode's, which must then be the same steps): the learner must match each phase
 only their sum. ``critic_sees_lambda``: the value network also sees lambda (the actor still
 sees s only: :class:`PositionActorPolicy`), since the reward depends on it.
 
-**What it achieves here** (README, "Distillation"; ``bench/distill_speed.py``,
-``bench/occupancy_bound.py``). On the quick expert's 2,000 x 1,000 demos, BC of the tile learner
-has a better held-out NLL than the tabular imitator (2.5548 against 2.5574 nats). Its occupancy
-is still a sensitive fit's: over seeds its imitation JS lands on either side of the limit. From
-that start the adversarial stage lowered the JS in the seeds measured, and the export met the
-memoryless criterion (mean >= c_i, JS <= 2 x the demos' split-half) within 115k learner steps.
-The export is the checkpoint that :func:`select_checkpoint` confirms on fresh seeds, the start
-always among them: chosen by one noisy evaluation each, one seed of three exported a checkpoint
-judged worse than its start. The worst run stays at the memoryless bound, near 0: a memoryless
-policy's stays in a region have a long tail. From scratch (no warm start, no BC term) these
-small steps learn nothing in 3M learner steps; with a learning rate of 1e-2 the learner reaches
-both discs within 500k steps, then swings between them (imitation JS 0.06 at best). A rate that
-decays from 1e-2 to 1e-4 over 3M steps and is then held ends the swing; the JS then falls to
-0.0036-0.0053 (3 seeds), above the limit, and does not settle. From BC's start as from scratch,
-these updates without the BC term make the two discs' shares oscillate around the expert's (JS
-0.0017 to 0.020 within 2M steps); at a rate of 3e-5 they do not (JS 0.0012-0.0017, criterion met
-with no BC term), so profile ``scratch`` goes on to 3e-5 after 5M steps (``lr_knots``): no
-swing, but the JS falls slowly (0.0043-0.0054 at 7.5-8M, 2 seeds), then stays at 0.0037-0.0050
-from 8.5M to the thesis's 15M (seed 0). ``actor_step: natural`` (:class:`TileNaturalStep`, now
-in ``scratch``) gets there about 2.5M steps sooner (JS 0.0074 at 3M against 0.015 with Adam,
-0.0040-0.0048 from 5.3M, 2 seeds), and no lower: D pays little for crossing between the discs
-(+0.04 a step outside them, where the log of the demos' time there over the learner's is
-+0.26). With ``disc_tilings: 4`` as well, 15M steps end at an imitation JS judged 0.0026,
-0.0033 and 0.0036 (3 seeds): not met. The learner from scratch crosses between the discs
-0.11-0.17 times per 1,000 steps, where the tabular imitator crosses 0.88 times and the expert
-3.07 (:func:`~gail_trainer.report.evaluation.passages`, ``bench/occupancy_bound.py``), so it
-mixes slowly: over the demos' 1,000 steps it matches them, beyond them its red share drifts,
-which D, judging 1,000-step episodes, cannot see; ``disc_sees_time`` (D also reads the step of
-the run) reduced that drift, not the JS (README, "Distillation"). Outside the discs its
-directions stay nearly uniform (``direction_nll`` of the expert's there, 2.61-2.71 nats against
-BC + GAIL's 2.42 and the uniform 2.77); D's batches weighted 32 times towards the pairs
-outside the discs did not change that in 8M steps (3 seeds), and extra short learner episodes
-from uniform starts raised the JS (both patched in, not kept). :func:`direction_alignment`, in
-every evaluation row, shows why it is not D's fault: from 0.5M steps on D rates the expert's
-directions outside the discs about one nat above the mean over the bins (0.77 at 1M, 1.16 at
-6M, seed 0), while the learner's expected logit there stays within -0.07 and +0.12 of that mean
-and its NLL of the expert's directions falls only from 2.70 to 2.65. With D frozen at 3M the
-learner did not turn to them either; it moved into one disc (red 0.975 at 4M): at gamma 0.99
-an action's advantage outside is mostly the value of where it leads. Profile ``myopic``
-(``scratch`` at gamma 0, with ``disc_tilings: 4``) pays it only for heading where the expert
-heads: it learns the transit (direction NLL 2.44 outside, 0.72 crossings per 1,000 steps) and
-meets the memoryless criterion from scratch for 2 of 3 seeds (seed 2 within 2.34M learner
-steps; seed 1 has the JS but blue at 0.368). Stopped at the first confirmed evaluation
-(``stop_on_criterion``), every seed of three reaches the criterion within 3.51M steps; judged
-once more on other seeds, one export of three meets it, the other two within one judgement's
-spread of it (README, "Stopping at a confirmed criterion"). Judged 40 times each
-(``bench/judgement_spread.py``), those exports sit at the criterion in expectation and pass one
-judgement 58-65 % of the time, BC + GAIL's 90-97 %, the tabular imitator's all.
-``gamma_knots`` (:func:`discount_at`) changes the discount during training; raised to 0.999 at 1.5M
-steps it restarted the swing between the discs (1 of 3 met at 3M), so ``myopic`` keeps gamma 0.
-``rollout_stats`` logs the learner's time and D's reward per region per rollout to TensorBoard,
-where the flips show; ``average_from`` evaluates and exports a moving average of the actor's weights
-instead of the last learner. With ``stop_on_criterion`` (profiles ``scratch`` and ``myopic``)
-training ends at the first evaluation that meets the criterion and whose confirmation on the
-confirming seeds meets it too, both by a ``stop_margin``; that checkpoint is exported and
-``total_steps`` is a budget. An evaluation sits between an update and the next rollout, so its row's
-``env_steps`` are the steps its weights have trained on. ``init_policy`` (profile ``polish``)
-starts from a distilled pi(s) file's actor in place of BC: at a rate of 3e-5 with no BC term
-and a discriminator that reads the tiles, 300k steps from the three from-scratch exports
-lifted them from passing one judgement 58-65 % of the time to 85 %, 85 % and 95 %. With the
-myopic stage's budget at 2.68M, all three are judged met within 3M learner steps in all
-(2.998M, 2.818M, 2.998M; README, "Within 3M").
+**Training controls.** ``gamma_knots`` (:func:`discount_at`) changes the discount during
+training; ``rollout_stats`` logs the learner's time and D's reward per region per rollout to
+TensorBoard; ``average_from`` evaluates and exports a moving average of the actor's weights
+instead of the last learner. With ``stop_on_criterion`` training ends at the first evaluation
+that meets the criterion and whose confirmation on the confirming seeds meets it too, both by
+a ``stop_margin``; that checkpoint is exported and ``total_steps`` is a budget. An evaluation
+sits between an update and the next rollout, so its row's ``env_steps`` are the steps its
+weights have trained on. ``init_policy`` (profile ``polish``) starts from a distilled pi(s)
+file's actor in place of BC. What each achieves, measured: ``docs/distillation.md`` and
+``docs/experiments`` (``bench/distill_speed.py``, ``bench/occupancy_bound.py``,
+``bench/judgement_spread.py``).
 """
 
 from __future__ import annotations
@@ -857,7 +806,7 @@ def set_actor_weights(model: PPO, weights: dict[str, np.ndarray]) -> None:
 
 def meets_with_margin(row: dict[str, Any], margin: float) -> bool:
     """An evaluation row meets the criterion with at least ``margin`` of selection margin (a
-    fresh judgement of the same policy moves its margin by about 0.016: README)."""
+    fresh judgement of the same policy moves its margin by about 0.016: docs/experiments)."""
     return bool(row["meets_criterion"] and row["margin"] >= margin)
 
 
