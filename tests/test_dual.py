@@ -112,3 +112,59 @@ def test_run_dual_resumes_from_its_saved_state_exactly_mid_epoch(tmp_path):
     with pytest.raises(StateFileError, match="fails its CRC"):
         StateFile(tmp_path, 7).load(2)
     assert StateFile(tmp_path, 9).load(2) is None
+
+
+def _record(run: int, step: int, lam, acc) -> bytes:
+    """A well-formed record (valid CRC) of any values: what a forger with write access makes."""
+    import struct
+    import zlib
+
+    from dual_updater.state_file import MAGIC
+
+    body = MAGIC + struct.pack("<QQI", run, step, len(lam))
+    body += np.concatenate([lam, acc]).astype("<f8").tobytes()
+    return body + struct.pack("<I", zlib.crc32(body))
+
+
+def test_state_file_refuses_symlinks_foreign_owners_and_bad_values(tmp_path):
+    import os
+    import stat
+
+    folder = tmp_path / "dual"
+    StateFile(folder, 1).save(3, np.array([0.5, 0.0]), np.zeros(2))
+    assert stat.S_IMODE(os.stat(folder).st_mode) == 0o700
+    assert stat.S_IMODE(os.stat(folder / "1.state").st_mode) == 0o600
+    loose = folder / "2.state"  # a file an older version made 0644 is tightened
+    loose.write_bytes(b"")
+    loose.chmod(0o644)
+    StateFile(folder, 2).save(1, np.zeros(2), np.zeros(2))
+    assert stat.S_IMODE(os.stat(loose).st_mode) == 0o600
+    # a planted symlink is refused, never followed: its target is left as it was
+    target = tmp_path / "target"
+    target.write_bytes(b"keep")
+    (folder / "7.state").symlink_to(target)
+    with pytest.raises(StateFileError, match="a symlink"):
+        StateFile(folder, 7).save(1, np.zeros(2), np.zeros(2))
+    with pytest.raises(StateFileError, match="a symlink"):
+        StateFile(folder, 7).load(2)
+    assert target.read_bytes() == b"keep"
+    linked = tmp_path / "linked"
+    linked.symlink_to(folder)
+    with pytest.raises(StateFileError, match="not a directory"):
+        StateFile(linked, 8).save(1, np.zeros(2), np.zeros(2))
+    # a forged record with a valid CRC but impossible values
+    for lam in ([float("nan"), 0.0], [-1.0, 0.0], [float("inf"), 0.0]):
+        (folder / "9.state").write_bytes(_record(9, 4, np.array(lam), np.zeros(2)))
+        with pytest.raises(StateFileError, match="not finite with lambda >= 0"):
+            StateFile(folder, 9).load(2)
+    (folder / "9.state").write_bytes(_record(9, 4, np.array([0.1, 0.2]), np.zeros(2)))
+    assert StateFile(folder, 9).load(2)[0] == 4
+    if os.getuid() == 0:  # a folder another user owns
+        other = tmp_path / "other"
+        other.mkdir(mode=0o700)
+        os.chown(other, 12345, -1)
+        with pytest.raises(StateFileError, match="owned by uid 12345"):
+            StateFile(other, 1).save(1, np.zeros(2), np.zeros(2))
+        os.chown(folder / "9.state", 12345, -1)
+        with pytest.raises(StateFileError, match="owned by uid 12345"):
+            StateFile(folder, 9).load(2)

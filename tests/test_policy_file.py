@@ -275,3 +275,30 @@ def test_tile_coded_policy_round_trips_and_its_tiles_are_one_per_grid(tmp_path):
         path.write_text(json.dumps(m))
         with pytest.raises(PolicyFileError, match=message):
             load_policy(path, 2)
+
+
+def test_the_weights_parsed_are_the_bytes_hashed(tmp_path, monkeypatch):
+    """Weights swapped on disk between the sha256 check and the parse are not what loads: the
+    file is read once, and those bytes are both hashed and parsed."""
+    import pathlib
+
+    path = save_policy(random_policy(["red", "blue"], seed=1), tmp_path / "p.json")
+    npz = tmp_path / "p.npz"
+    other = save_policy(random_policy(["red", "blue"], seed=2), tmp_path / "q.json")
+    swap = (tmp_path / "q.npz").read_bytes()
+    real = pathlib.Path.read_bytes
+
+    def read_then_swap(self):
+        data = real(self)
+        if self == npz:
+            npz.write_bytes(swap)  # the attacker's swap, right after the read
+        return data
+
+    monkeypatch.setattr(pathlib.Path, "read_bytes", read_then_swap)
+    got = load_policy(path)
+    monkeypatch.undo()
+    want = load_policy(other).weights  # the swapped-in weights differ from the hashed ones
+    assert any(not np.array_equal(got.weights[k], want[k]) for k in got.weights)
+    npz.write_bytes(swap)
+    with pytest.raises(PolicyFileError, match="sha256"):  # the next load sees the swap
+        load_policy(path)

@@ -62,6 +62,7 @@ is the box's. :meth:`Policy.act` then takes the features in place of positions.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import tempfile
@@ -464,10 +465,12 @@ def save_policy(policy: Policy, path: str | os.PathLike) -> Path:
     return json_path
 
 
-def _read_arrays(npz: Path) -> dict[str, np.ndarray]:
-    """The float arrays of an ``.npz``, never unpickling; anything else is a one-line error."""
+def _read_arrays(npz: Path, blob: bytes) -> dict[str, np.ndarray]:
+    """The float arrays of the ``.npz`` bytes ``blob`` (read from ``npz``: the very bytes whose
+    sha256 was checked, not a second read of the file), never unpickling; anything else is a
+    one-line error."""
     try:
-        with np.load(npz, allow_pickle=False) as data:
+        with np.load(io.BytesIO(blob), allow_pickle=False) as data:
             if not hasattr(data, "files"):
                 raise PolicyFileError(f"weights {npz.name} are not an .npz archive")
             out = {}
@@ -641,7 +644,7 @@ def load_policy(
             raise PolicyFileError(f"cannot read weights {npz.name} ({exc.strerror})") from None
         if hashlib.sha256(blob).hexdigest() != meta["weights"]["sha256"]:
             raise PolicyFileError(f"weights {npz.name} do not match their sha256 (truncated?)")
-        weights = _read_arrays(npz)
+        weights = _read_arrays(npz, blob)
         expected = _expected_shapes(arch)
         got = {k: tuple(v.shape) for k, v in weights.items()}
         if got != expected:

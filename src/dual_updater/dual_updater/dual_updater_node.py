@@ -130,7 +130,12 @@ class DualUpdaterNode(AcrlNode):
         self.flush()
         if self.state is not None and event in ("run_start", "applied"):
             _, next_step, lam, acc = self.dual.state()
-            self.state.save(next_step, lam, acc)  # after the multipliers went out
+            try:
+                self.state.save(next_step, lam, acc)  # after the multipliers went out
+            except (StateFileError, OSError) as exc:
+                self.get_logger().error(f"{exc}: the run's state is no longer saved")
+                self.count("state_refused")
+                self.state = None
 
     def resume(self, run: int, step: int) -> None:
         """Take up run ``run`` from its saved state, if this machine has one."""
