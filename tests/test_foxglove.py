@@ -302,3 +302,30 @@ def test_bridge_with_a_task_serves_the_diff_drive_graph_as_its_bag_has_it(
     finally:
         bridge.stop()
     assert "dropped" not in log.read_text()
+
+
+def test_a_non_loopback_host_is_refused_unless_public(installed, random_expert, tmp_path):
+    """The stream has no authentication: the bridge and run_graph refuse a non-loopback host
+    in one line unless told it is public; nothing starts."""
+    import subprocess
+    import sys
+
+    log = tmp_path / "bridge.log"
+    bridge = NodeProcess("acrl_sim", "foxglove_bridge", {"host": "0.0.0.0"}, log_path=log)
+    assert wait_until(lambda: bridge.poll() is not None, 30)
+    assert bridge.poll() == 2
+    assert "is not a loopback address" in log.read_text() and "public:=true" in log.read_text()
+    cmd = [
+        sys.executable,
+        "-m",
+        "gail_trainer.pipeline.run_graph",
+        "--policy",
+        str(random_expert),
+        "--steps",
+        "10",
+        "--foxglove",
+        "0.0.0.0:8765",
+    ]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert p.returncode != 0 and p.stderr.count("\n") == 1, p.stderr
+    assert "--foxglove-public" in p.stderr

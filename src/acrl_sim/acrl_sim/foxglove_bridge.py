@@ -39,7 +39,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from acrl_sim import interfaces as itf
 from acrl_sim import task_messages as tm
-from acrl_sim.live_view import LiveView
+from acrl_sim.live_view import LiveView, is_loopback
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
 from acrl_sim.task_live_view import TaskLiveView
 from acrl_sim.tasks.api import TaskError
@@ -93,6 +93,11 @@ class FoxgloveBridge(AcrlNode):
             "action_topic", "", "With task: its action topic (empty: the task's default)."
         )
         host = self.param("host", "127.0.0.1", "Address the WebSocket server binds to.")
+        public = self.param(
+            "public",
+            False,
+            "Serve on a non-loopback host: anyone who reaches it may connect (no authentication).",
+        )
         port = self.param("port", 8765, "WebSocket port (0: any free port, logged).")
         period = self.param("step_period", 0.1, "Sim-time seconds per step (pose stamp -> step).")
         rate = self.param("scene_rate_hz", 10.0, "Scene updates per wall-clock second (0: off).")
@@ -107,6 +112,11 @@ class FoxgloveBridge(AcrlNode):
         )
         if niceness:
             os.nice(niceness)
+        if not (public or is_loopback(host)):
+            raise FatalNodeError(
+                f"host {host} is not a loopback address and the stream has no authentication: "
+                "set public:=true (run_graph, main_job: --foxglove-public) to serve it anyway"
+            )
         if not (period > 0 and poll_hz > 0 and queue_depth > 0):
             raise FatalNodeError("parameters step_period, poll_hz and queue_depth must be > 0")
         try:

@@ -36,6 +36,17 @@ from acrl_sim.interfaces import FRAME_ID, REGION_COLORS
 from acrl_sim.world import TaskConfig, World
 
 
+def is_loopback(host: str) -> bool:
+    """``localhost`` or an address in 127.0.0.0/8 or ::1: where the bridge may serve its
+    unauthenticated stream without being told it is public."""
+    import ipaddress
+
+    try:
+        return host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name other than localhost
+        return False
+
+
 def json_schema(properties: dict[str, Any]) -> dict[str, Any]:
     return {"type": "object", "properties": properties}
 

@@ -744,6 +744,7 @@ def graph_stage(
                 record_bag=graph_bag,
                 expect_kind=kind,
                 foxglove=args.foxglove,
+                foxglove_public=args.foxglove_public,
             )
             policy = load_policy(policy_path, task=task)
             write_json(

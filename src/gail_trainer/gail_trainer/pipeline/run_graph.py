@@ -110,6 +110,7 @@ def run_graph(
     storage: str = "mcap",
     expect_kind: str | None = None,
     foxglove: str | None = None,
+    foxglove_public: bool = False,
 ) -> GraphRun:
     """Run the three-node graph for ``steps`` lock-step steps and return what it did.
 
@@ -140,6 +141,13 @@ def run_graph(
         fox_host, _, fox_port = foxglove.rpartition(":")
         if not fox_host or not fox_port.isdigit():
             raise ValueError(f"foxglove {foxglove!r}: expected HOST:PORT")
+        from acrl_sim.live_view import is_loopback
+
+        if not (foxglove_public or is_loopback(fox_host)):
+            raise ValueError(
+                f"foxglove host {fox_host} is not a loopback address and the stream has no "
+                "authentication: add --foxglove-public to serve it anyway"
+            )
     domain = random.Random().randrange(1, 200) if domain_id is None else domain_id
     env = graph_env(domain)
     logs = Path(log_dir) if log_dir else None
@@ -174,7 +182,12 @@ def run_graph(
                 NodeProcess(
                     "acrl_sim",
                     "foxglove_bridge",
-                    {**task_param, "host": fox_host, "port": int(fox_port)},
+                    {
+                        **task_param,
+                        "host": fox_host,
+                        "port": int(fox_port),
+                        "public": foxglove_public,
+                    },
                     env=env,
                     log_path=logs and logs / "foxglove_bridge.log",
                 )
@@ -284,6 +297,11 @@ def add_foxglove_argument(ap: argparse.ArgumentParser, what: str) -> None:
         metavar="HOST:PORT",
         help=f"{what} (default 127.0.0.1:8765)",
     )
+    ap.add_argument(
+        "--foxglove-public",
+        action="store_true",
+        help="allow a non-loopback --foxglove host (its stream has no authentication)",
+    )
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -323,6 +341,7 @@ def main(argv: list[str] | None = None) -> None:
             record_bag=args.record,
             expect_kind=args.expect,
             foxglove=args.foxglove,
+            foxglove_public=args.foxglove_public,
         )
     except (ConfigError, PolicyFileError, LaunchError, ValueError) as exc:
         sys.exit(f"run_graph: error: {exc}")
