@@ -70,8 +70,12 @@ tiny:
 # benchmark) to fit 60 min on this 2-core machine: SAC as the field runs it on MuJoCo (256x256,
 # batch 256, lr 3e-4, gamma 0.99), one update per two transitions; the three learners at one
 # fixed budget (baseline_budget > 0), side by side in three processes; no stop, the whole
-# budget. More steps: --set expert_budget=N baseline_budget=N.
+# budget. More steps: --set expert_budget=N baseline_budget=N. The Lagrangian reward is not
+# normalised here: divided by 1 + sum(lambda), with lambda up to 20, HalfCheetah's r_0 became too
+# small a signal, and the expert had not started to run after 60k steps where the baselines had
+# (docs/benchmark.md).
 benchmark:
+  normalize_reward: false
   num_envs: 8
   gradient_steps: 4
   batch_size: 256
