@@ -47,6 +47,50 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def labelled_disc(eid: str, frame: str, stamp, center, radius: float, rgb, label: str):
+    """A translucent disc with its label above it, as one ``foxglove`` ``SceneEntity``."""
+    from foxglove.messages import (
+        Color,
+        CylinderPrimitive,
+        Pose,
+        Quaternion,
+        SceneEntity,
+        TextPrimitive,
+        Vector3,
+    )
+
+    r, g, b = rgb
+    cx, cy = float(center[0]), float(center[1])
+
+    def pose(z: float) -> Pose:
+        return Pose(position=Vector3(x=cx, y=cy, z=z), orientation=Quaternion(w=1.0))
+
+    return SceneEntity(
+        timestamp=stamp,
+        frame_id=frame,
+        id=eid,
+        cylinders=[
+            CylinderPrimitive(
+                pose=pose(0.0),
+                size=Vector3(x=2 * float(radius), y=2 * float(radius), z=0.02),
+                bottom_scale=1.0,
+                top_scale=1.0,
+                color=Color(r=r, g=g, b=b, a=0.35),
+            )
+        ],
+        texts=[
+            TextPrimitive(
+                pose=pose(0.1),
+                billboard=True,
+                font_size=14.0,
+                scale_invariant=True,
+                color=Color(r=r, g=g, b=b, a=1.0),
+                text=label,
+            )
+        ],
+    )
+
+
 def json_schema(properties: dict[str, Any]) -> dict[str, Any]:
     return {"type": "object", "properties": properties}
 
@@ -146,7 +190,6 @@ class LiveView:
         """A ``foxglove.SceneUpdate`` of the whole picture (sent whole: a late viewer gets all)."""
         from foxglove.messages import (
             Color,
-            CylinderPrimitive,
             LinePrimitive,
             Point3,
             Pose,
@@ -154,7 +197,6 @@ class LiveView:
             SceneEntity,
             SceneUpdate,
             SpherePrimitive,
-            TextPrimitive,
             Timestamp,
             Vector3,
         )
@@ -186,33 +228,13 @@ class LiveView:
         ]
         n = (self.step - self.from_step + 1) if self.step is not None else 0
         for i, reg in enumerate(self.task.regions):
-            r, g, b = REGION_COLORS[i % len(REGION_COLORS)]
-            cx, cy = float(reg.center[0]), float(reg.center[1])
             label = f"{reg.name}  c = {float(reg.requirement):.2f}"
             if n:
                 label += f"  now {self.inside[i] / n:.3f}"
+            rgb = REGION_COLORS[i % len(REGION_COLORS)]
             entities.append(
-                entity(
-                    f"region/{reg.name}",
-                    cylinders=[
-                        CylinderPrimitive(
-                            pose=pose(cx, cy),
-                            size=Vector3(x=2 * float(reg.radius), y=2 * float(reg.radius), z=0.02),
-                            bottom_scale=1.0,
-                            top_scale=1.0,
-                            color=Color(r=r, g=g, b=b, a=0.35),
-                        )
-                    ],
-                    texts=[
-                        TextPrimitive(
-                            pose=pose(cx, cy, 0.1),
-                            billboard=True,
-                            font_size=14.0,
-                            scale_invariant=True,
-                            color=Color(r=r, g=g, b=b, a=1.0),
-                            text=label,
-                        )
-                    ],
+                labelled_disc(
+                    f"region/{reg.name}", FRAME_ID, stamp, reg.center, reg.radius, rgb, label
                 )
             )
         if self.path:

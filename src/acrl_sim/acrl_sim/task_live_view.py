@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from acrl_sim.interfaces import REGION_COLORS
-from acrl_sim.live_view import json_schema, layout_text, plot_layout
+from acrl_sim.live_view import json_schema, labelled_disc, layout_text, plot_layout
 from acrl_sim.tasks.api import Task
 
 #: the scene's frame: the task's state is in its odometry frame
@@ -145,14 +145,12 @@ class TaskLiveView:
         from foxglove.messages import (
             ArrowPrimitive,
             Color,
-            CylinderPrimitive,
             LinePrimitive,
             Point3,
             Pose,
             Quaternion,
             SceneEntity,
             SceneUpdate,
-            TextPrimitive,
             Timestamp,
             Vector3,
         )
@@ -181,32 +179,10 @@ class TaskLiveView:
         avg = self.averages()
         regions = iter(REGION_COLORS[1:])
         for d in self.view.discs:
-            r, g, b = REGION_COLORS[0] if d.kind == "hazard" else next(regions, (0.2, 0.7, 0.2))
-            cx, cy = map(float, d.center)
+            rgb = REGION_COLORS[0] if d.kind == "hazard" else next(regions, (0.2, 0.7, 0.2))
             label = d.name + "".join(f"  {n} {v:.3f}" for n, v in avg.items() if n == d.name)
             entities.append(
-                entity(
-                    f"disc/{d.name}",
-                    cylinders=[
-                        CylinderPrimitive(
-                            pose=pose(cx, cy),
-                            size=Vector3(x=2 * d.radius, y=2 * d.radius, z=0.02),
-                            bottom_scale=1.0,
-                            top_scale=1.0,
-                            color=Color(r=r, g=g, b=b, a=0.35),
-                        )
-                    ],
-                    texts=[
-                        TextPrimitive(
-                            pose=pose(cx, cy, 0.1),
-                            billboard=True,
-                            font_size=14.0,
-                            scale_invariant=True,
-                            color=Color(r=r, g=g, b=b, a=1.0),
-                            text=label,
-                        )
-                    ],
-                )
+                labelled_disc(f"disc/{d.name}", FRAME_ID, stamp, d.center, d.radius, rgb, label)
             )
         if self.state is not None and self.path:
             x, y = self.path[-1]
