@@ -323,3 +323,23 @@ def test_a_recurrent_policy_distilled_from_recorded_graph_bags(installed, tmp_pa
     bad = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert bad.returncode == 2 and "not an expert" in bad.stderr, bad.stderr
     assert not (tmp_path / "other.json").exists()
+
+
+def test_a_distiller_stops_only_with_the_objective_at_its_floor():
+    """The expert's objective less objective_tolerance of it: a student meeting the
+    requirements below it (a HalfCheetah that stands still) is not confirmed."""
+    from gail_trainer.task_pipeline.distill import _good, objective_floor
+    from gail_trainer.task_pipeline.learners import EVAL_SEED
+
+    task = DiffDriveTask()
+    expert = random_task_policy(task, "expert", seed=1)
+    cfg = {"eval_runs": 4, "deterministic": True, "objective_tolerance": 0.05}
+    floor = objective_floor(expert, task, cfg)
+    s, _ = evaluate(expert, task, "expert", 4, seed=EVAL_SEED, deterministic=True)
+    o = s["objective"]["mean"]
+    assert floor == pytest.approx(o - 0.05 * abs(o))
+    assert _good({"meets_criterion": True, "objective": {"mean": floor}}, floor)
+    assert not _good({"meets_criterion": True, "objective": {"mean": floor - 1e-9}}, floor)
+    assert not _good({"meets_criterion": False, "objective": {"mean": floor + 1.0}}, floor)
+    assert _good({"meets_criterion": True, "objective": {"mean": -5.0}}, None)
+    assert objective_floor(None, task, cfg) is None

@@ -37,6 +37,8 @@ default:
   recurrent_batch: 64
   recurrent_chunk: 500       # truncated BPTT window; the hidden state is carried across windows
   recurrent_eval_every: 5
+  objective_tolerance: 0.05  # a distiller stops only with its objective within this fraction
+                             #   of the expert's (tasks with one), besides the criterion
   memoryless_epochs: 30
   memoryless_rounds: 4       # DAgger rounds of the memoryless learner
   dagger_runs: 64            # student runs labelled by the expert per DAgger round (0: BC only)

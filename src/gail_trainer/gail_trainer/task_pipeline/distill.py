@@ -17,8 +17,11 @@ expert's actions (scaled to [-1, 1]). Every run is one sequence from its step 0 
 hidden state, as at execution; backpropagation is truncated to ``recurrent_chunk`` steps with the
 hidden state carried across windows, so the memory spans the whole run. Every
 ``recurrent_eval_every`` epochs the policy is evaluated under the expert's own per-run
-criterion and confirmed on fresh seeds; training stops at the first confirmed evaluation (the
-one exported), else the last is exported.
+criterion and, on a task with an objective, against the expert's objective less
+``objective_tolerance`` of it (a student that meets the requirements by giving up the
+objective, e.g. a HalfCheetah that stands still, is not where to stop); both are confirmed on
+fresh seeds. Training stops at the first confirmed evaluation (the one exported), else the
+last is exported.
 
 **Memoryless**: an MLP on the features with the same head and loss; judged in expectation.
 
@@ -207,26 +210,54 @@ def _export_mlp(net: torch.nn.Sequential, task: Task, extra: dict[str, Any]) -> 
     return make_task_policy("distilled", task, arch, weights, extra)
 
 
+def objective_floor(expert: Policy | None, task: Task, cfg: dict[str, Any]) -> float | None:
+    """The least objective a student may stop at: the expert's own (same evaluation protocol
+    and seeds) less ``objective_tolerance`` of its size; None for a task without an objective
+    (or without the expert)."""
+    if expert is None or not task.has_objective:
+        return None
+    summary, _ = evaluate(
+        expert, task, "expert", cfg["eval_runs"], seed=EVAL_SEED, deterministic=cfg["deterministic"]
+    )
+    o = summary["objective"]["mean"]
+    return o - cfg["objective_tolerance"] * abs(o)
+
+
+def _good(summary: dict[str, Any], floor: float | None) -> bool:
+    return bool(summary["meets_criterion"]) and (
+        floor is None or summary["objective"]["mean"] >= floor
+    )
+
+
 def _judge(
-    policy: Policy, task: Task, cfg: dict[str, Any], kind: str, ref: np.ndarray | None, n: int
+    policy: Policy,
+    task: Task,
+    cfg: dict[str, Any],
+    kind: str,
+    ref: np.ndarray | None,
+    n: int,
+    floor: float | None = None,
 ) -> dict[str, Any]:
-    """One evaluation row: the criterion, its confirmation on fresh seeds, the imitation JS."""
+    """One evaluation row: the criterion and the objective against ``floor``, their
+    confirmation on fresh seeds, the imitation JS."""
     det = cfg["deterministic"]
     summary, _ = evaluate(
         policy, task, kind, cfg["eval_runs"], seed=EVAL_SEED + n, deterministic=det
     )
     row: dict[str, Any] = {"margin": summary["margin"], **log_row(summary), "confirmed": False}
+    if floor is not None:
+        row["objective_floor"] = round(floor, 5)
     imit = imitation(policy, task, ref, det, EVAL_SEED + 500 + n)
     if imit is not None:
         row.update(imitation_js=imit["js"], imitation_limit=imit["limit"])
-    # the stop is the criterion, confirmed; imitation is reported beside it (between two
-    # deterministic policies, each tracing a thin limit cycle, occupancy JS is far stricter
-    # than the task: see the module)
-    if summary["meets_criterion"]:
+    # the stop is the criterion with the objective at its floor, confirmed; imitation is
+    # reported beside it (between two deterministic policies, each tracing a thin limit cycle,
+    # occupancy JS is far stricter than the task: see the module)
+    if _good(summary, floor):
         confirm, _ = evaluate(
             policy, task, kind, cfg["eval_runs"], seed=CONFIRM_SEED + n, deterministic=det
         )
-        row["confirmed"] = bool(confirm["meets_criterion"])
+        row["confirmed"] = _good(confirm, floor)
     return row
 
 
@@ -258,6 +289,7 @@ def train_recurrent(
     steps, runs, k = x.shape  # an epoch: as many runs as the demos, drawn from all the data
     net = GRUPolicyNet(k, cfg["recurrent_hidden"], task.action_dim, cfg["recurrent_head"])
     opt = torch.optim.Adam(net.parameters(), lr=cfg["recurrent_lr"])
+    floor = objective_floor(expert, task, cfg)
     history: list[dict[str, Any]] = []
     t0 = time.monotonic()
     chosen: Policy | None = None
@@ -286,7 +318,7 @@ def train_recurrent(
         }
         if epoch % cfg["recurrent_eval_every"] == 0 or epoch == cfg["recurrent_epochs"]:
             pol = _export_gru(net, task, {})
-            row.update(_judge(pol, task, cfg, "recurrent", ref, epoch))
+            row.update(_judge(pol, task, cfg, "recurrent", ref, epoch, floor))
             if row["confirmed"]:
                 chosen = pol
             elif expert is not None and cfg["dagger_runs"]:
@@ -366,7 +398,8 @@ def train_memoryless(
             x = torch.cat([x, torch.from_numpy(fx.reshape(-1, fx.shape[-1]))])
             y = torch.cat([y, torch.from_numpy(fy.reshape(-1, fy.shape[-1]))])
     pol = _export_mlp(net, task, {})
-    history[-1].update(_judge(pol, task, cfg, "distilled", ref, 900))
+    floor = objective_floor(expert, task, cfg)
+    history[-1].update(_judge(pol, task, cfg, "distilled", ref, 900, floor))
     report = {
         "learner": "memoryless BC (MLP)" + (" with DAgger" if rounds else ""),
         "epochs": history,
