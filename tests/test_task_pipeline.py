@@ -251,6 +251,7 @@ def test_half_cheetah_velocity_tiny_profile_end_to_end(tmp_path):
         assert b["cost_worst"] == round(1000 * (1 - s["regions"]["speed_ok"]["worst"]))
     assert summary["training"]["primal_dual"]["env_steps"] == 20000
     assert "| published (OmniSafe, 1M steps) | SAC-Lag |" in (out / "report.md").read_text()
+    assert (out / "benchmark_per_run.png").stat().st_size > 10_000
     assert set(summary["policies"]) == {
         "expert",
         "primal_dual",

@@ -100,15 +100,19 @@ class HalfCheetahVelocityTask(GymTask):
 
     published = PUBLISHED
 
-    def benchmark(self, summary: dict[str, Any]) -> dict[str, Any]:
+    def benchmark_runs(self, summary: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, float]:
         """Per run: its return (the sum of r_0 over its steps) and its cost (the steps over the
-        threshold, ``(1 - speed_ok) T``); their mean and worst, and the runs over the budget."""
+        threshold, ``(1 - speed_ok) T``); and the budget of a run."""
         steps = summary["steps"]
         ret = np.asarray(summary["objective"]["per_run"], dtype=np.float64) * steps
         cost = (1.0 - np.asarray(summary["regions"]["speed_ok"]["per_run"], np.float64)) * steps
         # a count of steps: the averages carry 5 decimals, so rint is exact below 100,000 steps
-        cost = np.rint(cost)
-        limit = round((1.0 - self.spec.requirements[0]) * steps, 9)
+        return ret, np.rint(cost), round((1.0 - self.spec.requirements[0]) * steps, 9)
+
+    def benchmark(self, summary: dict[str, Any]) -> dict[str, Any]:
+        """The runs' return and cost (:meth:`benchmark_runs`): mean and worst, and the runs
+        over the budget."""
+        ret, cost, limit = self.benchmark_runs(summary)
         return {
             "return_mean": round(float(ret.mean()), 2),
             "return_worst": round(float(ret.min()), 2),

@@ -20,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+#: the three learners of a task pipeline, as the benchmark line names them
+LEARNER_NAMES = {"expert": "A-CRL", "primal_dual": "SAC-Lagrangian", "unconstrained": "SAC"}
 
 
 def _fig(v: float | None) -> str:
@@ -67,11 +69,11 @@ def task_line(summary: dict[str, Any]) -> str:
     bench = summary.get("benchmark")
     if bench:
         text += "; per run, return and cost: " + ", ".join(
-            f"{n} {b['return_mean']:.0f} (worst {b['return_worst']:.0f}), cost "
+            f"{LEARNER_NAMES[n]} {b['return_mean']:.0f} (worst {b['return_worst']:.0f}), cost "
             f"{b['cost_mean']:.1f} (worst {b['cost_worst']:.0f}, {b['runs_over_budget']} runs "
             "over the budget)"
             for n, b in bench.items()
-            if n in ("expert", "primal_dual", "unconstrained")
+            if n in LEARNER_NAMES
         )
     return text + "."
 

@@ -321,6 +321,9 @@ def _figures(task: Task, out: Path, cfg: dict[str, Any], summaries: dict) -> lis
         figures.append(f"series_{name}.png")
     report.per_run(task, summaries, out / "per_run.png")
     figures.append("per_run.png")
+    if task.published:
+        report.benchmark_per_run(task, summaries, out / "benchmark_per_run.png")
+        figures.append("benchmark_per_run.png")
     return figures
 
 

@@ -139,6 +139,25 @@ def per_run(task: Task, summaries: dict[str, dict[str, Any]], path: Path) -> Non
     plt.close(fig)
 
 
+def benchmark_per_run(task: Task, summaries: dict[str, dict[str, Any]], path: Path) -> None:
+    """A dot per run in the benchmark's units: its cost (steps over the threshold; a symlog
+    axis, so that unconstrained SAC's hundreds show beside the budget) and its return."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    limit = None
+    for name, s in summaries.items():
+        ret, cost, limit = task.benchmark_runs(s)
+        ax.scatter(cost, ret, s=9, alpha=0.6, c=COLORS.get(name, "k"), label=LABELS.get(name, name))
+    if limit is not None:
+        ax.axvline(limit, c="k", ls="--", lw=0.8, label=f"budget {limit:g}")
+    ax.set_xscale("symlog", linthresh=10.0)
+    ax.set_xlim(left=-0.5)
+    ax.set(xlabel="cost of the run (steps over the velocity threshold)", ylabel="return of the run")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def _cell(r: dict[str, Any]) -> str:
     return f"{r['mean']:.4f} / {r['worst']:.4f}"
 
