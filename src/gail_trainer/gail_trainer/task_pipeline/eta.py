@@ -3,9 +3,10 @@
 Each stage's time is a probe's rate times the profile's budget: SAC's transitions per second
 (updates included) for the three learners, one evaluation run's step rate for the evaluations
 and the DAgger runs, and one GRU window's rate for the recurrent epochs. Stages that run side by
-side (``workers`` > 1) share the machine's cores (:func:`side_by_side`). The expert's
-budget is an upper bound (it stops at its confirmed criterion), so the ETA is one too; the
-baselines are counted at it (or at ``baseline_budget``, when the three run side by side).
+side (``workers`` > 1) share the machine's cores evenly (:func:`side_by_side`), which is
+optimistic: three SAC learners on two cores here ran at 0.58 of one alone, not 0.67. The
+expert's budget is a maximum (it stops at its confirmed criterion); the baselines are counted
+at it (or at ``baseline_budget``, when the three run side by side).
 """
 
 from __future__ import annotations
@@ -116,4 +117,5 @@ def estimate(task: Task, cfg: dict[str, Any]) -> dict[str, Any]:
 
 def line(eta: dict[str, Any]) -> str:
     parts = ", ".join(f"{k} {v / 60:.1f}" for k, v in eta["stages_s"].items())
-    return f"ETA at most {eta['total_s'] / 60:.1f} min ({parts} min), from probes: {eta['rates']}"
+    # not an upper bound: stages side by side may get less of a core than their share
+    return f"ETA about {eta['total_s'] / 60:.1f} min ({parts} min), from probes: {eta['rates']}"
