@@ -1,34 +1,36 @@
-"""The main job: expert -> live graph -> demos -> GAIL and recurrent BC -> three-way swap ->
-evaluation -> report.md.
+"""The main job: expert -> demos -> (recurrent BC alongside) expert evaluation, baseline, live
+graph -> GAIL, evaluated and swapped in -> bound -> recurrent evaluated and swapped in -> report.
 
     ./run.sh [--profile quick|tiny|thesis-scale|thesis] [--out out] [--seed 0] [--force]
-             [--foxglove] [--eta auto|yes|no|only]
+             [--foxglove [HOST:PORT]] [--foxglove-public] [--eta auto|yes|no|only]
 
-Stages (each skipped when its output exists and was made with the same config hash):
+Stages, in the order they run (each skipped when its output exists and was made with the same
+config hash):
 
 1. ``expert``: train_expert with the profile's expert settings -> ``expert.json``
-2. ``evaluate_expert``: 100 runs x 5,000 steps under Algorithm 2 -> ``eval_expert/`` (JSON,
+2. ``demos``: expert demonstrations under Algorithm 2 -> the bag ``bags/demos``. The
+   ``recurrent`` training (sequence BC of the recurrent pi over the pose history) needs only
+   these, so it starts now in a child process of its own (one core each; log
+   ``recurrent.log``) and runs alongside stages 3-9; the job waits for it after 9
+3. ``evaluate_expert``: 100 runs x 5,000 steps under Algorithm 2 -> ``eval_expert/`` (JSON,
    figures 5-7)
-3. ``baseline``: the primal-dual baseline (SAC on s alone, lambda updated online while training)
+4. ``baseline``: the primal-dual baseline (SAC on s alone, lambda updated online while training)
    and its evaluation -> ``baseline.json``, ``eval_baseline/``
-4. ``graph_expert``: sim_node + dual_updater_node + policy_node as processes over DDS with the
+5. ``graph_expert``: sim_node + dual_updater_node + policy_node as processes over DDS with the
    expert file, recorded -> ``graph_expert.json`` (time fraction, final lambda, the offline
    check) and the bag ``bags/graph_expert``
-5. ``demos``: expert demonstrations under Algorithm 2 -> the bag ``bags/demos``
-6. ``gail``: train_gail from that bag -> ``distilled.json`` (+ training log and report)
+6. ``gail``: train_gail from the demos -> ``distilled.json`` (+ training log and report)
 7. ``evaluate_distilled``: the distilled policy's criterion, occupancy JS to the expert and
    figures 8-11 -> ``eval_distilled/``
 8. ``graph_distilled``: the same live graph with the distilled file (dual updater for
    monitoring), recorded -> ``graph_distilled.json``, ``bags/graph_distilled``
-9. ``recurrent``: sequence BC of the recurrent pi over the pose history from the same demos ->
-   ``recurrent.json`` (+ training log and report). It runs in a child process of its own,
-   started with stage 6 (one core each; log ``recurrent.log``); the job waits for it after 8
-10. ``evaluate_recurrent``: its criterion (the expert's own), imitation JS, JS to the expert, the
+9. ``bound``: the tabular occupancy imitator counted from the demos, evaluated: the memoryless
+   bound on the worst run -> ``eval_tabular/``
+10. ``recurrent`` (trained alongside) -> ``recurrent.json`` (+ training log and report)
+11. ``evaluate_recurrent``: its criterion (the expert's own), imitation JS, JS to the expert, the
     memory probe and figures -> ``eval_recurrent/``
-11. ``graph_recurrent``: the same live graph with the recurrent file, recorded ->
+12. ``graph_recurrent``: the same live graph with the recurrent file, recorded ->
     ``graph_recurrent.json``, ``bags/graph_recurrent``
-12. ``bound``: the tabular occupancy imitator counted from the demos, evaluated: the memoryless
-    bound on the worst run -> ``eval_tabular/``
 13. ``report``: ``summary.json`` and ``report.md`` from the stages' JSON files
 
 Training curves: TensorBoard event files under ``tb/<stage>`` (``tensorboard --logdir
