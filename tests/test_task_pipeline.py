@@ -20,6 +20,10 @@ from gail_trainer.task_pipeline.evaluate import evaluate, rollout
 ROOT = Path(__file__).resolve().parent.parent
 
 
+#: every policy a task job writes: the three learners and the two lambda-free distillers
+POLICIES = {"expert", "primal_dual", "unconstrained", "recurrent", "memoryless"}
+
+
 def random_task_policy(task, kind="expert", seed=0, hidden=16, head=0):
     """A task policy with random weights (no training): an MLP expert / memoryless, or a GRU
     (with ``head`` > 0, a tanh layer over [memory, features] before the mean)."""
@@ -145,13 +149,7 @@ def test_the_example_task_by_module_class_end_to_end(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     out = tmp_path / "pendulum_budget-tiny"
     summary = json.loads((out / "summary.json").read_text())
-    assert set(summary["policies"]) == {
-        "expert",
-        "primal_dual",
-        "unconstrained",
-        "recurrent",
-        "memoryless",
-    }
+    assert set(summary["policies"]) == POLICIES
     for name, s in summary["policies"].items():
         assert set(s["regions"]) == {"budget"} and np.isfinite(s["objective"]["mean"])
         assert (s["criterion"] is None) == (name == "unconstrained")
@@ -252,13 +250,7 @@ def test_half_cheetah_velocity_tiny_profile_end_to_end(tmp_path):
     assert summary["training"]["primal_dual"]["env_steps"] == 20000
     assert "| published (OmniSafe, 1M steps) | SAC-Lag |" in (out / "report.md").read_text()
     assert (out / "benchmark_per_run.png").stat().st_size > 10_000
-    assert set(summary["policies"]) == {
-        "expert",
-        "primal_dual",
-        "unconstrained",
-        "recurrent",
-        "memoryless",
-    }
+    assert set(summary["policies"]) == POLICIES
     for s in summary["policies"].values():
         r = s["regions"]["speed_ok"]
         assert r["requirement"] == 0.975 and 0.0 <= r["worst"] <= r["mean"] <= 1.0
