@@ -35,7 +35,9 @@ DEFAULT_SPEC = TaskSpec(
     episode_steps=1000,
     run_steps=1000,
     reward_floor=1.0,
-    margin=0.005,
+    # a converged expert's runs end at c + margin - lambda_T / (eta T): at 0.005, 46 of 100 runs
+    # of one seed ended over the budget; at 0.02, none of three seeds' (bench/benchmark_margin.py)
+    margin=0.02,
 )
 
 
