@@ -1,6 +1,7 @@
 """Shared fixtures: the colcon install for graph tests, policy files, and two hosts made of
 network namespaces."""
 
+import contextlib
 import os
 import random
 import shutil
@@ -24,6 +25,16 @@ def ros_home(tmp_path_factory):
         os.environ.pop("ROS_HOME", None)
     else:
         os.environ["ROS_HOME"] = old
+
+
+@pytest.fixture(scope="session", autouse=True)
+def loopback_dds():
+    """In-process participants (monitors, recorders) use the graph's DDS settings, as a
+    launcher's do (acrl_sim.launch.loopback_here); without an install there are none."""
+    from acrl_sim.launch import LaunchError, loopback_here
+
+    with contextlib.suppress(LaunchError):
+        loopback_here()
 
 
 @pytest.fixture(scope="session")

@@ -278,6 +278,7 @@ def test_bridge_with_a_task_serves_the_diff_drive_graph_as_its_bag_has_it(
                 seed=5,
                 domain_id=domain_id,
                 extra_subscribers=2,  # the bridge's state and rewards readers
+                extra_followers=1,  # the bridge hears every writer before step 0
             )
             run = read_task_bag(tmp_path / "bag", task, steps)
 

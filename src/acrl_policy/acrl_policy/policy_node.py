@@ -24,6 +24,7 @@ from acrl_policy.policy_file import KINDS, PolicyFileError, load_policy
 from acrl_policy.step_memory import LambdaByStep, StepMemory
 from acrl_sim import interfaces as itf
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
+from acrl_sim.start_gate import StartGate
 from acrl_sim.world import ConfigError, load_task_config
 
 
@@ -84,11 +85,15 @@ class PolicyNode(AcrlNode):
                 itf.provenance(self.policy.kind, self.policy.sha256, task.to_dict())
             )
         )
+        readers = {}
         if self.policy.is_expert:
-            self.create_subscription(
+            readers[itf.LAMBDA_TOPIC] = self.create_subscription(
                 itf.Float64MultiArray, itf.LAMBDA_TOPIC, self.on_lambda, itf.STEP_READER_QOS
             )
-        self.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, self.on_pose, itf.STEP_READER_QOS)
+        readers[itf.POSE_TOPIC] = self.create_subscription(
+            itf.PoseStamped, itf.POSE_TOPIC, self.on_pose, itf.STEP_READER_QOS
+        )
+        self.gate = StartGate(self, readers)
         self.create_timer(0.05, self.act)
         self.get_logger().info(
             f"serving {self.policy.kind} policy {policy_path} "

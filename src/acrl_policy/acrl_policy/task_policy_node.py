@@ -20,6 +20,7 @@ from acrl_policy.task_policy import load_task_policy
 from acrl_sim import interfaces as itf
 from acrl_sim import task_messages as tm
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
+from acrl_sim.start_gate import StartGate
 from acrl_sim.tasks.api import TaskError
 from acrl_sim.tasks.registry import load_task
 
@@ -51,16 +52,19 @@ class TaskPolicyNode(AcrlNode):
         self.action_pub = self.create_publisher(
             tm.message_type(tm.action_type(self.task)), self.action_topic, itf.STEP_QOS
         )
-        self.create_subscription(
-            tm.message_type(tm.state_type(self.task)),
-            self.state_topic,
-            self.on_state,
-            itf.STEP_READER_QOS,
-        )
+        readers = {
+            self.state_topic: self.create_subscription(
+                tm.message_type(tm.state_type(self.task)),
+                self.state_topic,
+                self.on_state,
+                itf.STEP_READER_QOS,
+            )
+        }
         if self.policy.is_expert:
-            self.create_subscription(
+            readers[itf.LAMBDA_TOPIC] = self.create_subscription(
                 itf.Float64MultiArray, itf.LAMBDA_TOPIC, self.on_lambda, itf.STEP_READER_QOS
             )
+        self.gate = StartGate(self, readers)
         self.get_logger().info(
             f"{self.policy.kind} policy {path} ({self.policy.sha256[:12]}) on {self.task.name}: "
             f"{self.state_topic} -> {self.action_topic}"

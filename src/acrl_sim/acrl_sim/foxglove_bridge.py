@@ -41,6 +41,7 @@ from acrl_sim import interfaces as itf
 from acrl_sim import task_messages as tm
 from acrl_sim.live_view import LiveView, is_loopback
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
+from acrl_sim.start_gate import StartGate
 from acrl_sim.task_live_view import TaskLiveView
 from acrl_sim.tasks.api import TaskError
 from acrl_sim.tasks.registry import load_task
@@ -91,6 +92,9 @@ class FoxgloveBridge(AcrlNode):
         state_topic = self.param("state_topic", "", "With task: its state topic (empty: default).")
         action_topic = self.param(
             "action_topic", "", "With task: its action topic (empty: the task's default)."
+        )
+        expect_lambda = self.param(
+            "expect_lambda", True, "A dual updater runs: hear it before step 0 (/acrl/ready)."
         )
         host = self.param("host", "127.0.0.1", "Address the WebSocket server binds to.")
         public = self.param(
@@ -199,6 +203,10 @@ class FoxgloveBridge(AcrlNode):
             (self.reader.create_subscription(t, topic, _never_called, qos), handler)
             for t, topic, handler in topics
         ]
+        gated = {sub.topic_name: sub for sub, _ in self.readers}
+        if not expect_lambda:
+            gated.pop(itf.LAMBDA_TOPIC)
+        self.gate = StartGate(self, gated)
         self.create_timer(1.0 / poll_hz, self.take_all)
         if rate > 0:
             self.create_timer(1.0 / rate, self.publish_scene)

@@ -5,8 +5,18 @@
 * :class:`NodeProcess` starts one as a child process with ``--ros-args``, logs to a file, and
   stops it with SIGINT (then SIGKILL).
 * :func:`graph_env` is the environment for an isolated graph: a ``ROS_DOMAIN_ID`` of its own and
-  discovery on localhost only. It keeps ``LD_LIBRARY_PATH``: the ROS wheels' bootstrapper sets it
-  once and marks the environment, so a child must inherit both or it cannot load rcl.
+  DDS on loopback only (:func:`loopback_env`). It keeps ``LD_LIBRARY_PATH``: the ROS wheels'
+  bootstrapper sets it once and marks the environment, so a child must inherit both or it
+  cannot load rcl.
+
+**Loopback by default.** ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` is no boundary with
+Jazzy's Fast DDS: it turns multicast off and adds 127.0.0.1 as a peer, but the UDP sockets
+bind 0.0.0.0, and an inherited ``ROS_STATIC_PEERS`` is still honoured, so a peer on another host
+that names this one joins the graph. :func:`loopback_env` instead points Fast DDS at the shipped
+profile ``acrl_sim/config/fastdds_loopback.xml`` (shared memory and UDPv4 allowed on 127.0.0.1
+only, unicast discovery to 127.0.0.1) with ``ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT``, so
+rmw_fastrtps applies the profile unchanged, and clears the inherited peers. Across hosts is an
+explicit choice: ``graph_env(hosts=True)`` and ``ros2run --hosts`` keep the shell's DDS settings.
 """
 
 from __future__ import annotations
@@ -40,14 +50,63 @@ def find_executable(package: str, executable: str) -> Path:
     )
 
 
-def graph_env(domain_id: int | None = None, extra: dict[str, str] | None = None) -> dict[str, str]:
-    """A copy of this environment for child nodes, optionally on its own ``ROS_DOMAIN_ID``."""
+#: what makes Fast DDS reach beyond this host, cleared by :func:`loopback_env`
+HOST_VARIABLES = (
+    "ROS_STATIC_PEERS",
+    "ROS_LOCALHOST_ONLY",
+    "ROS_DISCOVERY_SERVER",
+    "FASTDDS_BUILTIN_TRANSPORTS",
+    "FASTDDS_DEFAULT_PROFILES_FILE",
+)
+
+
+def share_file(package: str, relative: str) -> Path:
+    """``<prefix>/share/<package>/<relative>`` for the first prefix that has the package."""
+    for prefix in [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]:
+        path = Path(prefix, "share", package, relative)
+        if path.is_file():
+            return path
+    raise LaunchError(
+        f"{package}/{relative} not found on AMENT_PREFIX_PATH "
+        "(build with colcon and source install/setup.bash, or use ./run.sh)"
+    )
+
+
+def loopback_env(env: dict[str, str]) -> dict[str, str]:
+    """``env`` with DDS on loopback only (see the module): the shipped Fast DDS profile, the
+    discovery range left to it, the inherited peers and transports cleared."""
+    for key in HOST_VARIABLES:
+        env.pop(key, None)
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(
+        share_file("acrl_sim", "config/fastdds_loopback.xml")
+    )
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
+    return env
+
+
+def loopback_here() -> None:
+    """Put this process's own DDS on loopback (:func:`loopback_env` on ``os.environ``), for the
+    participants a launcher makes in-process (its monitor, its recorder). Fast DDS reads its
+    profile file once, when the process makes its first participant: call this before."""
+    loopback_env(os.environ)  # type: ignore[arg-type]
+
+
+def graph_env(
+    domain_id: int | None = None, extra: dict[str, str] | None = None, hosts: bool = False
+) -> dict[str, str]:
+    """A copy of this environment for child nodes, optionally on its own ``ROS_DOMAIN_ID``; DDS
+    on loopback only unless ``hosts`` (then the DDS settings are this environment's and
+    ``extra``'s, as a multi-host deployment sets them)."""
     env = dict(os.environ)
     if env.get("_ROS_WHEELS_BOOTSTRAP_COMPLETE") and not env.get("LD_LIBRARY_PATH"):
         env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE")  # let the child bootstrap itself again
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(domain_id)
-        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    if not hosts:
+        loopback_env(env)
+    elif env.get("FASTRTPS_DEFAULT_PROFILES_FILE", "").endswith("fastdds_loopback.xml"):
+        env.pop("FASTRTPS_DEFAULT_PROFILES_FILE")  # inherited from a loopback launcher
+        env.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)
     env.setdefault("PYTHONUNBUFFERED", "1")
     env.update(extra or {})
     return env
@@ -136,12 +195,20 @@ def wait_until(predicate, timeout: float, poll: float = 0.01) -> bool:
 def ros2run_main(argv: list[str] | None = None) -> None:
     """``ros2run <package> <executable> [args...]``: what ``ros2 run`` does, for this machine."""
     argv = sys.argv[1:] if argv is None else argv
+    hosts = bool(argv) and argv[0] == "--hosts"
+    argv = argv[1:] if hosts else argv
     if len(argv) < 2 or argv[0] in ("-h", "--help"):
-        print("usage: ros2run <package> <executable> [--ros-args ...]", file=sys.stderr)
+        print(
+            "usage: ros2run [--hosts] <package> <executable> [--ros-args ...]\n"
+            "  DDS stays on this host (loopback) unless --hosts: then the shell's "
+            "ROS_AUTOMATIC_DISCOVERY_RANGE, ROS_STATIC_PEERS, ... apply",
+            file=sys.stderr,
+        )
         sys.exit(2)
     try:
         exe = find_executable(argv[0], argv[1])
+        env = graph_env(hosts=hosts)
     except LaunchError as exc:
         print(f"ros2run: {exc}", file=sys.stderr)
         sys.exit(1)
-    os.execve(str(exe), [str(exe), *argv[2:]], graph_env())
+    os.execve(str(exe), [str(exe), *argv[2:]], env)

@@ -17,6 +17,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 from acrl_sim import interfaces as itf
+from acrl_sim.launch import loopback_here
+from acrl_sim.start_gate import StartGate
 
 
 @dataclass
@@ -111,12 +113,14 @@ class GraphMonitor:
         step_period: float = 0.1,
         domain_id: int | None = None,
         full: bool = True,
+        expect_lambda: bool = True,
     ) -> None:
         self.m = num_regions
         self.rejected: dict[str, int] = {}
         self.pose_times: list[float] = []  # monotonic arrival time of each recorded pose
         self.context = Context()
         kwargs = {} if domain_id is None else {"domain_id": domain_id}
+        loopback_here()  # the graph's own DDS settings, in this process too
         rclpy.init(context=self.context, **kwargs)
         self.node = Node("acrl_monitor", context=self.context)
         self.period_ns = round(step_period * 1e9)
@@ -125,13 +129,21 @@ class GraphMonitor:
         n = self.node
         self.full = full
         qos = itf.STEP_READER_QOS
-        n.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, self._pose, qos)
+        readers = {
+            itf.POSE_TOPIC: n.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, self._pose, qos)
+        }
         if full:
-            n.create_subscription(
+            readers[itf.CONSTRAINT_REWARDS_TOPIC] = n.create_subscription(
                 itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC, self._rewards, qos
             )
-            n.create_subscription(itf.Float64MultiArray, itf.LAMBDA_TOPIC, self._lambda, qos)
-            n.create_subscription(itf.Vector3Stamped, itf.ACTION_TOPIC, self._action, qos)
+            lam = n.create_subscription(itf.Float64MultiArray, itf.LAMBDA_TOPIC, self._lambda, qos)
+            if expect_lambda:
+                readers[itf.LAMBDA_TOPIC] = lam
+            readers[itf.ACTION_TOPIC] = n.create_subscription(
+                itf.Vector3Stamped, itf.ACTION_TOPIC, self._action, qos
+            )
+        #: a follower of the run (:mod:`acrl_sim.start_gate`): ready once its readers hear
+        self.gate = StartGate(n, readers)
         # the rewards and lambdas of each run identity seen, by step
         self.runs: dict[int, _RunArrays] = {}
         n.create_subscription(

@@ -32,6 +32,7 @@ from rclpy.serialization import deserialize_message
 from acrl_sim import bag
 from acrl_sim import interfaces as itf
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
+from acrl_sim.start_gate import StartGate
 from acrl_sim.world import ConfigError, load_task_config
 
 
@@ -145,7 +146,10 @@ class Recorder(AcrlNode):
             "Close the bag and exit once it holds this many steps (0: never).",
         )
         self.expect_lambda = self.param(
-            "expect_lambda", True, "With exit_after_steps: also wait for lambda_0 .. lambda_N."
+            "expect_lambda",
+            True,
+            "A dual updater runs: hear it before step 0 (/acrl/ready); with exit_after_steps, "
+            "also wait for lambda_0 .. lambda_N.",
         )
         if not output:
             raise FatalNodeError("parameter output is required (a bag folder to create)")
@@ -170,10 +174,15 @@ class Recorder(AcrlNode):
         )
         self.run_base = 0  # global step of the current run's step 0 (for /clock)
         self.answers = ActionPlacer()
-        for topic in bag.SCHEMA:  # keep-all for /clock too (rclpy's own reader keeps 1)
-            self.create_subscription(
+        readers = {
+            topic: self.create_subscription(  # keep-all for /clock too (rclpy's keeps 1)
                 itf.TOPIC_TYPES[topic], topic, self._callback(topic), itf.STEP_READER_QOS, raw=True
             )
+            for topic in bag.SCHEMA
+        }
+        if not self.expect_lambda:
+            readers.pop(itf.LAMBDA_TOPIC)
+        self.gate = StartGate(self, readers)
         self.policy_info: dict[str, str] | None = None
         self.create_subscription(
             itf.String, itf.POLICY_INFO_TOPIC, self._on_policy_info, itf.LATCHED_QOS

@@ -23,6 +23,7 @@ from rclpy.duration import Duration
 
 from acrl_sim import interfaces as itf
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
+from acrl_sim.start_gate import ready_publisher
 from acrl_sim.world import ConfigError, World, load_task_config
 
 
@@ -47,6 +48,11 @@ class SimNode(AcrlNode):
             ),
             "action_publishers": self.param(
                 "wait_action_publishers", 1, "Action publishers to wait for before step 0."
+            ),
+            "ready_subscribers": self.param(
+                "wait_ready_subscribers",
+                0,
+                "Followers that must say they hear every writer before step 0 (/acrl/ready).",
             ),
         }
         self.viz_rate_hz = self.param(
@@ -93,6 +99,7 @@ class SimNode(AcrlNode):
         self.action_sub = self.create_subscription(
             itf.Vector3Stamped, itf.ACTION_TOPIC, self.on_action, itf.ACTION_READER_QOS
         )
+        self.ready_pub = ready_publisher(self)
         self.wait_timer = self.create_timer(0.05, self.try_start)
         # visualisation (RViz / Foxglove): off the step loop, on a timer
         self.path: deque[itf.PoseStamped] = deque(maxlen=max(1, self.path_length))
@@ -121,6 +128,7 @@ class SimNode(AcrlNode):
             "pose_subscribers": self.pose_pub.get_subscription_count(),
             "reward_subscribers": self.reward_pub.get_subscription_count(),
             "action_publishers": self.action_sub.get_publisher_count(),
+            "ready_subscribers": self.ready_pub.get_subscription_count(),
         }
         if any(have[k] < n for k, n in self.wait_counts.items()):
             return

@@ -27,7 +27,9 @@ from rosbags.typesys import Stores, get_typestore
 
 from acrl_sim import interfaces as itf
 from acrl_sim import task_messages as tm
+from acrl_sim.launch import loopback_here
 from acrl_sim.monitor import spin_in_background
+from acrl_sim.start_gate import StartGate
 from acrl_sim.tasks.api import Task
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -66,6 +68,7 @@ class TaskRecorder:
         self.messages: list[tuple[str, bytes, int]] = []  # topic, bytes, arrival ns
         self.lock = threading.Lock()
         self.context = Context()
+        loopback_here()  # the graph's own DDS settings, in this process too
         rclpy.init(context=self.context, **({} if domain_id is None else {"domain_id": domain_id}))
         self.node = Node("acrl_task_recorder", context=self.context)
         self.subscriptions = {
@@ -78,6 +81,8 @@ class TaskRecorder:
             )
             for topic, kind in self.topics.items()
         }
+        #: a follower of the run (:mod:`acrl_sim.start_gate`): ready once its readers hear
+        self.gate = StartGate(self.node, self.subscriptions)
         #: every node's latest /diagnostics counters (not written to the bag)
         self.diagnostics: dict[str, dict[str, int]] = {}
         self.node.create_subscription(

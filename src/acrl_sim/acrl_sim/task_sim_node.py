@@ -26,6 +26,7 @@ from rclpy.duration import Duration
 from acrl_sim import interfaces as itf
 from acrl_sim import task_messages as tm
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
+from acrl_sim.start_gate import ready_publisher
 from acrl_sim.tasks.api import TaskError
 from acrl_sim.tasks.registry import load_task
 
@@ -51,6 +52,11 @@ class TaskSimNode(AcrlNode):
         )
         self.wait_publishers = self.param(
             "wait_action_publishers", 1, "Action publishers to wait for before step 0."
+        )
+        self.wait_ready = self.param(
+            "wait_ready_subscribers",
+            0,
+            "Followers that must say they hear every writer before step 0 (/acrl/ready).",
         )
         self.resend_after = self.param("resend_after", 1.0, "Lockstep: re-send a stalled step.")
         self.exit_when_done = self.param("exit_when_done", True, "Shut down after max_steps.")
@@ -82,6 +88,7 @@ class TaskSimNode(AcrlNode):
         )
         self.last: list = []
         self.last_publish = time.monotonic()
+        self.ready_pub = ready_publisher(self)
         self.wait_timer = self.create_timer(0.05, self.try_start)
         if self.mode == "lockstep" and self.resend_after > 0:
             self.create_timer(self.resend_after / 2, self.resend_if_stalled)
@@ -92,8 +99,10 @@ class TaskSimNode(AcrlNode):
 
     def try_start(self) -> None:
         subs = self.state_pub.get_subscription_count() + self.reward_pub.get_subscription_count()
-        if subs < self.wait_subscribers or (
-            self.action_sub.get_publisher_count() < self.wait_publishers
+        if (
+            subs < self.wait_subscribers
+            or self.action_sub.get_publisher_count() < self.wait_publishers
+            or self.ready_pub.get_subscription_count() < self.wait_ready
         ):
             return
         self.wait_timer.cancel()

@@ -13,6 +13,7 @@ sim_node:
     wait_pose_subscribers: 1   # policy_node
     wait_reward_subscribers: 1 # dual_updater_node
     wait_action_publishers: 1  # policy_node
+    wait_ready_subscribers: 0  # followers on /acrl/ready (acrl_sim.start_gate); launchers set it
     resend_after: 1.0
     exit_when_done: true
     exit_ack_timeout: 5.0      # before exiting, wait for every subscriber to have the last steps

@@ -26,6 +26,7 @@ import numpy as np
 
 from acrl_sim import interfaces as itf
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
+from acrl_sim.start_gate import StartGate
 from acrl_sim.tasks.api import TaskError
 from acrl_sim.tasks.registry import load_task
 from acrl_sim.world import ConfigError, load_task_config
@@ -76,12 +77,13 @@ class DualUpdaterNode(AcrlNode):
         self.lambda_pub = self.create_publisher(
             itf.Float64MultiArray, itf.LAMBDA_TOPIC, itf.STEP_QOS
         )
-        self.create_subscription(
+        rewards = self.create_subscription(
             itf.Float64MultiArray,
             itf.CONSTRAINT_REWARDS_TOPIC,
             self.on_rewards,
             itf.STEP_READER_QOS,
         )
+        self.gate = StartGate(self, {itf.CONSTRAINT_REWARDS_TOPIC: rewards})
         self.create_timer(0.05, self.flush)
         d = self.dual.dual
         self.get_logger().info(

@@ -152,7 +152,9 @@ def run_graph(
     env = graph_env(domain)
     logs = Path(log_dir) if log_dir else None
     task_param = {"task_config": str(task_config) if task_config else ""}
-    monitor = GraphMonitor(task.num_regions, domain_id=domain, full=full_record)
+    monitor = GraphMonitor(
+        task.num_regions, domain_id=domain, full=full_record, expect_lambda=with_dual
+    )
     mon = int(full_record)
     rec_n = int(record_bag is not None)
     fox_n = int(foxglove is not None)
@@ -187,6 +189,7 @@ def run_graph(
                         "host": fox_host,
                         "port": int(fox_port),
                         "public": foxglove_public,
+                        "expect_lambda": with_dual,
                     },
                     env=env,
                     log_path=logs and logs / "foxglove_bridge.log",
@@ -228,6 +231,9 @@ def run_graph(
             "wait_pose_subscribers": 2 + rec_n + fox_n + int(hold_start),
             "wait_reward_subscribers": mon + rec_n + int(with_dual),
             "wait_action_publishers": 1,
+            # every follower hears its writers before step 0 (acrl_sim.start_gate): the
+            # monitor, the recorder, the bridge, the policy and the dual updater
+            "wait_ready_subscribers": 2 + rec_n + fox_n + int(with_dual),
         }
         if start is not None:
             sim_params.update(random_start=False, start_x=start[0], start_y=start[1])

@@ -52,13 +52,16 @@ def run_task_graph(
     sim_params: dict[str, Any] | None = None,
     domain_id: int | None = None,
     extra_subscribers: int = 0,
+    extra_followers: int = 0,
 ) -> dict[str, Any]:
     """Run the graph for ``steps`` steps, write the bag, return what it did (with every node's
     last ``/diagnostics`` counters). ``sim_params`` override the sim's parameters, e.g.
     ``{"mode": "fixed_rate", "rate_hz": 20.0}``: the check is then expected to fail, since a
     fixed-rate graph applies the latest action, not the one of each step. ``domain_id`` (default:
-    a random one) and ``extra_subscribers`` let other readers, a ``foxglove_bridge`` with
-    ``task:=...`` for one, follow the run from its step 0."""
+    a random one), ``extra_subscribers`` (their state and rewards readers) and
+    ``extra_followers`` (the nodes, each with a :class:`~acrl_sim.start_gate.StartGate`) let
+    other readers, a ``foxglove_bridge`` with ``task:=...`` for one, follow the run from its
+    step 0."""
     task = load_task(task_name, task_config)
     policy = load_task_policy(policy_path, task)
     default_state, default_action = tm.default_topics(task)
@@ -107,6 +110,8 @@ def run_task_graph(
                     "seed": seed,
                     "max_steps": steps,
                     "wait_subscribers": 4 + extra_subscribers,
+                    # the recorder, the policy, the dual updater (acrl_sim.start_gate)
+                    "wait_ready_subscribers": 3 + extra_followers,
                     **(sim_params or {}),
                 },
                 env=env,
