@@ -7,7 +7,11 @@ import torch
 from acrl_policy.policy_file import tile_indices
 from acrl_sim.bag import Transitions
 from acrl_sim.world import ConfigError, TaskConfig, World
-from gail_trainer.distill import gail
+from gail_trainer.distill import bc as bc_module
+from gail_trainer.distill import checkpoints as checkpoints_module
+from gail_trainer.distill import demos as demos_module
+from gail_trainer.distill import discriminator, gail, schedules
+from gail_trainer.distill import learner as learner_module
 from gail_trainer.distill.demos import Demos, imitation_js
 from gail_trainer.pipeline.profiles import config_dir, load_profile
 from gail_trainer.report.evaluation import occupancy_js, rollout
@@ -96,12 +100,12 @@ def test_discriminator_separates_expert_from_random_on_held_out_pairs(demos, til
     torch.manual_seed(0)
     d = Demos(demos, TASK)
     rnd = Demos(as_transitions(RandomPolicy(), 40, 500, seed=2), TASK)
-    xe = gail.disc_inputs(d.obs, d.actions, None)
-    xr = gail.disc_inputs(rnd.obs, rnd.actions, None)
+    xe = discriminator.disc_inputs(d.obs, d.actions, None)
+    xr = discriminator.disc_inputs(rnd.obs, rnd.actions, None)
     half = len(xe) // 2
-    disc = gail.Discriminator(xe[:half].numpy(), [64, 64], tiles=tiles)
+    disc = discriminator.Discriminator(xe[:half].numpy(), [64, 64], tiles=tiles)
     opt = torch.optim.Adam(disc.parameters(), lr=1e-3)
-    gail.train_discriminator(
+    discriminator.train_discriminator(
         disc, opt, xe[:half], xr[:half], 300, 512, 0.1, torch.Generator().manual_seed(0)
     )
     with torch.no_grad():
@@ -114,7 +118,7 @@ def test_a_discriminator_that_sees_the_step_tells_runs_played_backwards(demos):
     against the same runs played backwards, are the same occupancy: D(s, a) cannot tell them
     apart, D(s, a, t) can. Trained on 20 runs of each, judged on 20 others."""
     d = Demos(demos, TASK)
-    x = gail.expert_inputs(d, cfg(disc_sees_time=True))
+    x = discriminator.expert_inputs(d, cfg(disc_sees_time=True))
     np.testing.assert_allclose(x[:, 4].numpy(), d.step / d.steps_per_run, rtol=1e-6)
     rng = np.random.default_rng(0)
     runs, steps = 40, 500
@@ -129,19 +133,21 @@ def test_a_discriminator_that_sees_the_step_tells_runs_played_backwards(demos):
     accuracy = {}
     for sees_time in (False, True):
         torch.manual_seed(0)
-        xe = gail.disc_inputs(obs, act, None, steps=t if sees_time else None, run_steps=steps)
+        xe = discriminator.disc_inputs(
+            obs, act, None, steps=t if sees_time else None, run_steps=steps
+        )
         back = steps - 1 - t if sees_time else None
-        xl = gail.disc_inputs(obs, act, None, steps=back, run_steps=steps)
-        disc = gail.Discriminator(xe[train].numpy(), [64, 64])
+        xl = discriminator.disc_inputs(obs, act, None, steps=back, run_steps=steps)
+        disc = discriminator.Discriminator(xe[train].numpy(), [64, 64])
         opt = torch.optim.Adam(disc.parameters(), lr=1e-3)
         gen = torch.Generator().manual_seed(0)
-        gail.train_discriminator(disc, opt, xe[train], xl[train], 200, 512, 0.0, gen)
+        discriminator.train_discriminator(disc, opt, xe[train], xl[train], 200, 512, 0.0, gen)
         with torch.no_grad():
             le, ll = disc(xe[test]), disc(xl[test])
         accuracy[sees_time] = float(0.5 * ((le > 0).float().mean() + (ll < 0).float().mean()))
     assert accuracy[False] < 0.51 and accuracy[True] > 0.9, accuracy
     # the learner's side: the steps logged with its pairs are those of its episodes
-    env = gail.DirectionVecEnv(4, TASK, 16, 50, d, 0.0, 0)
+    env = learner_module.DirectionVecEnv(4, TASK, 16, 50, d, 0.0, 0)
     env.seed(0)
     env.reset()
     for _ in range(120):
@@ -194,7 +200,7 @@ def test_short_gail_run_lowers_js_from_its_start(demos):
     # the last row is the export's own evaluation, though 120k steps are no multiple of 25k
     last = rep["history"][-1]
     assert last["env_steps"] == rep["env_steps"] > 100_000 + c["eval_every"] // 2, last
-    again = gail.evaluation_row(
+    again = demos_module.evaluation_row(
         policy, TASK, Demos(demos, TASK), 20, 1000, 20, 10_000 + len(rep["history"]) - 1
     )
     assert [again[k] for k in ("red_mean", "blue_mean", "js_to_demos")] == [
@@ -237,20 +243,20 @@ def test_asymmetric_critic_keeps_the_exported_policy_position_only(demos):
     policy, rep = gail.train_gail(c, TASK, demos, progress=False)
     assert policy.weights["hidden.0.weight"].shape == (64, 2)
     # the actor ignores lambda: the exported pi(s) gives the learner's own probabilities
-    env = gail.DirectionVecEnv(
+    env = learner_module.DirectionVecEnv(
         4, TASK, c["directions"], 10, Demos(demos, TASK), 1.0, 0, observe_lambda=True
     )
     env.seed(0)
     obs = env.reset()
     assert obs.shape == (4, 4) and (obs[:, 2:] > 0).any()  # started from demo lambdas
-    model = gail.make_ppo(c, env)
+    model = learner_module.make_ppo(c, env)
     with torch.no_grad():
         p_lam = model.policy.get_distribution(torch.as_tensor(obs)).distribution.probs
         zeroed = obs.copy()
         zeroed[:, 2:] = 0.0
         p_zero = model.policy.get_distribution(torch.as_tensor(zeroed)).distribution.probs
     np.testing.assert_allclose(p_lam.numpy(), p_zero.numpy(), atol=1e-7)
-    exported = gail.ppo_to_policy(model, TASK, c["directions"])
+    exported = learner_module.ppo_to_policy(model, TASK, c["directions"])
     np.testing.assert_allclose(
         exported.direction_probabilities(obs[:, :2]), p_lam.numpy(), atol=1e-5
     )
@@ -259,9 +265,12 @@ def test_asymmetric_critic_keeps_the_exported_policy_position_only(demos):
 def test_discriminator_inputs_follow_the_options(demos):
     d = Demos(demos, TASK)
     n = len(d)
-    assert gail.expert_inputs(d, cfg(disc_sees_lambda=False)).shape == (n, 4)  # s, a
-    assert gail.expert_inputs(d, cfg(disc_sees_lambda=True)).shape == (n, 6)  # s, a, lambda
-    x = gail.expert_inputs(d, cfg(disc_sees_lambda=True, disc_sees_action=False))
+    assert discriminator.expert_inputs(d, cfg(disc_sees_lambda=False)).shape == (n, 4)  # s, a
+    assert discriminator.expert_inputs(d, cfg(disc_sees_lambda=True)).shape == (
+        n,
+        6,
+    )  # s, a, lambda
+    x = discriminator.expert_inputs(d, cfg(disc_sees_lambda=True, disc_sees_action=False))
     assert x.shape == (n, 4)  # s, lambda
     np.testing.assert_allclose(
         x[:, 2:].numpy(), d.lambdas / TASK.augmentation.lambda_scale, rtol=1e-6
@@ -280,14 +289,16 @@ def test_a_tile_coded_learner_exports_the_probabilities_it_trained_with(demos, t
     from acrl_policy.policy_file import load_policy, save_policy
 
     c = cfg(tilings=3, tile_cells=10, actor_net_arch=[], bc_epochs=1, bc_learning_rate=0.01)
-    env = gail.DirectionVecEnv(4, TASK, c["directions"], 10, Demos(demos, TASK), 0.0, 0)
-    model = gail.make_ppo(c, env)
-    gail.bc_warm_start(model, Demos(demos, TASK), c["directions"], 1, 256, 0.01, 0, TASK)
+    env = learner_module.DirectionVecEnv(4, TASK, c["directions"], 10, Demos(demos, TASK), 0.0, 0)
+    model = learner_module.make_ppo(c, env)
+    bc_module.bc_warm_start(model, Demos(demos, TASK), c["directions"], 1, 256, 0.01, 0, TASK)
     obs = np.random.default_rng(0).uniform(0, 1, (500, 2)).astype(np.float32)
     obs[:3] = [[0, 0], [1, 1], [0.3, 1]]  # the walls
     with torch.no_grad():
         p = model.policy.get_distribution(torch.as_tensor(obs)).distribution.probs.numpy()
-    path = save_policy(gail.ppo_to_policy(model, TASK, c["directions"]), tmp_path / "t.json")
+    path = save_policy(
+        learner_module.ppo_to_policy(model, TASK, c["directions"]), tmp_path / "t.json"
+    )
     exported = load_policy(path, task=TASK)
     assert exported.metadata["architecture"]["position_tiles"] == {"tilings": 3, "cells": 10}
     assert exported.metadata["architecture"]["obs_dim"] == 3 * 121
@@ -304,8 +315,10 @@ def test_bc_of_the_tile_learner_beats_the_mlp_learner_on_held_out_nll():
         ("tiles", {}),  # the default profile's learner
     ):
         c = cfg(**over)
-        model = gail.make_ppo(c, gail.DirectionVecEnv(4, TASK, 16, 10, d, 0.0, 0))
-        bc = gail.bc_warm_start(model, d, 16, 3, 1024, c["bc_learning_rate"], 0, TASK)
+        model = learner_module.make_ppo(
+            c, learner_module.DirectionVecEnv(4, TASK, 16, 10, d, 0.0, 0)
+        )
+        bc = bc_module.bc_warm_start(model, d, 16, 3, 1024, c["bc_learning_rate"], 0, TASK)
         assert bc["heldout_transitions"] == 5000
         nll[name] = bc["bc_heldout_nll"]
     # measured when written: 2.521 against 2.682 (uniform 2.773)
@@ -336,9 +349,9 @@ def test_a_lucky_evaluation_does_not_export_a_checkpoint_worse_than_the_start(de
 
     c = cfg(tile_cells=10, confirm_top=1, confirm_repeats=2)
     d = Demos(demos, TASK)
-    model = gail.make_ppo(c, gail.DirectionVecEnv(4, TASK, 16, 10, d, 0.0, 0))
-    gail.bc_warm_start(model, d, 16, 2, 1024, c["bc_learning_rate"], 0, TASK)
-    start = gail.ppo_to_policy(model, TASK, 16)
+    model = learner_module.make_ppo(c, learner_module.DirectionVecEnv(4, TASK, 16, 10, d, 0.0, 0))
+    bc_module.bc_warm_start(model, d, 16, 2, 1024, c["bc_learning_rate"], 0, TASK)
+    start = learner_module.ppo_to_policy(model, TASK, 16)
     # uniform directions: a random walk, far from the demos' occupancy
     uniform = {k: 0.0 * v if k.startswith("logits") else v for k, v in start.weights.items()}
     checkpoints = [  # single evaluations that got it backwards
@@ -346,24 +359,34 @@ def test_a_lucky_evaluation_does_not_export_a_checkpoint_worse_than_the_start(de
         ({"env_steps": 100, "margin": 0.2}, uniform),
         ({"env_steps": 200, "margin": 0.1}, uniform),
     ]
-    chosen, rows = gail.select_checkpoint(c, TASK, d, checkpoints, start.metadata)
+    chosen, rows = checkpoints_module.select_checkpoint(c, TASK, d, checkpoints, start.metadata)
     assert chosen == 0 and [r["checkpoint"] for r in rows] == [0, 1]  # the start, the top 1
     assert [r["evaluated_margin"] for r in rows] == [-0.3, 0.2]
     assert rows[0]["margin"] > rows[1]["margin"] + 0.1, rows
     assert rows[0]["js_to_demos"] < 0.5 * rows[1]["js_to_demos"], rows
     # the confirmation is the same seeds for each: the same rows again, and its imitation JS
     # is the mean of confirm_repeats rollouts against the demos, each of the yardstick's size
-    assert gail.select_checkpoint(c, TASK, d, checkpoints, start.metadata) == (chosen, rows)
+    assert checkpoints_module.select_checkpoint(c, TASK, d, checkpoints, start.metadata) == (
+        chosen,
+        rows,
+    )
     im = [
         imitation_js(Policy(start.metadata, start.weights), TASK, d, s, c["js_runs"])
-        for s in (gail.CONFIRM_SEED + 1, gail.CONFIRM_SEED + 2)
+        for s in (checkpoints_module.CONFIRM_SEED + 1, checkpoints_module.CONFIRM_SEED + 2)
     ]
     assert rows[0]["js_to_demos"] == round(np.mean([x["imitation_js"] for x in im]), 5)
     assert rows[0]["js_to_demos_max"] == round(max(x["imitation_js"] for x in im), 5)
     # without the confirmation, the best single evaluation is exported
-    assert gail.select_checkpoint({**c, "confirm_repeats": 0}, TASK, d, checkpoints, {}) == (1, [])
+    assert checkpoints_module.select_checkpoint(
+        {**c, "confirm_repeats": 0}, TASK, d, checkpoints, {}
+    ) == (
+        1,
+        [],
+    )
     # a wider confirmation takes the next best too
-    _, rows = gail.select_checkpoint({**c, "confirm_top": 2}, TASK, d, checkpoints, start.metadata)
+    _, rows = checkpoints_module.select_checkpoint(
+        {**c, "confirm_top": 2}, TASK, d, checkpoints, start.metadata
+    )
     assert [r["checkpoint"] for r in rows] == [0, 1, 2]
 
 
@@ -372,7 +395,7 @@ def test_stop_on_criterion_ends_at_the_first_evaluation_its_confirmation_meets(d
     training ends at the first one whose confirmation holds, and that checkpoint is exported,
     its weights the learner's at that step (evaluations sit between an update and the next
     rollout)."""
-    real = gail.evaluation_row
+    real = demos_module.evaluation_row
     confirmations = []
 
     def met_from_the_second(policy, task, d, runs, steps, js_runs, seed, repeats=1):
@@ -384,7 +407,9 @@ def test_stop_on_criterion_ends_at_the_first_evaluation_its_confirmation_meets(d
             met = seed >= 10_002
         return row | {"meets_criterion": met, "margin": 0.01 if met else -0.01}
 
+    # the periodic evaluations (gail) and the confirmations (checkpoints)
     monkeypatch.setattr(gail, "evaluation_row", met_from_the_second)
+    monkeypatch.setattr(checkpoints_module, "evaluation_row", met_from_the_second)
     rollout = 32 * 64
     c = cfg(
         bc_epochs=1,
@@ -401,7 +426,7 @@ def test_stop_on_criterion_ends_at_the_first_evaluation_its_confirmation_meets(d
         (2 * rollout, False),
         (3 * rollout, True),
     ]
-    assert confirmations == [gail.CONFIRM_SEED] * 2
+    assert confirmations == [checkpoints_module.CONFIRM_SEED] * 2
     assert rep["stopped_at"] == rep["env_steps"] == 3 * rollout
     assert rep["selected"] == checks[-1] and rep["confirmation"] == checks
     assert policy.metadata["training"]["env_steps"] == 3 * rollout
@@ -420,6 +445,7 @@ def test_stop_on_criterion_ends_at_the_first_evaluation_its_confirmation_meets(d
     assert rep["env_steps"] == 10 * rollout
     # never met: it runs its budget and selects as before
     monkeypatch.setattr(gail, "evaluation_row", real)
+    monkeypatch.setattr(checkpoints_module, "evaluation_row", real)
     _, rep = gail.train_gail({**c, "total_steps": 2 * rollout}, TASK, demos, progress=False)
     assert rep["stopped_at"] is None and rep["env_steps"] == 2 * rollout
 
@@ -428,19 +454,19 @@ def test_ppo_steps_at_the_learning_rate_schedule(demos):
     """``lr_knots``: PPO's rate goes log-linearly from ``learning_rate`` at step 0 through each
     knot and is held after the last; without knots it is constant; a malformed list is one
     ConfigError, before PPO is built."""
-    env = gail.DirectionVecEnv(4, TASK, 16, 10, demos, 0.0, 0)
+    env = learner_module.DirectionVecEnv(4, TASK, 16, 10, demos, 0.0, 0)
     knots = [[200, 1e-4], [400, 1e-4], [600, 1e-5]]
-    model = gail.make_ppo(cfg(learning_rate=1e-2, lr_knots=knots, total_steps=1000), env)
+    model = learner_module.make_ppo(cfg(learning_rate=1e-2, lr_knots=knots, total_steps=1000), env)
     steps = [0, 100, 200, 300, 400, 500, 600, 1000]
     rates = [model.lr_schedule(1.0 - s / 1000) for s in steps]
     np.testing.assert_allclose(rates, [1e-2, 1e-3, 1e-4, 1e-4, 1e-4, 10**-4.5, 1e-5, 1e-5])
-    constant = gail.make_ppo(cfg(learning_rate=1e-2), env)
+    constant = learner_module.make_ppo(cfg(learning_rate=1e-2), env)
     assert [constant.lr_schedule(p) for p in (1.0, 0.0)] == [1e-2, 1e-2]
     # a learner step's rate is the same to the bit whatever the budget, with the progress as
     # SB3 computes it (1 - steps / total); the scratch profile's knots, after every rollout
     scratch = [[3_000_000, 1e-4], [5_000_000, 1e-4], [6_000_000, 3e-5]]
     at = {
-        total: gail.learning_rate_schedule(
+        total: schedules.learning_rate_schedule(
             cfg(learning_rate=1e-2, lr_knots=scratch, total_steps=total)
         )
         for total in (3_000_000, 4_000_000, 6_000_000)
@@ -450,7 +476,7 @@ def test_ppo_steps_at_the_learning_rate_schedule(demos):
         assert len(set(rates.values())) == 1, (n, rates)
     for bad in ([[0, 1e-3]], [[500, 1e-3], [300, 1e-4]], [[100, 0.0]], [[100]], [5]):
         with pytest.raises(ConfigError, match="lr_knots"):
-            gail.learning_rate_schedule(cfg(lr_knots=bad))
+            schedules.learning_rate_schedule(cfg(lr_knots=bad))
 
 
 def test_the_discount_changes_at_its_knots_rollout_by_rollout(demos, monkeypatch):
@@ -473,7 +499,7 @@ def test_the_discount_changes_at_its_knots_rollout_by_rollout(demos, monkeypatch
     assert seen == [(64, 0.0, True), (128, 0.0, True)] + [(t, 0.5, False) for t in (192, 256, 320)]
     for bad in ([[0, 0.5]], [[200, 0.9], [100, 0.5]], [[100, 1.5]], [[100]], [3]):
         with pytest.raises(ConfigError, match="gamma_knots"):
-            gail.discount_at(cfg(gamma_knots=bad))
+            schedules.discount_at(cfg(gamma_knots=bad))
 
 
 def test_the_natural_actor_step_moves_a_rarely_visited_tile_as_far_as_a_frequent_one():
@@ -485,7 +511,7 @@ def test_the_natural_actor_step_moves_a_rarely_visited_tile_as_far_as_a_frequent
 
     def moved(natural: bool) -> torch.Tensor:
         w, other = torch.nn.Parameter(torch.zeros(2, 2)), torch.nn.Parameter(torch.zeros(1))
-        opt = (gail.TileNaturalStep if natural else torch.optim.Adam)([w, other], lr=1e-3)
+        opt = (learner_module.TileNaturalStep if natural else torch.optim.Adam)([w, other], lr=1e-3)
         if natural:
             opt.attach(w, batch)
             opt.set_visits(np.array([1.0, 1.0 / (16 * batch)]))
@@ -509,14 +535,14 @@ def test_a_natural_step_learner_takes_its_visits_from_the_rollout(demos):
     """``actor_step: natural``: PPO's optimizer steps the actor's tile weights per state, with
     the tiles' visits counted from the rollout it trains on; an actor not linear in tiles is
     refused before PPO is built."""
-    env = gail.DirectionVecEnv(4, TASK, 16, 100, demos, 0.0, 0)
+    env = learner_module.DirectionVecEnv(4, TASK, 16, 100, demos, 0.0, 0)
     c = cfg(actor_step="natural", n_steps=64, batch_size=64, n_epochs=2, total_steps=256)
-    model = gail.make_ppo(c, env)
+    model = learner_module.make_ppo(c, env)
     opt, weight = model.policy.optimizer, model.policy.action_net.weight
-    assert isinstance(opt, gail.TileNaturalStep) and opt.natural is weight
+    assert isinstance(opt, learner_module.TileNaturalStep) and opt.natural is weight
     before = weight.detach().clone()
     model.learn(256)
-    visits = gail.tile_visits(model)
+    visits = learner_module.tile_visits(model)
     assert visits.sum() == pytest.approx(c["tilings"])  # T active tiles per sample
     obs = model.rollout_buffer.observations.reshape(-1, 2)
     seen = np.unique(tile_indices(obs, c["tilings"], c["tile_cells"]))
@@ -524,13 +550,13 @@ def test_a_natural_step_learner_takes_its_visits_from_the_rollout(demos):
     assert not torch.equal(before, weight.detach())
     for bad in ({"tilings": 0}, {"actor_net_arch": [64]}):
         with pytest.raises(ConfigError, match="actor_step natural"):
-            gail.make_ppo(cfg(actor_step="natural", **bad), env)
+            learner_module.make_ppo(cfg(actor_step="natural", **bad), env)
 
 
 def test_rollout_stats_count_the_learners_time_and_reward_in_each_region(demos):
     """``rollout_stats``: the fraction of the rollout's steps in each region and the mean
     reward there and outside, as counted from the states the rewards were given at."""
-    env = gail.DirectionVecEnv(8, TASK, 16, 50, Demos(demos, TASK), 0.0, 3)
+    env = learner_module.DirectionVecEnv(8, TASK, 16, 50, Demos(demos, TASK), 0.0, 3)
     env.reward_fn = lambda obs, act, lam, t: obs[:, 0] - obs[:, 1]  # depends on where it is
     env.seed(3)
     env.reset()
@@ -559,11 +585,11 @@ def test_the_export_can_be_a_moving_average_of_the_actors_weights(demos):
     average they use the learner."""
     c = cfg(average_from=1, average_decay=0.75)
     d = Demos(demos, TASK)
-    model = gail.make_ppo(c, gail.DirectionVecEnv(4, TASK, 16, 10, d, 0.0, 0))
-    disc = gail.Discriminator(gail.expert_inputs(d, c).numpy(), [8])
+    model = learner_module.make_ppo(c, learner_module.DirectionVecEnv(4, TASK, 16, 10, d, 0.0, 0))
+    disc = discriminator.Discriminator(discriminator.expert_inputs(d, c).numpy(), [8])
     cb = gail.GailCallback(c, TASK, d, disc, None, 0.0, None)
     cb.init_callback(model)
-    learner = gail.ppo_to_policy(model, TASK, 16).weights
+    learner = learner_module.ppo_to_policy(model, TASK, 16).weights
     assert all(np.array_equal(cb.policy(model).weights[k], v) for k, v in learner.items())
     net = model.policy.action_net
     for value in (1.0, -3.0, 5.0):  # the learner's logit weights after three rollouts
@@ -595,10 +621,10 @@ def test_direction_nll_is_small_where_a_policy_heads_one_way_and_log_k_where_it_
     assert table.nll(spot, east) == pytest.approx(direction_nll(table, spot, east)[0])
     c = cfg(tilings=3, tile_cells=10, actor_net_arch=[], bc_epochs=1, bc_learning_rate=0.01)
     d = Demos(demos, TASK)
-    env = gail.DirectionVecEnv(4, TASK, c["directions"], 10, d, 0.0, 0)
-    model = gail.make_ppo(c, env)
-    gail.bc_warm_start(model, d, c["directions"], 3, 256, 0.01, 0, TASK)
-    policy = gail.ppo_to_policy(model, TASK, c["directions"])
+    env = learner_module.DirectionVecEnv(4, TASK, c["directions"], 10, d, 0.0, 0)
+    model = learner_module.make_ppo(c, env)
+    bc_module.bc_warm_start(model, d, c["directions"], 3, 256, 0.01, 0, TASK)
+    policy = learner_module.ppo_to_policy(model, TASK, c["directions"])
     nll = direction_nll(policy, d.states, d.actions)
     assert nll.shape == (len(d),) and np.isfinite(nll).all()
     assert nll.mean() < np.log(16) - 0.05, nll.mean()
@@ -614,26 +640,28 @@ def test_direction_alignment_says_whether_d_tells_the_experts_directions_and_the
     torch.manual_seed(0)
     d = Demos(demos, TASK)
     rnd = Demos(as_transitions(RandomPolicy(), 40, 500, seed=2), TASK)
-    xe, xr = (gail.disc_inputs(x.obs, x.actions, None) for x in (d, rnd))
-    disc = gail.Discriminator(xe.numpy(), [64, 64])
+    xe, xr = (discriminator.disc_inputs(x.obs, x.actions, None) for x in (d, rnd))
+    disc = discriminator.Discriminator(xe.numpy(), [64, 64])
     c = cfg(tilings=3, tile_cells=10, actor_net_arch=[])
-    env = gail.DirectionVecEnv(4, TASK, c["directions"], 10, d, 0.0, 0)
-    model = gail.make_ppo(c, env)
-    uniform = gail.ppo_to_policy(model, TASK, c["directions"])
-    before = gail.direction_alignment(disc, uniform, d, c)
+    env = learner_module.DirectionVecEnv(4, TASK, c["directions"], 10, d, 0.0, 0)
+    model = learner_module.make_ppo(c, env)
+    uniform = learner_module.ppo_to_policy(model, TASK, c["directions"])
+    before = discriminator.direction_alignment(disc, uniform, d, c)
     assert abs(before["outside_d_margin"]) < 0.05, before
     opt = torch.optim.Adam(disc.parameters(), lr=1e-3)
-    gail.train_discriminator(disc, opt, xe, xr, 300, 512, 0.0, torch.Generator().manual_seed(0))
-    trained = gail.direction_alignment(disc, uniform, d, c)
+    discriminator.train_discriminator(
+        disc, opt, xe, xr, 300, 512, 0.0, torch.Generator().manual_seed(0)
+    )
+    trained = discriminator.direction_alignment(disc, uniform, d, c)
     assert trained["outside_d_margin"] > 0.5, trained
     assert abs(trained["outside_policy_d_margin"]) < 0.1 * trained["outside_d_margin"], trained
     assert trained["outside_direction_nll"] == pytest.approx(np.log(16), abs=0.01), trained
-    gail.bc_warm_start(model, d, c["directions"], 3, 256, 0.01, 0, TASK)
-    bc = gail.ppo_to_policy(model, TASK, c["directions"])
-    follows = gail.direction_alignment(disc, bc, d, c)
+    bc_module.bc_warm_start(model, d, c["directions"], 3, 256, 0.01, 0, TASK)
+    bc = learner_module.ppo_to_policy(model, TASK, c["directions"])
+    follows = discriminator.direction_alignment(disc, bc, d, c)
     assert follows["outside_policy_d_margin"] > 0.3 * trained["outside_d_margin"], follows
     assert follows["outside_direction_nll"] < np.log(16) - 0.3, follows
-    blind = gail.direction_alignment(disc, bc, d, {**c, "disc_sees_action": False})
+    blind = discriminator.direction_alignment(disc, bc, d, {**c, "disc_sees_action": False})
     assert np.isnan(blind["outside_d_margin"]), blind
     assert blind["outside_direction_nll"] == follows["outside_direction_nll"], blind
 
@@ -664,8 +692,8 @@ def test_a_run_can_start_from_a_policy_file_instead_of_bc(demos, tmp_path, learn
     assert rep["init_policy"] == {"path": str(path), "sha256": saved.sha256}
     assert rep["start"]["env_steps"] == 0 and rep["confirmation"][0]["env_steps"] == 0
     with pytest.raises(ConfigError, match="set bc_epochs 0, not 1"):
-        gail.init_actor_weights({**c, "bc_epochs": 1}, TASK)
+        learner_module.init_actor_weights({**c, "bc_epochs": 1}, TASK)
     with pytest.raises(ConfigError, match="this learner's actor is"):
-        gail.init_actor_weights({**c, "directions": 8}, TASK)
+        learner_module.init_actor_weights({**c, "directions": 8}, TASK)
     with pytest.raises(ConfigError, match="init_policy: "):
-        gail.init_actor_weights({**c, "init_policy": str(tmp_path / "none.json")}, TASK)
+        learner_module.init_actor_weights({**c, "init_policy": str(tmp_path / "none.json")}, TASK)

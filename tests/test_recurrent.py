@@ -14,7 +14,7 @@ from acrl_sim import bag
 from acrl_sim import interfaces as itf
 from acrl_sim.launch import NodeProcess, graph_env, wait_until
 from acrl_sim.world import TaskConfig
-from gail_trainer.distill import gail, recurrent
+from gail_trainer.distill import bc, learner, recurrent
 from gail_trainer.distill.demos import BinnedActions, Demos, direction_bins
 from gail_trainer.pipeline.profiles import config_dir, load_profile
 from gail_trainer.pipeline.run_graph import run_graph
@@ -196,10 +196,10 @@ def test_sequence_bc_beats_memoryless_bc_of_the_same_budget_on_the_worst_run(scr
     gcfg = load_profile(config_dir() / "gail.yaml", "default")
     gcfg.update(num_envs=4, n_steps=8, batch_size=32)
     demos = Demos(scripted_demos, TASK)
-    env = gail.DirectionVecEnv(4, TASK, 16, 100, demos, 0.0, 0)
-    model = gail.make_ppo(gcfg, env)
-    gail.bc_warm_start(model, demos, 16, epochs, 1024, 1e-3, 0)
-    flat = gail.ppo_to_policy(model, TASK, 16)
+    env = learner.DirectionVecEnv(4, TASK, 16, 100, demos, 0.0, 0)
+    model = learner.make_ppo(gcfg, env)
+    bc.bc_warm_start(model, demos, 16, epochs, 1024, 1e-3, 0)
+    flat = learner.ppo_to_policy(model, TASK, 16)
     ev_rec, _ = evaluate(rec, TASK, 40, 3000, seed=1)  # runs 5 x the demos' length
     ev_flat, _ = evaluate(flat, TASK, 40, 3000, seed=1)
     worst = {

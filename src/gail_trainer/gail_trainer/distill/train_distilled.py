@@ -89,7 +89,8 @@ def main(argv: list[str] | None = None, kind: str | None = None) -> None:
         cfg = load_profile(profiles, args.profile, args.set)
         tr = load_demos(args.demos, task)
         if kind == "memoryless":
-            from gail_trainer.distill.gail import check_config, init_actor_weights
+            from gail_trainer.distill.learner import init_actor_weights
+            from gail_trainer.distill.schedules import check_config
 
             check_config(cfg, tr)  # what the types cannot say, before any work
             init_actor_weights(cfg, task)

@@ -77,14 +77,10 @@ def measure(
 
     from acrl_policy.policy_file import save_policy
     from acrl_sim.bag import read_bag
+    from gail_trainer.distill.bc import bc_warm_start
     from gail_trainer.distill.demos import Demos, evaluation_row
-    from gail_trainer.distill.gail import (
-        DirectionVecEnv,
-        bc_warm_start,
-        make_ppo,
-        ppo_to_policy,
-        train_gail,
-    )
+    from gail_trainer.distill.gail import train_gail
+    from gail_trainer.distill.learner import DirectionVecEnv, make_ppo, ppo_to_policy
     from gail_trainer.distill.recurrent import train_recurrent
     from gail_trainer.expert.generate_demos import generate_demos
     from gail_trainer.expert.primal_dual import baseline_env
