@@ -23,7 +23,10 @@ objective, e.g. a HalfCheetah that stands still, is not where to stop); both are
 fresh seeds. Training stops at the first confirmed evaluation (the one exported), else the
 last is exported.
 
-**Memoryless**: an MLP on the features with the same head and loss; judged in expectation.
+**Memoryless**: an MLP on the features with the same head and loss, judged in expectation
+after every block of ``memoryless_epochs / (memoryless_rounds + 1)`` epochs and stopped, as the
+recurrent one, at the first evaluation that meets the criterion with the objective at its
+floor, confirmed on fresh seeds.
 
 **DAgger** (given the expert, ``dagger_runs`` > 0). Cloning the demos alone fails in closed loop:
 on ``diff_drive`` the GRU's squared error fell to 0.006 while its runs left the demos' states
@@ -355,8 +358,9 @@ def train_memoryless(
     expert: Policy | None = None,
     ref: np.ndarray | None = None,
 ) -> tuple[Policy, dict]:
-    """BC of an MLP pi(s) on the demos' (features, action) pairs; with ``expert``, a DAgger
-    round after every ``memoryless_epochs / (memoryless_rounds + 1)`` epochs."""
+    """BC of an MLP pi(s) on the demos' (features, action) pairs, judged after every
+    ``memoryless_epochs / (memoryless_rounds + 1)`` epochs; stops at the first confirmed
+    criterion (in expectation), else, with ``expert``, a DAgger round follows."""
     set_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
     rng = np.random.default_rng(cfg["seed"])
@@ -369,6 +373,8 @@ def train_memoryless(
     n, steps = len(x), demo.features.shape[0]  # an epoch: as many pairs as the demos have
     rounds = cfg["memoryless_rounds"] if expert is not None and cfg["dagger_runs"] else 0
     every = max(1, cfg["memoryless_epochs"] // (rounds + 1))
+    floor = objective_floor(expert, task, cfg)
+    chosen = False
     for epoch in range(1, cfg["memoryless_epochs"] + 1):
         order = torch.from_numpy(rng.permutation(len(x))[:n])
         total = 0.0
@@ -379,30 +385,37 @@ def train_memoryless(
             loss.backward()
             opt.step()
             total += loss.item() * len(idx)
-        history.append(
-            {
-                "epoch": epoch,
-                "mse": round(total / n, 6),
-                "wall_s": round(time.monotonic() - t0, 1),
-            }
+        row: dict[str, Any] = {
+            "epoch": epoch,
+            "mse": round(total / n, 6),
+            "wall_s": round(time.monotonic() - t0, 1),
+        }
+        history.append(row)
+        if epoch % every and epoch != cfg["memoryless_epochs"]:
+            continue
+        # judged after every block of epochs: stop at the first confirmed criterion (in
+        # expectation, with the objective at its floor), else a DAgger round
+        pol = _export_mlp(net, task, {})
+        row.update(_judge(pol, task, cfg, "distilled", ref, 900 + epoch, floor))
+        print(
+            f"[memoryless] epoch {epoch}: mse {row['mse']:.5f}, margin {row['margin']:+.4f}, "
+            f"confirmed {row['confirmed']} ({row['wall_s']:.0f} s)",
+            flush=True,
         )
-        if rounds and epoch % every == 0 and epoch // every <= rounds:
+        if row["confirmed"]:
+            chosen = True
+            break
+        if rounds and epoch // every <= rounds:
             fx, fy = dagger_round(
-                _export_mlp(net, task, {}),
-                expert,
-                task,
-                cfg["dagger_runs"],
-                steps,
-                DAGGER_SEED + 1000 + epoch,
+                pol, expert, task, cfg["dagger_runs"], steps, DAGGER_SEED + 1000 + epoch
             )
             x = torch.cat([x, torch.from_numpy(fx.reshape(-1, fx.shape[-1]))])
             y = torch.cat([y, torch.from_numpy(fy.reshape(-1, fy.shape[-1]))])
-    pol = _export_mlp(net, task, {})
-    floor = objective_floor(expert, task, cfg)
-    history[-1].update(_judge(pol, task, cfg, "distilled", ref, 900, floor))
+            row["dagger_pairs_total"] = int(len(x) - n)
     report = {
         "learner": "memoryless BC (MLP)" + (" with DAgger" if rounds else ""),
         "epochs": history,
+        "stopped_at_criterion": chosen,
         "wall_s": round(time.monotonic() - t0, 1),
     }
     return _export_mlp(net, task, {"training": report}), report
