@@ -348,3 +348,44 @@ def test_a_task_api_sweep_runs_the_task_pipeline_per_trial(tmp_path):
     path.write_text(yaml.safe_dump({**grid, "name": "bad", "task": "no_such_task"}))
     p = subprocess.run(sweep_cmd(path, tmp_path / "out2"), capture_output=True, text=True)
     assert p.returncode == 2 and "no_such_task" in p.stderr and not (tmp_path / "out2").exists()
+
+
+class _Planted:
+    """A pickle that, if anything unpickled it, would create ``path``."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def __reduce__(self):
+        return (Path.touch, (self.path,))
+
+
+def test_a_sweep_folder_others_could_write_is_refused_before_it_is_unpickled(tmp_path):
+    """Resuming unpickles the sweep folder (Tuner.restore): a folder entry writable by
+    others, or a symlink, is one line and exit 2, and nothing in it is unpickled."""
+    import pickle
+
+    from gail_trainer.pipeline.profiles import content_hash
+    from gail_trainer.pipeline.sweep import GRID_FILE, check_restorable, load_grid
+
+    grid_path = write_grid(tmp_path, "planted", [0.3])
+    grid = load_grid(grid_path)
+    exp = tmp_path / "out" / grid.name
+    exp.mkdir(parents=True, mode=0o755)
+    (exp / GRID_FILE).write_text(json.dumps({"hash": content_hash(grid.to_dict())}))
+    marker = tmp_path / "unpickled"
+    pkl = exp / "tuner.pkl"
+    pkl.write_bytes(pickle.dumps(_Planted(marker)))
+    os.chmod(pkl, 0o644)
+    check_restorable(exp)  # ours and not writable by others: accepted
+    os.chmod(pkl, 0o666)
+    p = subprocess.run(sweep_cmd(grid_path, tmp_path / "out"), capture_output=True, text=True)
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.count("\n") == 1 and "tuner.pkl: is writable by group or others" in p.stderr
+    assert not marker.exists()
+    os.chmod(pkl, 0o644)
+    (exp / "trial_0").mkdir()
+    (exp / "trial_0" / "result.json").symlink_to(tmp_path / "elsewhere.json")
+    p = subprocess.run(sweep_cmd(grid_path, tmp_path / "out"), capture_output=True, text=True)
+    assert p.returncode == 2 and "result.json: is a symlink" in p.stderr, p.stderr
+    assert not marker.exists()

@@ -52,6 +52,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import stat
 import sys
 import time
 from pathlib import Path
@@ -302,6 +303,28 @@ def finished_trials(exp_dir: Path) -> list[Path]:
     return sorted(p.parent for p in exp_dir.glob(f"*/{TRIAL_RESULT}"))
 
 
+def check_restorable(exp_dir: Path) -> None:
+    """Refuse, as one :class:`ConfigError`, to resume from a sweep folder that someone else
+    could have written: ``Tuner.restore`` unpickles what it holds (``tuner.pkl``, the trials'
+    states). Every entry under it must be ours, not a symlink, and not writable by group or
+    others (the multi-host recipe puts the folder on shared storage)."""
+    me = os.geteuid()
+    for path in [exp_dir, *sorted(exp_dir.rglob("*"))]:
+        st = path.lstat()
+        if stat.S_ISLNK(st.st_mode):
+            why = "is a symlink"
+        elif st.st_uid != me:
+            why = f"is owned by uid {st.st_uid}, not {me}"
+        elif st.st_mode & 0o022:
+            why = f"is writable by group or others (mode {stat.S_IMODE(st.st_mode):04o})"
+        else:
+            continue
+        raise ConfigError(
+            f"{path}: {why}; resuming the sweep would unpickle it. Make it yours and "
+            "chmod go-w, or use another --out"
+        )
+
+
 def run_sweep(
     grid: Grid, out: Path, workers: int | None = None, address: str | None = None
 ) -> Path:
@@ -322,6 +345,8 @@ def run_sweep(
             "remove that folder"
         )
     points = grid.points()
+    if (exp_dir / "tuner.pkl").exists():  # what Tuner.can_restore looks for
+        check_restorable(exp_dir)
     with ray_session(address, workers):
         concurrency = max(1, int(ray.cluster_resources().get("CPU", 1)))
         run_config = tune.RunConfig(
