@@ -179,7 +179,7 @@ def test_a_training_alongside_that_fails_stops_the_job_naming_its_log(tmp_path):
     line naming the stage, its exit code and its log (with the log's last lines), and no
     marker says the stage is done."""
     from acrl_sim.world import load_task_config
-    from gail_trainer.pipeline import main_job as mj
+    from gail_trainer.pipeline import stages as mj
     from gail_trainer.pipeline.profiles import config_dir, load_profile
 
     task = load_task_config(None)

@@ -282,7 +282,7 @@ def plan(
 
 
 #: the main job runs the recurrent training (the first name) in a child process from the end of
-#: the second on, beside every stage of the plan in between (``main_job.Alongside``)
+#: the second on, beside every stage of the plan in between (``stages.Alongside``)
 ALONGSIDE = ("recurrent", "demos")
 
 

@@ -116,39 +116,36 @@ def run_trial(config: dict[str, Any]) -> None:
 
 def run_stages(stages: list[str], trial: Trial, out: Path) -> None:
     """The stages through the main job's stage functions (resumable by their markers)."""
-    from argparse import Namespace
-
     from acrl_policy.policy_file import load_policy
-    from gail_trainer.pipeline import main_job as mj
+    from gail_trainer.pipeline import stages as job_stages
     from gail_trainer.report.evaluation import expert_criterion
 
     task, prof = trial.task, trial.prof
-    walls: dict[str, float] = {}
     if "baseline" in stages:
-        mj.baseline_stage(out, trial.expert_cfg, prof, task, False, expert_criterion(task))
+        job_stages.baseline_stage(out, trial.expert_cfg, prof, task, False, expert_criterion(task))
     if "expert" not in stages:
         return
-    st = mj.expert_stage(out, trial.expert_cfg, task, False)
+    st = job_stages.expert_stage(out, trial.expert_cfg, task, False)
     expert = load_policy(out / "expert.json", task=task)
-    mj.evaluate_expert_stage(out, st, expert, prof, task, False)
+    job_stages.evaluate_expert_stage(out, st, expert, prof, task, False)
     if "demos" not in stages:
         return
-    st_d = mj.demos_stage(out, st, expert, prof, trial.seed, task, False)
-    args = Namespace(force=False, seed=trial.seed)
-    shared = (out / "bags" / "demos", st_d, expert, prof, args, task, walls)
+    st_d = job_stages.demos_stage(out, st, expert, prof, trial.seed, task, False)
+    ctx = job_stages.StageContext(out, task, prof, trial.seed)
+    demo = job_stages.DemoSet(out / "bags" / "demos", st_d, expert)
     for kind, stage, names, cfg in (
         ("memoryless", "gail", ("gail", "distilled"), trial.gail_cfg),
         ("recurrent", "recurrent", ("recurrent", "recurrent"), trial.rec_cfg),
     ):
         if stage in stages:
-            mj.distilled_stages(
-                out,
+            job_stages.distilled_stages(
+                ctx,
                 kind,
                 names,
                 cfg,
                 f"{stage} distilled",
                 lambda rep: f"trained in {rep['wall_s']:.1f} s",
-                *shared,
+                demo,
                 graph=False,
             )
 
