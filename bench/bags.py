@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from isal.isal_zlib import crc32  # the CRC-32 of zlib, as the bag writer computes it
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim import bag
@@ -95,7 +96,7 @@ def main() -> None:
         for f in (root / "demos").glob("*.mcap"):
             with open(f, "rb") as fh:
                 while chunk := fh.read(2**24):
-                    bag.crc32(chunk)
+                    crc32(chunk)
                     crc_bytes += len(chunk)
         crc = time.monotonic() - t0
         print(

@@ -55,7 +55,9 @@ def test_played_bag_arrives_in_order_and_equal(recorded, installed, tmp_path):
     try:
         cmd = [
             str(find_executable("acrl_sim", "play")),
-            *ros_args({"bag": str(path), "wait_subscribers": 1}),
+            # the recorder must hear every topic's writer too, or it may miss the first
+            # messages (acrl_sim.start_gate)
+            *ros_args({"bag": str(path), "wait_subscribers": 1, "wait_ready_subscribers": 1}),
         ]
         p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
         assert p.returncode == 0, p.stderr
@@ -219,7 +221,9 @@ def test_fast_mcap_reader_equals_the_message_by_message_decoder(
     def no_slow_path(*_):
         raise AssertionError("the MCAP bag took the slow path")
 
-    monkeypatch.setattr(bag, "_read_slow", no_slow_path)
+    from acrl_sim.bag import read
+
+    monkeypatch.setattr(read, "_read_slow", no_slow_path)
     fast = bag.read_bag(tmp_path / "m", 2)
     for field in ("states", "actions", "rewards", "lambdas", "run", "step", "done"):
         np.testing.assert_array_equal(getattr(fast, field), getattr(slow, field), err_msg=field)
@@ -342,7 +346,9 @@ def write_like_ros2_bag_record(path, storage, msgs, n, order, same_instant=False
     t = bag.TYPESTORE.types
     types = {k: v[0] for k, v in bag.SCHEMA.items()}
     types["/rosout"], types["/tf"] = "rcl_interfaces/msg/Log", "tf2_msgs/msg/TFMessage"
-    qos = bag._reliable(10, bag.QosDurability.VOLATILE)
+    from acrl_sim.bag import schema
+
+    qos = schema._reliable(10, schema.QosDurability.VOLATILE)
     with Writer(path, version=9, storage_plugin=bag.STORAGES[storage]) as w:
         conns = {
             topic: w.add_connection(

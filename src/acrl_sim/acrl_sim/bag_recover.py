@@ -19,6 +19,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import yaml
+from isal.isal_zlib import crc32  # the CRC-32 of zlib, as the bag writer computes it
 
 from acrl_sim import bag
 
@@ -67,7 +68,7 @@ def scan_mcap(path: Path) -> tuple[dict[int, str], list[tuple[int, int, bytes]],
                 raise bag.BagError(f"{path}: compressed chunks ({compression}) not supported")
             size = c.take("<Q")
             records = data[c.pos : c.pos + size]
-            if crc and bag.crc32(records) != crc:  # 0: not computed
+            if crc and crc32(records) != crc:  # 0: not computed
                 raise bag.BagError(f"{path}: the MCAP chunk at byte {pos} fails its CRC: corrupt")
             _scan_records(records, channels, messages)
         elif op in (0x02, 0x0F):  # footer / data end: the file was complete

@@ -53,21 +53,21 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension, String
 from visualization_msgs.msg import Marker, MarkerArray
 
+from acrl_sim.topics import (  # noqa: F401 - the names the nodes use, from their one module
+    ACTION_TOPIC,
+    AGENT_MARKER_TOPIC,
+    CLOCK_TOPIC,
+    CONSTRAINT_REWARDS_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    FRAME_ID,
+    LAMBDA_TOPIC,
+    PATH_TOPIC,
+    POLICY_INFO_TOPIC,
+    POSE_TOPIC,
+    REGIONS_TOPIC,
+    STEP_HISTORY_DEPTH,
+)
 from acrl_sim.world import MIN_ACTION_NORM
-
-POSE_TOPIC = "/acrl/pose"
-CONSTRAINT_REWARDS_TOPIC = "/acrl/constraint_rewards"
-LAMBDA_TOPIC = "/acrl/lambda"
-ACTION_TOPIC = "/acrl/action"
-CLOCK_TOPIC = "/clock"
-DIAGNOSTICS_TOPIC = "/diagnostics"
-POLICY_INFO_TOPIC = "/acrl/policy_info"
-#: For RViz / Foxglove (fixed frame ``map``, z = 0): the regions (transient-local, published
-#: once), the agent as a marker and its recent path (at ``viz_rate_hz``, off the step loop).
-REGIONS_TOPIC = "/acrl/regions"
-AGENT_MARKER_TOPIC = "/acrl/agent_marker"
-PATH_TOPIC = "/acrl/path"
-FRAME_ID = "map"
 
 #: Lock-step data: every message must arrive, in order. Transient-local on both sides: DDS
 #: matches a writer and a reader on each side separately, and a volatile reader that matches
@@ -77,7 +77,7 @@ FRAME_ID = "map"
 #: graph as a whole: a node restarted mid-run would be served the last 1000 steps again.
 STEP_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=1000,
+    depth=STEP_HISTORY_DEPTH,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )

@@ -10,7 +10,8 @@ Messages go out raw, exactly as recorded, with the bag's ``/clock``. Pacing:
   subscribers' queues hold 1000 messages, and an acknowledgement is not a processed message).
 
 ``topics`` selects (default: all in the bag); ``remap`` renames, ``["/acrl/action:=/rec/action"]``.
-Before the first message it waits until every published topic has ``wait_subscribers``.
+Before the first message it waits until every published topic has ``wait_subscribers``, and
+until ``wait_ready_subscribers`` followers hear every writer (:mod:`acrl_sim.start_gate`).
 
     ros2run acrl_sim play --ros-args -p bag:=out/run1 -p topics:="['/acrl/pose','/acrl/lambda']"
 """
@@ -25,6 +26,7 @@ from rosbags.rosbag2 import Reader
 
 from acrl_sim import interfaces as itf
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
+from acrl_sim.start_gate import ready_publisher
 
 
 class Player(AcrlNode):
@@ -36,6 +38,11 @@ class Player(AcrlNode):
         topics = self.param("topics", [""], "Topics to play; empty: every topic of the bag.")
         remaps = self.param("remap", [""], "Renames, 'from:=to'.")
         self.wait_subscribers = self.param("wait_subscribers", 1, "Subscribers per topic.")
+        self.wait_ready = self.param(
+            "wait_ready_subscribers",
+            0,
+            "Followers that must say they hear every writer first (/acrl/ready, start_gate).",
+        )
         self.timeout = self.param("action_timeout", 10.0, "Lockstep: seconds to wait.")
         self.max_rate = self.param(
             "max_rate", 10000.0, "rate 0 without lockstep: messages/s at most (queues hold 1000)."
@@ -68,6 +75,7 @@ class Player(AcrlNode):
                 itf.Vector3Stamped, itf.ACTION_TOPIC, self._on_action, itf.STEP_QOS, raw=True
             )
         self.path = path
+        self.ready_pub = ready_publisher(self)
         self.create_timer(0.05, self._start)
         self._started = False
 
@@ -83,6 +91,8 @@ class Player(AcrlNode):
         if self._started:
             return
         if any(p.get_subscription_count() < self.wait_subscribers for p in self.pubs.values()):
+            return
+        if self.ready_pub.get_subscription_count() < self.wait_ready:
             return
         self._started = True
         self._messages = self.reader.messages(connections=self.conns)

@@ -1,0 +1,98 @@
+"""The bag schema: the topics, their types and log-time ranks, the QoS stored with each
+connection, the storages, and the helpers every part of :mod:`acrl_sim.bag` shares."""
+
+from __future__ import annotations
+
+import json
+import struct
+from pathlib import Path
+
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.typesys import Stores, get_typestore
+
+from acrl_sim.topics import (
+    ACTION_TOPIC,
+    CLOCK_TOPIC,
+    LAMBDA_TOPIC,
+    POSE_TOPIC,
+    STEP_HISTORY_DEPTH,
+)
+from acrl_sim.topics import CONSTRAINT_REWARDS_TOPIC as REWARDS_TOPIC
+
+#: topic -> (message type, rank of its log time within a step)
+SCHEMA: dict[str, tuple[str, int]] = {
+    REWARDS_TOPIC: ("std_msgs/msg/Float64MultiArray", 0),
+    POSE_TOPIC: ("geometry_msgs/msg/PoseStamped", 1),
+    CLOCK_TOPIC: ("rosgraph_msgs/msg/Clock", 2),
+    LAMBDA_TOPIC: ("std_msgs/msg/Float64MultiArray", 3),
+    ACTION_TOPIC: ("geometry_msgs/msg/Vector3Stamped", 4),
+}
+STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+DEFAULT_STEP_PERIOD_NS = 100_000_000
+
+_INF = QosTime(0x7FFFFFFF, 0xFFFFFFFF)
+
+
+def _reliable(depth: int, durability: QosDurability) -> Qos:
+    return Qos(
+        QosHistory.KEEP_LAST,
+        depth,
+        QosReliability.RELIABLE,
+        durability,
+        _INF,
+        _INF,
+        QosLiveliness.AUTOMATIC,
+        _INF,
+        False,
+    )
+
+
+#: the offered QoS stored with each connection: interfaces.STEP_QOS, which /clock shares
+STEP_QOS = _reliable(STEP_HISTORY_DEPTH, QosDurability.TRANSIENT_LOCAL)
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+class BagError(ValueError):
+    """A bag that cannot be read as an acrl bag; the message names the bag and the problem."""
+
+
+def log_time(global_step: int, topic: str, step_period_ns: int = DEFAULT_STEP_PERIOD_NS) -> int:
+    return global_step * step_period_ns + SCHEMA[topic][1]
+
+
+def stamp_step(raw: bytes | memoryview, step_period_ns: int = DEFAULT_STEP_PERIOD_NS) -> int:
+    """The step of a stamped message (PoseStamped, Vector3Stamped, Clock) from its raw CDR."""
+    sec, nanosec = struct.unpack_from("<iI", raw, 4)  # after the 4-byte encapsulation header
+    return round((sec * 1_000_000_000 + nanosec) / step_period_ns)
+
+
+PROVENANCE_SIDECAR = "acrl_provenance.json"
+
+
+def write_provenance_sidecar(folder: str | Path, info: dict[str, str]) -> None:
+    """``folder/acrl_provenance.json`` (atomically): the bag's provenance before its
+    ``metadata.yaml`` exists. rosbag2 tools ignore files the metadata does not list."""
+    path = Path(folder) / PROVENANCE_SIDECAR
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(info, sort_keys=True) + "\n")
+    tmp.replace(path)
+
+
+#: where a Chunk record's uncompressed_crc sits: opcode (1), record length (8), message start
+#: and end time (8 + 8), uncompressed size (8)
+CHUNK_CRC_AT = 1 + 8 + 24
+
+STEP_TOPICS = [POSE_TOPIC, REWARDS_TOPIC, LAMBDA_TOPIC, ACTION_TOPIC]
+
+
+def region_names(label: str) -> list[str]:
+    return label.split(":", 1)[1].split(",") if label.startswith("region:") else []

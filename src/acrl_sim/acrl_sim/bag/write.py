@@ -1,0 +1,343 @@
+"""Writing acrl bags: :class:`BagWriter` (raw CDR by topic and global step, with each MCAP
+chunk's CRC), :func:`merge_bags` for shards, and :class:`StepEncoder`, which encodes a block of
+steps' messages at once (the demo generator's fast path)."""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import numpy as np
+from isal.isal_zlib import crc32  # the CRC-32 of zlib, 5x faster here (ISA-L)
+from rosbags.rosbag2 import Writer
+from rosbags.rosbag2.storage_mcap import McapWriter
+
+from acrl_sim.bag.schema import (
+    ACTION_TOPIC,
+    CHUNK_CRC_AT,
+    CLOCK_TOPIC,
+    DEFAULT_STEP_PERIOD_NS,
+    LAMBDA_TOPIC,
+    POSE_TOPIC,
+    REWARDS_TOPIC,
+    SCHEMA,
+    STEP_QOS,
+    STORAGES,
+    TYPESTORE,
+    BagError,
+    log_time,
+)
+
+
+class BagWriter:
+    """Open a bag folder with every schema topic, write raw CDR messages by global step."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        storage: str = "mcap",
+        step_period_ns: int = DEFAULT_STEP_PERIOD_NS,
+        custom_data: dict[str, str] | None = None,
+    ) -> None:
+        if storage not in STORAGES:
+            raise BagError(f"{path}: storage {storage!r} is not one of {sorted(STORAGES)}")
+        self.path = Path(path)
+        self.step_period_ns = step_period_ns
+        self.writer = Writer(self.path, version=9, storage_plugin=STORAGES[storage])
+        for key, value in (custom_data or {}).items():  # metadata.yaml custom_data (provenance)
+            self.writer.set_custom_data(key, value)
+        self.writer.open()
+        if isinstance(getattr(self.writer, "storage", None), McapWriter):
+            _write_chunk_crcs(self.writer.storage)
+        self.connections = {
+            topic: self.writer.add_connection(
+                topic,
+                msgtype,
+                typestore=TYPESTORE,
+                offered_qos_profiles=[STEP_QOS],
+            )
+            for topic, (msgtype, _) in SCHEMA.items()
+        }
+        self.count = 0
+
+    def write(self, topic: str, global_step: int, raw: bytes | memoryview) -> None:
+        self.writer.write(
+            self.connections[topic], log_time(global_step, topic, self.step_period_ns), raw
+        )
+        self.count += 1
+
+    def write_steps(self, msgs: dict[str, np.ndarray], first_step: int) -> None:
+        """Write n whole steps at once: ``msgs[topic]`` is ``(n, size)`` serialised messages
+        (from :class:`StepEncoder`) for global steps ``first_step ..``.
+
+        For MCAP the message records of about 1 MiB of steps are built in one numpy array and
+        handed to rosbags' MCAP writer as one chunk (its own chunk, index and statistics code
+        does the rest). This uses rosbags internals (pinned in requirements.txt); other
+        storages take the one-message-at-a-time path."""
+        order = [t for t, _ in sorted(SCHEMA.items(), key=lambda kv: kv[1][1])]
+        n = len(msgs[order[0]])
+        storage = getattr(self.writer, "storage", None)
+        if not isinstance(storage, McapWriter) or self.writer.compression_mode.name != "NONE":
+            for i in range(n):
+                for topic in order:
+                    self.write(topic, first_step + i, msgs[topic][i].data)
+            return
+        sizes = [31 + msgs[t].shape[1] for t in order]
+        step_bytes = sum(sizes)
+        per_chunk = max(1, 2**20 // step_bytes)
+        for s0 in range(0, n, per_chunk):
+            k = min(per_chunk, n - s0)
+            g = first_step + s0 + np.arange(k, dtype=np.int64)
+            block = np.empty((k, step_bytes), dtype=np.uint8)
+            base = storage.chunk.bio.tell()
+            col = 0
+            for topic, size in zip(order, sizes, strict=True):
+                conn = self.connections[topic]
+                ts = (g * self.step_period_ns + SCHEMA[topic][1]).astype("<u8")
+                head = np.zeros(
+                    k,
+                    dtype=[
+                        ("op", "u1"),
+                        ("len", "<u8"),
+                        ("ch", "<u2"),
+                        ("seq", "<u4"),
+                        ("log", "<u8"),
+                        ("pub", "<u8"),
+                    ],
+                )
+                head["op"], head["len"], head["ch"] = 0x05, size - 9, conn.id
+                head["log"], head["pub"] = ts, ts
+                block[:, col : col + 31] = head.view(np.uint8).reshape(k, 31)
+                block[:, col + 31 : col + size] = msgs[topic][s0 : s0 + k]
+                offsets = base + np.arange(k, dtype=np.int64) * step_bytes + col
+                storage.chunk.msgs[conn.id].extend(zip(ts.tolist(), offsets.tolist(), strict=True))
+                storage.channel_stats[conn.id] += k
+                self.writer.counts[conn.id] += k
+                col += size
+            storage.chunk.bio.write(block.tobytes())
+            t_min = int(g[0]) * self.step_period_ns
+            t_max = int(g[-1]) * self.step_period_ns + max(r for _, r in SCHEMA.values())
+            for obj in (storage, storage.chunk):
+                obj.message_start_time = min(obj.message_start_time, t_min)
+                obj.message_end_time = max(obj.message_end_time, t_max)
+            self.writer.min_timestamp = min(self.writer.min_timestamp, t_min)
+            self.writer.max_timestamp = max(self.writer.max_timestamp, t_max)
+            storage.close_chunk()
+            self.count += k * len(order)
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        """A ``metadata.yaml`` custom_data entry (written when the bag is closed)."""
+        self.writer.set_custom_data(key, value)
+
+    def write_raw(self, topic: str, log_time_ns: int, raw: bytes | memoryview) -> None:
+        """Write at an explicit log time (recovery keeps the recorded ones)."""
+        self.writer.write(self.connections[topic], log_time_ns, raw)
+        self.count += 1
+
+    def close(self) -> None:
+        self.writer.close()
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *_) -> None:
+        self.close()
+
+
+def merge_bags(shards: list[Path], out: Path) -> None:
+    """One bag folder ``out`` of the shard bags (each written by :class:`BagWriter` for its own
+    range of global steps): their storage files moved in as ``<out>_<i>.<ext>``, in order, and
+    one ``metadata.yaml`` listing them, with the topics' counts summed and the shards' common
+    custom data. The shard folders are removed."""
+    import yaml
+
+    metas = []
+    for folder in shards:
+        meta = yaml.safe_load((Path(folder) / "metadata.yaml").read_text())
+        metas.append(meta["rosbag2_bagfile_information"])
+    first = metas[0]
+    for folder, meta in zip(shards, metas, strict=True):
+        for key in ("storage_identifier", "version", "custom_data", "compression_mode"):
+            if meta.get(key) != first.get(key):
+                raise BagError(f"{folder}: {key} differs from the first shard's")
+        names = [t["topic_metadata"]["name"] for t in meta["topics_with_message_count"]]
+        if names != [t["topic_metadata"]["name"] for t in first["topics_with_message_count"]]:
+            raise BagError(f"{folder}: topics differ from the first shard's")
+    out.mkdir(parents=True)
+    files, paths = [], []
+    counts = [0] * len(first["topics_with_message_count"])
+    for folder, meta in zip(shards, metas, strict=True):
+        for entry in meta["files"]:
+            src = Path(folder) / entry["path"]
+            name = f"{out.name}_{len(paths)}{src.suffix}"
+            src.rename(out / name)
+            files.append({**entry, "path": name})
+            paths.append(name)
+        for j, t in enumerate(meta["topics_with_message_count"]):
+            counts[j] += t["message_count"]
+        (Path(folder) / "metadata.yaml").unlink()
+        Path(folder).rmdir()
+    start = min(f["starting_time"]["nanoseconds_since_epoch"] for f in files)
+    end = max(
+        f["starting_time"]["nanoseconds_since_epoch"] + f["duration"]["nanoseconds"] for f in files
+    )
+    merged = {
+        **first,
+        "relative_file_paths": paths,
+        "files": files,
+        "message_count": sum(counts),
+        "starting_time": {"nanoseconds_since_epoch": start},
+        "duration": {"nanoseconds": end - start},
+        "topics_with_message_count": [
+            {**t, "message_count": c}
+            for t, c in zip(first["topics_with_message_count"], counts, strict=True)
+        ],
+    }
+    text = yaml.safe_dump({"rosbag2_bagfile_information": merged}, sort_keys=False)
+    (out / "metadata.yaml").write_text(text)
+
+
+def _write_chunk_crcs(storage: McapWriter) -> None:
+    """rosbags' MCAP writer stores every chunk's CRC as 0 (not computed), so a corrupt chunk
+    reads back silently. Fill it in as each chunk closes: the CRC-32 of the chunk's records,
+    before compression (MCAP's ``uncompressed_crc``), patched into the record just written.
+    Uses rosbags internals (pinned in requirements.txt), as :meth:`BagWriter.write_steps` does."""
+    close = storage.close_chunk
+
+    def close_chunk() -> None:
+        crc = crc32(storage.chunk.bio.getbuffer())
+        start = storage.bio.tell()
+        close()
+        end = storage.bio.tell()
+        storage.bio.seek(start + CHUNK_CRC_AT)
+        storage.bio.write(struct.pack("<I", crc))
+        storage.bio.seek(end)
+
+    storage.close_chunk = close_chunk
+
+
+def _template(msgtype: str, fill) -> tuple[bytes, dict[str, int]]:
+    """Serialise a message with sentinel values; return it and the byte offset of each field."""
+    sentinels = {}
+    msg = fill(sentinels)
+    raw = bytes(TYPESTORE.serialize_cdr(msg, msgtype))
+    offsets = {}
+    for name, (value, fmt) in sentinels.items():
+        at = raw.find(struct.pack(fmt, value))
+        if at < 0 or raw.find(struct.pack(fmt, value), at + 1) >= 0:
+            raise AssertionError(f"template field {name} of {msgtype} not unique")
+        offsets[name] = at
+    return raw, offsets
+
+
+class StepEncoder:
+    """Vectorised CDR encoding of a batch of steps: one template per topic, fields patched in
+    with numpy, so generating millions of messages needs no per-message Python objects."""
+
+    def __init__(
+        self, region_names: list[str], frame_id: str = "map", array_header: bool = True
+    ) -> None:
+        t = TYPESTORE.types
+        #: arrays as the graph sends them, ``[run, step, values]`` (False: values alone, as in
+        #: bags written before the arrays carried their step; for reading those)
+        self.array_header = array_header
+        Time, Header = t["builtin_interfaces/msg/Time"], t["std_msgs/msg/Header"]
+        label = "region:" + ",".join(region_names)
+        m = len(region_names)
+        self.m = m
+
+        def header(s):
+            s["sec"], s["nanosec"] = (1_234_567, "<i"), (987_654_321, "<I")
+            return Header(stamp=Time(sec=1_234_567, nanosec=987_654_321), frame_id=frame_id)
+
+        def pose(s):
+            h = header(s)
+            s["x"], s["y"] = (1234.5, "<d"), (-4321.25, "<d")
+            g = t["geometry_msgs/msg/Pose"]
+            return t["geometry_msgs/msg/PoseStamped"](
+                header=h,
+                pose=g(
+                    position=t["geometry_msgs/msg/Point"](x=1234.5, y=-4321.25, z=0.0),
+                    orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+                ),
+            )
+
+        def action(s):
+            h = header(s)
+            s["x"], s["y"] = (1234.5, "<d"), (-4321.25, "<d")
+            return t["geometry_msgs/msg/Vector3Stamped"](
+                header=h, vector=t["geometry_msgs/msg/Vector3"](x=1234.5, y=-4321.25, z=0.0)
+            )
+
+        def clock(s):
+            s["sec"], s["nanosec"] = (1_234_567, "<i"), (987_654_321, "<I")
+            return t["rosgraph_msgs/msg/Clock"](clock=Time(sec=1_234_567, nanosec=987_654_321))
+
+        def array(s):
+            values = [1000.5 + 17.25 * i for i in range(m)]
+            for i, v in enumerate(values):
+                s[f"v{i}"] = (v, "<d")
+            if array_header:
+                s["run"], s["step"] = (-7777.125, "<d"), (-8888.375, "<d")
+                values = [-7777.125, -8888.375, *values]
+            dim = t["std_msgs/msg/MultiArrayDimension"](label=label, size=m, stride=m)
+            header = 2 if array_header else 0
+            layout = t["std_msgs/msg/MultiArrayLayout"](dim=[dim], data_offset=header)
+            return t["std_msgs/msg/Float64MultiArray"](
+                layout=layout, data=np.array(values, dtype=np.float64)
+            )
+
+        self.templates = {
+            POSE_TOPIC: _template(SCHEMA[POSE_TOPIC][0], pose),
+            ACTION_TOPIC: _template(SCHEMA[ACTION_TOPIC][0], action),
+            CLOCK_TOPIC: _template(SCHEMA[CLOCK_TOPIC][0], clock),
+            REWARDS_TOPIC: _template(SCHEMA[REWARDS_TOPIC][0], array),
+            LAMBDA_TOPIC: _template(SCHEMA[LAMBDA_TOPIC][0], array),
+        }
+
+    def _batch(self, topic: str, n: int) -> tuple[np.ndarray, dict[str, int]]:
+        raw, offsets = self.templates[topic]
+        return np.tile(np.frombuffer(raw, dtype=np.uint8), (n, 1)), offsets
+
+    @staticmethod
+    def _put(buf: np.ndarray, at: int, values: np.ndarray, dtype: str) -> None:
+        v = np.ascontiguousarray(values, dtype=dtype)
+        buf[:, at : at + v.itemsize] = v.view(np.uint8).reshape(len(v), v.itemsize)
+
+    def encode(
+        self,
+        steps_in_run: np.ndarray,
+        states: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        lambdas: np.ndarray,
+        step_period_ns: int = DEFAULT_STEP_PERIOD_NS,
+        runs: np.ndarray | None = None,
+    ) -> dict[str, np.ndarray]:
+        """``(n, size)`` uint8 arrays of serialised messages per topic for n steps. ``runs``:
+        the run identity of each step (default: runs counted from 0, a run starting at each
+        step 0)."""
+        n = len(steps_in_run)
+        if runs is None:
+            runs = np.cumsum(np.asarray(steps_in_run) == 0) - 1
+        ns = np.asarray(steps_in_run, dtype=np.int64) * step_period_ns
+        sec, nsec = (ns // 1_000_000_000).astype("<i4"), (ns % 1_000_000_000).astype("<u4")
+        out = {}
+        for topic in (POSE_TOPIC, ACTION_TOPIC, CLOCK_TOPIC):
+            buf, off = self._batch(topic, n)
+            self._put(buf, off["sec"], sec, "<i4")
+            self._put(buf, off["nanosec"], nsec, "<u4")
+            if topic != CLOCK_TOPIC:
+                xy = states if topic == POSE_TOPIC else actions
+                self._put(buf, off["x"], xy[:, 0], "<f8")
+                self._put(buf, off["y"], xy[:, 1], "<f8")
+            out[topic] = buf
+        for topic, values in ((REWARDS_TOPIC, rewards), (LAMBDA_TOPIC, lambdas)):
+            buf, off = self._batch(topic, n)
+            for i in range(self.m):
+                self._put(buf, off[f"v{i}"], values[:, i], "<f8")
+            if self.array_header:
+                self._put(buf, off["run"], runs, "<f8")
+                self._put(buf, off["step"], steps_in_run, "<f8")
+            out[topic] = buf
+        return out
