@@ -3,8 +3,8 @@
 * :func:`results_table`: the thesis task's main job (``summary.json`` of ``main_job``): per
   policy its criterion, mean / worst run per region, imitation JS against its limit, met;
 * :func:`task_line`: one line for a task pipeline's job (``summary.json`` of
-  ``task_pipeline.job``): the expert's and the recurrent policy's figures, and the benchmark's
-  units when the task is one.
+  ``task_pipeline.job``): the expert's, the recurrent and the memoryless policy's figures,
+  and the benchmark's units when the task is one.
 
 ``python -m gail_trainer.report.readme_table --readme README.md MAIN_SUMMARY [TASK_SUMMARY ...]``
 rewrites the block between the README's ``<!-- results:begin -->`` and ``<!-- results:end -->``
@@ -58,6 +58,8 @@ def task_line(summary: dict[str, Any]) -> str:
         reqs = ", ".join(f"{r} {v['mean']:.4f} / {v['worst']:.4f}" for r, v in p["regions"].items())
         o = p["objective"]
         met = "criterion met" if p.get("meets_criterion") else "criterion **not met**"
+        if name == "memoryless":
+            met = met.replace("criterion", "criterion in expectation")
         imit = p.get("imitation")
         if imit:
             yes = "met" if imit["met"] else "**not met**"
@@ -66,6 +68,8 @@ def task_line(summary: dict[str, Any]) -> str:
 
     text = f"- **{task}** ({summary['runs']} runs × {summary['steps']} steps, mean / worst): "
     text += f"expert {figs('expert')}; recurrent λ-free {figs('recurrent')}"
+    if "memoryless" in pol:
+        text += f"; memoryless π(s) {figs('memoryless')}"
     bench = summary.get("benchmark")
     if bench:
         text += "; per run, return and cost: " + ", ".join(
