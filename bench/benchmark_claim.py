@@ -68,7 +68,7 @@ def one(cfg: dict[str, Any], learner: str, folder: str) -> dict[str, Any]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--set", action="extend", nargs="+", default=[], metavar="KEY=VALUE")
     ap.add_argument("--out", default="out/bench")
     args = ap.parse_args()
     base = load_profile(config_dir() / "task_pipeline.yaml", "benchmark", args.set)

@@ -110,7 +110,7 @@ def main() -> None:
         "--seeds", type=int, nargs="*", default=[0, 1, 2], help="none: the reference lines only"
     )
     ap.add_argument("--task-config", default=None)
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--set", action="extend", nargs="+", default=[], metavar="KEY=VALUE")
     ap.add_argument("--json", default=None, help="also write the figures here")
     args = ap.parse_args()
     task = load_task_config(args.task_config)

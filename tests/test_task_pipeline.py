@@ -336,3 +336,12 @@ def test_a_distiller_stops_only_with_the_objective_at_its_floor():
     assert not _good({"meets_criterion": False, "objective": {"mean": floor + 1.0}}, floor)
     assert _good({"meets_criterion": True, "objective": {"mean": -5.0}}, None)
     assert objective_floor(None, task, cfg) is None
+
+
+def test_set_takes_several_overrides_per_flag_or_one_per_flag():
+    """``--set a=1 b=2`` and ``--set a=1 --set b=2`` are the same overrides (as the benches)."""
+    from gail_trainer.task_pipeline.job import parse
+
+    _, _, one = parse(["--task", "diff_drive", "--set", "eval_runs=7", "demo_runs=9"])
+    _, _, two = parse(["--task", "diff_drive", "--set", "eval_runs=7", "--set", "demo_runs=9"])
+    assert one == two and (one["eval_runs"], one["demo_runs"]) == (7, 9)

@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None, kind: str | None = None) -> None:
     ap.add_argument("--out", required=True, help="policy file to write (.json)")
     ap.add_argument("--profile", default="default")
     ap.add_argument("--config", default=None, help="profiles YAML (default: the installed one)")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--set", action="extend", nargs="+", default=[], metavar="KEY=VALUE")
     ap.add_argument("--task-config", default=None)
     ap.add_argument("--tensorboard", default=None, metavar="DIR", help="TensorBoard log folder")
     ap.add_argument("--no-progress", action="store_true")

@@ -333,7 +333,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--profile", default="default", help="profile of the config file")
     ap.add_argument("--config", default=None, help="profiles YAML (default: expert.yaml)")
     ap.add_argument("--task-config", default=None, help="task YAML (default: thesis task)")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--set", action="extend", nargs="+", default=[], metavar="KEY=VALUE")
     ap.add_argument("--log", default=None, help="training log CSV (default: beside --out)")
     ap.add_argument("--bag", action="append", default=[], help="prefill replay from a bag")
     ap.add_argument("--tensorboard", default=None, metavar="DIR", help="TensorBoard log folder")

@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--kind", choices=("recurrent", "memoryless"), default="recurrent")
     ap.add_argument("--out", required=True, help="policy file to write (must not exist)")
     ap.add_argument("--profile", default="default", help="a task-pipeline profile")
-    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--set", action="extend", nargs="+", default=[], metavar="KEY=VALUE")
     args = ap.parse_args(argv)
     out = Path(args.out)
     try:

@@ -118,7 +118,7 @@ def parse(argv: list[str] | None) -> tuple[argparse.Namespace, Task, dict[str, A
     ap.add_argument("--task", default=None, help="NAME or module:Class (default: the config's)")
     ap.add_argument("--task-config", default=None, help="the task's YAML")
     ap.add_argument("--profile", default="default")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--set", action="extend", nargs="+", default=[], metavar="KEY=VALUE")
     ap.add_argument("--out", default="out")
     ap.add_argument("--seed", type=int, default=None)
     ap.add_argument("--force", action="store_true")
