@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from acrl_policy.policy_file import tile_indices
+from acrl_policy.features import tile_indices
 from acrl_sim.bag import Transitions
 from acrl_sim.world import ConfigError, TaskConfig, World
 from gail_trainer.distill import bc as bc_module

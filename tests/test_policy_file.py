@@ -222,7 +222,8 @@ def test_finding_10_policy_files_get_the_umask_default_mode(tmp_path):
 
 
 def test_tile_coded_policy_round_trips_and_its_tiles_are_one_per_grid(tmp_path):
-    from acrl_policy.policy_file import Policy, make_metadata, position_tiles
+    from acrl_policy.features import position_tiles
+    from acrl_policy.policy_file import Policy, make_metadata
 
     # every grid has exactly one active tile, and a grid's shift moves the tile boundaries
     u = np.random.default_rng(0).uniform(0, 1, (500, 2))

@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from acrl_policy.policy_file import Policy, tile_count, tile_indices
+from acrl_policy.features import tile_count, tile_indices
+from acrl_policy.policy_file import Policy
 from gail_trainer.distill.demos import Demos, bin_directions
 from gail_trainer.distill.tabular import direction_nll
 

@@ -24,13 +24,8 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from acrl_policy.policy_file import (
-    PolicyFileError,
-    load_policy,
-    position_tiles,
-    tile_count,
-    tile_indices,
-)
+from acrl_policy.features import position_tiles, tile_count, tile_indices
+from acrl_policy.policy_file import PolicyFileError, load_policy
 from acrl_sim.envs import BatchedVecEnv, make_observation, observation_space
 from acrl_sim.world import ConfigError, TaskConfig, World
 from dual_updater.dual import DualDynamics
