@@ -4,8 +4,8 @@ DDS matches a writer and a reader on each side separately. The sims, the policy 
 updater wait for their writers' side (``get_subscription_count``) before they send; that is not
 enough. A reader that matches its writer after the writer matched it can lose the first
 messages for good, transient-local durability notwithstanding (Fast DDS issue 3822 reports it
-for late joiners; here, a recorder whose lambda reader never got lambda 0..149 of a run, so
-``./run.sh`` failed once in about ten fresh runs).
+for late joiners; here, a recorder whose lambda reader never got lambda 0..149 of a run, which
+failed ``./run.sh`` on a fresh clone).
 
 So the reader's side is checked too. A follower (a node that must hold a run from its step 0:
 the recorder, the policy, the dual updater, the Foxglove bridge, a launcher's monitor) runs a
@@ -26,7 +26,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
 from std_msgs.msg import Empty
 
-READY_TOPIC = "/acrl/ready"
+from acrl_sim.topics import READY_TOPIC
+
 READY_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 

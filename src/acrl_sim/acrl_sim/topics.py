@@ -10,6 +10,8 @@ ACTION_TOPIC = "/acrl/action"
 CLOCK_TOPIC = "/clock"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 POLICY_INFO_TOPIC = "/acrl/policy_info"
+#: no data: its readers say that a follower hears every writer (:mod:`acrl_sim.start_gate`)
+READY_TOPIC = "/acrl/ready"
 #: For RViz / Foxglove (fixed frame ``map``, z = 0): the regions (transient-local, published
 #: once), the agent as a marker and its recent path (at ``viz_rate_hz``, off the step loop).
 REGIONS_TOPIC = "/acrl/regions"
