@@ -105,10 +105,6 @@ class TaskRecorder:
                         continue
                 self.diagnostics[st.name] = counters
 
-    def matched(self, topic: str) -> int:
-        """How many writers of ``topic`` this recorder has matched."""
-        return self.subscriptions[topic].get_publisher_count()
-
     def count(self, topic: str) -> int:
         with self.lock:
             return sum(1 for t, _, _ in self.messages if t == topic)

@@ -93,13 +93,6 @@ def run_task_graph(
                 log_path=logs / "policy.log" if logs else None,
             )
         )
-        # the recorder must have matched the writers of the nodes up so far before step 0
-        if not wait_until(
-            lambda: recorder.matched(action_topic) and recorder.matched(itf.LAMBDA_TOPIC),
-            60.0,
-            poll=0.05,
-        ):
-            raise LaunchError("the recorder matched no action or lambda writer within 60 s")
         procs.append(
             NodeProcess(
                 "acrl_sim",
