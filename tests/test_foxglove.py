@@ -285,7 +285,15 @@ def test_bridge_with_a_task_serves_the_diff_drive_graph_as_its_bag_has_it(
             def by_step(topic: str) -> dict[int, dict]:
                 return {p["step"]: p for p in client.json(topic)}
 
-            assert wait_until(lambda: len(by_step("/acrl/requirements")) >= steps, 30)
+            # The bridge takes its readers topic by topic, so one channel's last step says
+            # nothing of another's: wait for each one's own.
+            counts = {
+                "/acrl/state": steps + 1,
+                "/acrl/lambda": steps,
+                "/acrl/command": steps,
+                "/acrl/requirements": steps,
+            }
+            assert wait_until(lambda: all(len(by_step(t)) >= n for t, n in counts.items()), 30)
             states, lams = by_step("/acrl/state"), by_step("/acrl/lambda")
             for t in range(steps + 1):
                 assert [states[t][n] for n in task.state_names] == run.states[t].tolist()
@@ -297,9 +305,14 @@ def test_bridge_with_a_task_serves_the_diff_drive_graph_as_its_bag_has_it(
             assert last["from_step"] == 0
             for i, name in enumerate(task.constraint_names):
                 assert last[name] == pytest.approx(run.rewards[:, i].mean(), abs=1e-12)
-            assert wait_until(lambda: client.raw("/acrl/scene"), 10)
-            scenes = [p for _, p in client.raw("/acrl/scene")]
-            assert all(b"disc/dock" in p for p in scenes) and b"robot" in scenes[-1]
+
+            # a scene goes out on a wall-clock timer: the one after the states were taken
+            # draws the robot (those before the run have none)
+            def scenes() -> list[bytes]:
+                return [p for _, p in client.raw("/acrl/scene")]
+
+            assert wait_until(lambda: scenes() and b"robot" in scenes()[-1], 10)
+            assert all(b"disc/dock" in p for p in scenes())
     finally:
         bridge.stop()
     assert "dropped" not in log.read_text()
