@@ -2,7 +2,8 @@
 
 A killed recorder leaves an MCAP file with its complete chunks but no summary, no footer and no
 ``metadata.yaml``; the chunk it was filling (at most 1 MiB) is lost. This scans the file record
-by record, keeps every message of the complete chunks (stopping at a truncated record), trims
+by record, keeps every message of the complete chunks (stopping at a truncated record; lz4 and
+zstd chunks are decompressed and the new bag is written with the same codec), trims
 to the last step that has all four step topics, and writes a new bag in the same place. The
 original folder is kept beside it as ``BAG.orig`` (nothing is deleted).
 
@@ -22,6 +23,7 @@ import yaml
 from isal.isal_zlib import crc32  # the CRC-32 of zlib, as the bag writer computes it
 
 from acrl_sim import bag
+from acrl_sim.bag.codecs import COMPRESSIONS, decompress
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -42,15 +44,17 @@ class _Cursor:
         return s
 
 
-def scan_mcap(path: Path) -> tuple[dict[int, str], list[tuple[int, int, bytes]], bool]:
+def scan_mcap(path: Path) -> tuple[dict[int, str], list[tuple[int, int, bytes]], bool, str]:
     """Channels ``{id: topic}`` and messages ``(channel, log_time, data)`` of the complete
-    chunks of an MCAP file; the flag says whether the file ended in a truncated record."""
+    chunks of an MCAP file (compressed ones decompressed); the flag says whether the file ended
+    in a truncated record; last, the chunks' compression (``--compression``'s name)."""
     data = memoryview(path.read_bytes())
     if bytes(data[:8]) != MAGIC:
         raise bag.BagError(f"{path}: not an MCAP file")
     channels: dict[int, str] = {}
     messages: list[tuple[int, int, bytes]] = []
     pos, truncated = 8, False
+    codecs: set[str] = set()
     while pos < len(data):
         if pos + 9 > len(data):
             truncated = True
@@ -62,19 +66,26 @@ def scan_mcap(path: Path) -> tuple[dict[int, str], list[tuple[int, int, bytes]],
             break
         if op == 0x06:  # chunk
             c = _Cursor(data, body)
-            crc = c.take("<QQQI")[3]
+            _, _, uncompressed, crc = c.take("<QQQI")
             compression = c.string()
-            if compression:
-                raise bag.BagError(f"{path}: compressed chunks ({compression}) not supported")
+            codecs.add(compression)
             size = c.take("<Q")
-            records = data[c.pos : c.pos + size]
+            try:
+                records = decompress(compression, data[c.pos : c.pos + size], uncompressed)
+            except Exception as exc:  # noqa: BLE001 - lz4 and zstd raise their own kinds
+                raise bag.BagError(
+                    f"{path}: the MCAP chunk at byte {pos} does not decompress ({exc}): corrupt"
+                ) from None
             if crc and crc32(records) != crc:  # 0: not computed
                 raise bag.BagError(f"{path}: the MCAP chunk at byte {pos} fails its CRC: corrupt")
             _scan_records(records, channels, messages)
         elif op in (0x02, 0x0F):  # footer / data end: the file was complete
             break
         pos = body + length
-    return channels, messages, truncated
+    if len(codecs) > 1:
+        raise bag.BagError(f"{path}: chunks of several compressions {sorted(codecs)}")
+    names = {mcap: name for name, mcap in COMPRESSIONS.items()}
+    return channels, messages, truncated, names.get(codecs.pop() if codecs else "", "none")
 
 
 def _scan_records(records, channels, messages) -> None:
@@ -120,7 +131,7 @@ def reindex(path: str | Path, storage: str = "mcap") -> dict[str, int]:
     files = sorted(folder.glob("*.mcap"))
     if not files:
         raise bag.BagError(f"{folder}: no .mcap file to recover")
-    channels, messages, truncated = scan_mcap(files[0])
+    channels, messages, truncated, compression = scan_mcap(files[0])
     by_topic: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
     for cid, log_time, raw in messages:
         by_topic[channels[cid]].append((log_time, raw))
@@ -132,7 +143,7 @@ def reindex(path: str | Path, storage: str = "mcap") -> dict[str, int]:
         raise bag.BagError(f"{orig}: exists already; move it away first")
     custom = recorded_custom_data(folder)
     folder.rename(orig)
-    writer = bag.BagWriter(folder, storage, custom_data=custom)
+    writer = bag.BagWriter(folder, storage, custom_data=custom, compression=compression)
     out = sorted(
         (t, topic, raw)
         for topic, msgs in by_topic.items()

@@ -17,7 +17,8 @@ behind the graph it was. The running policy's provenance
 (``/acrl/policy_info``: kind, weights sha256, task) goes into the bag's ``custom_data``, and
 into ``acrl_provenance.json`` beside the MCAP file as soon as it arrives (for ``reindex``).
 
-    ros2run acrl_sim record --ros-args -p output:=out/run1 [-p storage:=sqlite3]
+    ros2run acrl_sim record --ros-args -p output:=out/run1 [-p storage:=sqlite3] \
+        [-p compression:=lz4|zstd]
 """
 
 from __future__ import annotations
@@ -139,6 +140,9 @@ class Recorder(AcrlNode):
             "task_config", "", "Task YAML the arrays are checked against; empty: the thesis task."
         )
         storage = self.param("storage", "mcap", "mcap | sqlite3.")
+        compression = self.param(
+            "compression", bag.DEFAULT_COMPRESSION, "MCAP chunk compression: none | lz4 | zstd."
+        )
         period = self.param("step_period", 0.1, "The sim's step_period, seconds.")
         self.exit_after = self.param(
             "exit_after_steps",
@@ -162,7 +166,7 @@ class Recorder(AcrlNode):
             raise FatalNodeError(str(exc)) from None
         self.label, self.m = itf.region_label(names), len(names)
         try:
-            self.writer = bag.BagWriter(output, storage, self.period_ns)
+            self.writer = bag.BagWriter(output, storage, self.period_ns, compression=compression)
         except bag.BagError as exc:
             raise FatalNodeError(str(exc)) from None
         self.output = output

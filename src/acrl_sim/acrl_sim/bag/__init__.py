@@ -30,6 +30,7 @@ step k's pose, lambda, action and rewards, and the next step's pose in the same 
 step of a run has ``done=True``).
 """
 
+from acrl_sim.bag.codecs import COMPRESSIONS, DEFAULT_COMPRESSION
 from acrl_sim.bag.read import Transitions, read_bag
 from acrl_sim.bag.schema import (
     ACTION_TOPIC,
@@ -53,6 +54,8 @@ from acrl_sim.bag.write import BagWriter, StepEncoder, merge_bags
 __all__ = [
     "ACTION_TOPIC",
     "CLOCK_TOPIC",
+    "COMPRESSIONS",
+    "DEFAULT_COMPRESSION",
     "DEFAULT_STEP_PERIOD_NS",
     "LAMBDA_TOPIC",
     "POSE_TOPIC",

@@ -1,18 +1,22 @@
-"""The fast MCAP reader: uncompressed chunks decoded as numpy arrays, every chunk's CRC and
-every step checked. It is the one place that depends on rosbags' internals (its MCAP storage's
-chunk index); any bag it cannot take (sqlite3, compressed chunks, variable-size messages)
-returns None and is read message by message."""
+"""The fast MCAP reader: chunks decoded as numpy arrays, every chunk's CRC and every step
+checked. Compressed chunks (lz4, zstd) are decompressed chunk by chunk on a few threads (the
+codecs, the CRC and numpy's copies release the GIL), each chunk's fields gathered as it comes.
+It is the one place that depends on rosbags' internals (its MCAP storage's chunk index); any bag
+it cannot take (sqlite3, an unknown codec, variable-size messages) returns None and is read
+message by message."""
 
 from __future__ import annotations
 
+import mmap
 import struct
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from isal.isal_zlib import crc32  # the CRC-32 of zlib, 5x faster here (ISA-L)
 
+from acrl_sim.bag.codecs import COMPRESSIONS, decompress
 from acrl_sim.bag.schema import (
     ACTION_TOPIC,
-    CHUNK_CRC_AT,
     LAMBDA_TOPIC,
     POSE_TOPIC,
     REWARDS_TOPIC,
@@ -24,83 +28,125 @@ from acrl_sim.bag.schema import (
 )
 from acrl_sim.bag.write import StepEncoder
 
+#: threads that decompress, check and gather chunks (2 cores here: more only queue)
+THREADS = 2
+
 
 def read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
-    """Vectorised decoding of uncompressed MCAP chunks through their message indexes.
+    """Vectorised decoding of MCAP chunks through their message indexes.
 
     Each topic's messages have one fixed size in this schema, so a field sits at a fixed offset
     (found by serialising a template with the bag's frame id and region labels) and a chunk's
-    values are gathered with one numpy indexing per field. ``None``: use the slow path."""
+    values are gathered with one strided copy per field. The first chunks are read in order
+    until every topic's first message gave the template; the rest go to :data:`THREADS`
+    threads, in order. ``None``: use the slow path."""
     storages = getattr(reader.storage, "storages", [])
     if not storages or not all(hasattr(st, "chunks") for st in storages):
         return None
-    if any(c.compression for st in storages for c in st.chunks):
+    if any(c.compression not in COMPRESSIONS.values() for st in storages for c in st.chunks):
         return None
-    pending = []  # chunks read before the first message of every topic was seen
+    chunks = list(_chunks(storages))
     first: dict[str, bytes] = {}
-    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {t: [] for t in STEP_TOPICS}
+    held = []  # (records, index) of the chunks read before the template was known
     enc = None
-    names: list[str] = []
-    for f, chunk, cid in _chunks(storages):
-        f.seek(chunk.chunk_start_offset)
-        rec = f.read(chunk.chunk_length)
-        comp_len = struct.unpack_from("<I", rec, 9 + 28)[0]
-        buf = np.frombuffer(rec, dtype=np.uint8, offset=9 + 28 + 4 + comp_len + 8)
-        crc = struct.unpack_from("<I", rec, CHUNK_CRC_AT)[0]
-        if crc and crc32(buf) != crc:  # 0: not computed (bags of older writers)
-            raise BagError(
-                f"{p}: the MCAP chunk at byte {chunk.chunk_start_offset} fails its CRC "
-                f"(stored {crc:08x}, computed {crc32(buf):08x}): the file is corrupt"
-            )
-        f.seek(min(chunk.message_index_offsets.values()))
-        index = f.read(chunk.message_index_length)
-        entries = {}
-        pos = 0
-        while pos + 15 <= len(index):
-            op, length = struct.unpack_from("<BQ", index, pos)
-            channel, nbytes = struct.unpack_from("<HI", index, pos + 9)
-            if op == 0x07 and channel in cid and nbytes:
-                pairs = np.frombuffer(
-                    index, dtype="<u8", count=nbytes // 8, offset=pos + 15
-                ).reshape(-1, 2)
-                topic = cid[channel]
-                entries[topic] = (pairs[:, 0], pairs[:, 1].astype(np.int64))
-                if topic not in first:
-                    at = int(pairs[0, 1])
-                    size = struct.unpack_from("<Q", buf, at + 1)[0] - 22
-                    first[topic] = bytes(buf[at + 31 : at + 31 + size])
-            pos += 9 + length
-        pending.append((buf, entries))
-        if enc is None:
-            if set(first) != set(STEP_TOPICS):
-                continue
-            pose0 = TYPESTORE.deserialize_cdr(first[POSE_TOPIC], SCHEMA[POSE_TOPIC][0])
-            lam0 = TYPESTORE.deserialize_cdr(first[LAMBDA_TOPIC], SCHEMA[LAMBDA_TOPIC][0])
-            header = int(lam0.layout.data_offset)
-            if header not in (0, 2):
-                return None
-            if m is not None and len(lam0.data) - header != m:
-                raise BagError(
-                    f"{p}: {LAMBDA_TOPIC} message 0 has {len(lam0.data) - header} values, "
-                    f"the config has {m} regions"
-                )
-            m = len(lam0.data) - header
-            names = region_names(lam0.layout.dim[0].label) if lam0.layout.dim else []
-            if len(names) != m:
-                return None
-            enc = StepEncoder(names, pose0.header.frame_id, array_header=header == 2)
-            sizes = {t: len(enc.templates[t][0]) for t in STEP_TOPICS}
-            if any(len(first[t]) != sizes[t] for t in STEP_TOPICS):
-                return None
-        for cbuf, centries in pending:  # decode now; the raw chunk is dropped after
-            for topic, (logs, offsets) in centries.items():
-                if np.any(_gather(cbuf, offsets + 1, "<u8") - 22 != sizes[topic]):
-                    return None
-                parts[topic].append((logs, _fields(cbuf, offsets + 31, topic, enc, m)))
-        pending = []
+    for view, chunk, cid in chunks:
+        records, entries = _open_chunk(view, chunk, cid, p)
+        for topic, (_, offsets) in entries.items():
+            if topic not in first:
+                at = int(offsets[0])
+                size = struct.unpack_from("<Q", records, at + 1)[0] - 22
+                first[topic] = bytes(records[at + 31 : at + 31 + size])
+        held.append((records, entries))
+        if set(first) == set(STEP_TOPICS):
+            enc, m = _template(first, m, p)
+            break
     if enc is None:
         return None
-    out: dict = {"labels": names, "header": enc.array_header, "arrays": {}}
+    sizes = {t: len(enc.templates[t][0]) for t in STEP_TOPICS}
+    if any(len(first[t]) != sizes[t] for t in STEP_TOPICS):
+        return None
+    rest = chunks[len(held) :]
+
+    def decode(records, entries):
+        return {
+            t: (lo, _fields(records, off, t, enc, m, sizes[t])) for t, (lo, off) in entries.items()
+        }
+
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray | None]]] = {t: [] for t in STEP_TOPICS}
+
+    def add(decoded) -> None:
+        for topic, part in decoded.items():
+            parts[topic].append(part)
+
+    for records, entries in held:
+        add(decode(records, entries))
+    del held
+    with ThreadPoolExecutor(THREADS) as pool:
+        for decoded in pool.map(lambda c: decode(*_open_chunk(*c, p)), rest):
+            add(decoded)
+    if any(v is None for t in STEP_TOPICS for _, v in parts[t]):
+        return None  # a message of another size
+    return _assemble(parts, enc, n, step_period_ns, p)
+
+
+def _template(first: dict[str, bytes], m: int | None, p) -> tuple[StepEncoder | None, int | None]:
+    """The encoder whose templates give the field offsets, from every topic's first message."""
+    pose0 = TYPESTORE.deserialize_cdr(first[POSE_TOPIC], SCHEMA[POSE_TOPIC][0])
+    lam0 = TYPESTORE.deserialize_cdr(first[LAMBDA_TOPIC], SCHEMA[LAMBDA_TOPIC][0])
+    header = int(lam0.layout.data_offset)
+    if header not in (0, 2):
+        return None, m
+    if m is not None and len(lam0.data) - header != m:
+        raise BagError(
+            f"{p}: {LAMBDA_TOPIC} message 0 has {len(lam0.data) - header} values, "
+            f"the config has {m} regions"
+        )
+    m = len(lam0.data) - header
+    names = region_names(lam0.layout.dim[0].label) if lam0.layout.dim else []
+    if len(names) != m:
+        return None, m
+    return StepEncoder(names, pose0.header.frame_id, array_header=header == 2), m
+
+
+def _open_chunk(view: np.ndarray, chunk, cid: dict[int, str], p):
+    """A chunk's records (decompressed, CRC checked) and each step topic's log times and
+    record offsets from its message index."""
+    at = chunk.chunk_start_offset
+    rec = view[at : at + chunk.chunk_length]
+    _, _, _, _, size, crc, name_len = struct.unpack_from("<BQQQQII", rec, 0)
+    name = bytes(rec[41 : 41 + name_len]).decode()
+    (stored_len,) = struct.unpack_from("<Q", rec, 41 + name_len)
+    stored = rec[41 + name_len + 8 : 41 + name_len + 8 + stored_len]
+    try:
+        records = decompress(name, stored, size)
+    except Exception as exc:  # noqa: BLE001 - lz4 and zstd raise their own kinds
+        raise BagError(
+            f"{p}: the MCAP chunk at byte {at} does not decompress ({name}: {exc}): the file "
+            "is corrupt"
+        ) from None
+    if not isinstance(records, np.ndarray):
+        records = np.frombuffer(records, dtype=np.uint8)
+    if crc and crc32(records) != crc:  # 0: not computed (bags of older writers)
+        raise BagError(
+            f"{p}: the MCAP chunk at byte {at} fails its CRC "
+            f"(stored {crc:08x}, computed {crc32(records):08x}): the file is corrupt"
+        )
+    start = min(chunk.message_index_offsets.values())
+    index = view[start : start + chunk.message_index_length]
+    entries = {}
+    pos = 0
+    while pos + 15 <= len(index):
+        op, length, channel, nbytes = struct.unpack_from("<BQHI", index, pos)
+        if op == 0x07 and channel in cid and nbytes:
+            pairs = np.frombuffer(index, dtype="<u8", count=nbytes // 8, offset=pos + 15)
+            pairs = pairs.reshape(-1, 2)
+            entries[cid[channel]] = (pairs[:, 0], pairs[:, 1].astype(np.int64))
+        pos += 9 + length
+    return records, entries
+
+
+def _assemble(parts, enc: StepEncoder, n: int, step_period_ns: int, p) -> dict:
+    out: dict = {"labels": enc.names, "header": enc.array_header, "arrays": {}}
     for topic in STEP_TOPICS:
         logs = np.concatenate([x[0] for x in parts[topic]]).astype(np.int64)
         vals = np.concatenate([x[1] for x in parts[topic]])
@@ -120,44 +166,43 @@ def read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
 
 
 def _chunks(storages):
-    """Every chunk of every MCAP file of the bag, in file order, with the open file and the
-    file's own channel ids of the step topics."""
+    """Every chunk of every MCAP file of the bag, in file order, with a read-only view of the
+    file (mapped, not copied) and the file's own channel ids of the step topics."""
     for mcap in storages:
         cid = {ch.id: ch.topic for ch in mcap.channels.values() if ch.topic in STEP_TOPICS}
         with open(mcap.path, "rb") as f:
-            for chunk in mcap.chunks:
-                yield f, chunk, cid
-
-
-def _gather(buf: np.ndarray, at: np.ndarray, dtype: str) -> np.ndarray:
-    """``buf`` read as ``dtype`` at the byte offsets ``at``. Evenly spaced offsets (chunks of
-    whole steps, as generate_demos writes them) are one strided view; others a fancy take."""
-    size = np.dtype(dtype).itemsize
-    at = at.astype(np.int64)
-    if len(at) > 1:
-        stride = int(at[1] - at[0])
-        if (
-            stride > 0
-            and at[-1] - at[0] == stride * (len(at) - 1)
-            and np.all(np.diff(at) == stride)
-        ):
-            view = np.ndarray(
-                (len(at),), dtype=dtype, buffer=buf, offset=int(at[0]), strides=(stride,)
-            )
-            return view.copy()
-    idx = at[:, None] + np.arange(size)
-    return np.ascontiguousarray(buf[idx]).view(dtype).reshape(-1)
+            view = np.frombuffer(mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ), np.uint8)
+        for chunk in mcap.chunks:
+            yield view, chunk, cid
 
 
 def _fields(
-    buf: np.ndarray, data_at: np.ndarray, topic: str, enc: StepEncoder, m: int
-) -> np.ndarray:
+    buf: np.ndarray, offsets: np.ndarray, topic: str, enc: StepEncoder, m: int, size: int
+) -> np.ndarray | None:
+    """The fields of ``topic``'s messages whose records start at ``offsets`` in ``buf``:
+    ``(x, y, stamp)`` for poses and actions, ``(values, [run, step])`` for the arrays. None:
+    a message is not of the template's size (the bag is read message by message)."""
+    at = offsets.astype(np.int64) + 31
+    stride = int(at[1] - at[0]) if len(at) > 1 else 0
+    regular = stride > 0 and np.array_equal(at, at[0] + stride * np.arange(len(at)))
+    if not regular:  # not whole steps in order: one fancy take per field
+        stride = 0
+
+    def get(off: int, dtype: str) -> np.ndarray:
+        if stride:
+            return np.ndarray(
+                (len(at),), dtype=dtype, buffer=buf, offset=int(at[0]) + off, strides=(stride,)
+            ).copy()
+        idx = at[:, None] + off + np.arange(np.dtype(dtype).itemsize)
+        return np.ascontiguousarray(buf[idx]).view(dtype).reshape(-1)
+
+    if np.any(get(-30, "<u8") - 22 != size):  # the record's length, after its opcode
+        return None
     off = enc.templates[topic][1]
     if topic in (POSE_TOPIC, ACTION_TOPIC):
-        cols = [_gather(buf, data_at + off["x"], "<f8"), _gather(buf, data_at + off["y"], "<f8")]
-        sec = _gather(buf, data_at + off["sec"], "<i4").astype(np.int64)
-        nsec = _gather(buf, data_at + off["nanosec"], "<u4").astype(np.int64)
-        cols.append((sec * 1_000_000_000 + nsec).astype(np.float64))  # the stamp
+        stamp = get(off["sec"], "<i4").astype(np.int64) * 1_000_000_000
+        stamp += get(off["nanosec"], "<u4")
+        cols = [get(off["x"], "<f8"), get(off["y"], "<f8"), stamp.astype(np.float64)]
         return np.stack(cols, axis=1)
-    cols = [f"v{i}" for i in range(m)] + (["run", "step"] if enc.array_header else [])
-    return np.stack([_gather(buf, data_at + off[c], "<f8") for c in cols], axis=1)
+    names = [f"v{i}" for i in range(m)] + (["run", "step"] if enc.array_header else [])
+    return np.stack([get(off[c], "<f8") for c in names], axis=1)

@@ -5,16 +5,18 @@ steps' messages at once (the demo generator's fast path)."""
 from __future__ import annotations
 
 import struct
+from collections import defaultdict
+from io import BytesIO
 from pathlib import Path
 
 import numpy as np
 from isal.isal_zlib import crc32  # the CRC-32 of zlib, 5x faster here (ISA-L)
 from rosbags.rosbag2 import Writer
-from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.rosbag2.storage_mcap import McapWriter, PendingChunk
 
+from acrl_sim.bag.codecs import COMPRESSIONS, DEFAULT_COMPRESSION, compressor
 from acrl_sim.bag.schema import (
     ACTION_TOPIC,
-    CHUNK_CRC_AT,
     CLOCK_TOPIC,
     DEFAULT_STEP_PERIOD_NS,
     LAMBDA_TOPIC,
@@ -38,17 +40,29 @@ class BagWriter:
         storage: str = "mcap",
         step_period_ns: int = DEFAULT_STEP_PERIOD_NS,
         custom_data: dict[str, str] | None = None,
+        compression: str = DEFAULT_COMPRESSION,
     ) -> None:
         if storage not in STORAGES:
             raise BagError(f"{path}: storage {storage!r} is not one of {sorted(STORAGES)}")
+        if compression not in COMPRESSIONS:
+            raise BagError(
+                f"{path}: compression {compression!r} is not one of {sorted(COMPRESSIONS)}"
+            )
+        if compression != "none" and storage != "mcap":
+            raise BagError(f"{path}: compression {compression!r} needs the mcap storage")
+        #: MCAP's name of the chunks' compression ('' for none)
+        self.compression = COMPRESSIONS[compression]
         self.path = Path(path)
         self.step_period_ns = step_period_ns
         self.writer = Writer(self.path, version=9, storage_plugin=STORAGES[storage])
         for key, value in (custom_data or {}).items():  # metadata.yaml custom_data (provenance)
             self.writer.set_custom_data(key, value)
         self.writer.open()
-        if isinstance(getattr(self.writer, "storage", None), McapWriter):
-            _write_chunk_crcs(self.writer.storage)
+        storage = getattr(self.writer, "storage", None)
+        if isinstance(storage, McapWriter):  # every chunk, the per-message ones too, is ours
+            storage.close_chunk = lambda: _write_chunk(
+                storage, _NO_RECORDS, [], 2**63 - 1, 0, self.compression
+            )
         self.connections = {
             topic: self.writer.add_connection(
                 topic,
@@ -70,14 +84,16 @@ class BagWriter:
         """Write n whole steps at once: ``msgs[topic]`` is ``(n, size)`` serialised messages
         (from :class:`StepEncoder`) for global steps ``first_step ..``.
 
-        For MCAP the message records of about 1 MiB of steps are built in one numpy array and
-        handed to rosbags' MCAP writer as one chunk (its own chunk, index and statistics code
-        does the rest). This uses rosbags internals (pinned in requirements.txt); other
-        storages take the one-message-at-a-time path."""
+        For MCAP, about 1 MiB of steps at a time becomes one chunk built in numpy: its message
+        records, its CRC, its compression, its message index and its chunk index, written
+        straight to the file, so that writing costs about what its bytes do (rosbags' writer
+        keeps one Python tuple per message for the index). rosbags' writer still writes the
+        summary on close, from the chunk indexes and counts kept here; this uses its internals
+        (pinned in requirements.txt). Other storages take the one-message-at-a-time path."""
         order = [t for t, _ in sorted(SCHEMA.items(), key=lambda kv: kv[1][1])]
         n = len(msgs[order[0]])
         storage = getattr(self.writer, "storage", None)
-        if not isinstance(storage, McapWriter) or self.writer.compression_mode.name != "NONE":
+        if not isinstance(storage, McapWriter):
             for i in range(n):
                 for topic in order:
                     self.write(topic, first_step + i, msgs[topic][i].data)
@@ -85,44 +101,33 @@ class BagWriter:
         sizes = [31 + msgs[t].shape[1] for t in order]
         step_bytes = sum(sizes)
         per_chunk = max(1, 2**20 // step_bytes)
+        ids = [self.connections[t].id for t in order]
+        ranks = [SCHEMA[t][1] for t in order]
         for s0 in range(0, n, per_chunk):
             k = min(per_chunk, n - s0)
             g = first_step + s0 + np.arange(k, dtype=np.int64)
+            t0 = g * self.step_period_ns
             block = np.empty((k, step_bytes), dtype=np.uint8)
-            base = storage.chunk.bio.tell()
-            col = 0
-            for topic, size in zip(order, sizes, strict=True):
-                conn = self.connections[topic]
-                ts = (g * self.step_period_ns + SCHEMA[topic][1]).astype("<u8")
-                head = np.zeros(
-                    k,
-                    dtype=[
-                        ("op", "u1"),
-                        ("len", "<u8"),
-                        ("ch", "<u2"),
-                        ("seq", "<u4"),
-                        ("log", "<u8"),
-                        ("pub", "<u8"),
-                    ],
-                )
-                head["op"], head["len"], head["ch"] = 0x05, size - 9, conn.id
+            col, index = 0, []
+            for topic, size, cid, rank in zip(order, sizes, ids, ranks, strict=True):
+                ts = (t0 + rank).astype("<u8")
+                head = np.zeros(k, dtype=_MESSAGE_HEAD)
+                head["op"], head["len"], head["ch"] = 0x05, size - 9, cid
                 head["log"], head["pub"] = ts, ts
                 block[:, col : col + 31] = head.view(np.uint8).reshape(k, 31)
                 block[:, col + 31 : col + size] = msgs[topic][s0 : s0 + k]
-                offsets = base + np.arange(k, dtype=np.int64) * step_bytes + col
-                storage.chunk.msgs[conn.id].extend(zip(ts.tolist(), offsets.tolist(), strict=True))
-                storage.channel_stats[conn.id] += k
-                self.writer.counts[conn.id] += k
+                index.append((cid, ts, np.arange(k, dtype="<u8") * step_bytes + col))
                 col += size
-            storage.chunk.bio.write(block.tobytes())
-            t_min = int(g[0]) * self.step_period_ns
-            t_max = int(g[-1]) * self.step_period_ns + max(r for _, r in SCHEMA.values())
-            for obj in (storage, storage.chunk):
-                obj.message_start_time = min(obj.message_start_time, t_min)
-                obj.message_end_time = max(obj.message_end_time, t_max)
+            t_min = int(t0[0]) + min(ranks)
+            t_max = int(t0[-1]) + max(ranks)
+            _write_chunk(storage, block.reshape(-1), index, t_min, t_max, self.compression)
+            for cid in ids:
+                storage.channel_stats[cid] += k
+                self.writer.counts[cid] += k
+            storage.message_start_time = min(storage.message_start_time, t_min)
+            storage.message_end_time = max(storage.message_end_time, t_max)
             self.writer.min_timestamp = min(self.writer.min_timestamp, t_min)
             self.writer.max_timestamp = max(self.writer.max_timestamp, t_max)
-            storage.close_chunk()
             self.count += k * len(order)
 
     def set_custom_data(self, key: str, value: str) -> None:
@@ -197,23 +202,62 @@ def merge_bags(shards: list[Path], out: Path) -> None:
     (out / "metadata.yaml").write_text(text)
 
 
-def _write_chunk_crcs(storage: McapWriter) -> None:
-    """rosbags' MCAP writer stores every chunk's CRC as 0 (not computed), so a corrupt chunk
-    reads back silently. Fill it in as each chunk closes: the CRC-32 of the chunk's records,
-    before compression (MCAP's ``uncompressed_crc``), patched into the record just written.
-    Uses rosbags internals (pinned in requirements.txt), as :meth:`BagWriter.write_steps` does."""
-    close = storage.close_chunk
+#: a message record's head: opcode, record length, channel, sequence, log and publish time
+_MESSAGE_HEAD = np.dtype(
+    [("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"), ("log", "<u8"), ("pub", "<u8")]
+)
+_NO_RECORDS = np.zeros(0, dtype=np.uint8)
 
-    def close_chunk() -> None:
-        crc = crc32(storage.chunk.bio.getbuffer())
-        start = storage.bio.tell()
-        close()
-        end = storage.bio.tell()
-        storage.bio.seek(start + CHUNK_CRC_AT)
-        storage.bio.write(struct.pack("<I", crc))
-        storage.bio.seek(end)
 
-    storage.close_chunk = close_chunk
+def _write_chunk(
+    storage: McapWriter,
+    block: np.ndarray,
+    index: list[tuple[int, np.ndarray, np.ndarray]],
+    t_min: int,
+    t_max: int,
+    compression: str,
+) -> None:
+    """One MCAP chunk of the records rosbags' writer holds (schemas, channels, messages it was
+    given one at a time) followed by ``block`` (message records; ``index``: each channel's log
+    times and offsets in ``block``), written to the file with its CRC-32 over the records
+    (rosbags leaves 0), compressed as ``compression`` (MCAP's name), then its message index;
+    its chunk index is kept for the summary rosbags writes on close."""
+    pending = storage.chunk
+    prefix = pending.bio.getvalue()
+    pairs: dict[int, list[np.ndarray]] = defaultdict(list)
+    for cid, msgs in pending.msgs.items():
+        if msgs:
+            pairs[cid].append(np.asarray(msgs, dtype="<u8").reshape(-1, 2))
+            t_min = min(t_min, pending.message_start_time)
+            t_max = max(t_max, pending.message_end_time)
+    for cid, ts, offsets in index:
+        pairs[cid].append(np.stack([ts, offsets + len(prefix)], axis=1).astype("<u8"))
+    records = np.concatenate([np.frombuffer(prefix, np.uint8), block]) if prefix else block
+    data = compressor(compression)(records) if compression else records
+    name = compression.encode()
+    f = storage.bio
+    chunk_start = f.tell()
+    length = 8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(data)
+    f.write(struct.pack("<BQQQQI", 0x06, length, t_min, t_max, len(records), crc32(records)))
+    f.write(struct.pack("<I", len(name)) + name + struct.pack("<Q", len(data)))
+    f.write(data)
+    chunk_end = f.tell()
+    where = []
+    for cid, parts in pairs.items():
+        entries = np.concatenate(parts) if len(parts) > 1 else parts[0]
+        where.append((cid, f.tell()))
+        f.write(struct.pack("<BQHI", 0x07, 6 + entries.nbytes, cid, entries.nbytes))
+        f.write(entries.tobytes())
+    rec = BytesIO()
+    rec.write(
+        struct.pack("<QQQQI", t_min, t_max, chunk_start, chunk_end - chunk_start, 10 * len(where))
+    )
+    for cid, at in where:
+        rec.write(struct.pack("<HQ", cid, at))
+    rec.write(struct.pack("<QI", f.tell() - chunk_end, len(name)) + name)
+    rec.write(struct.pack("<QQ", len(data), len(records)))
+    storage.chunks.append(rec)
+    storage.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
 
 
 def _template(msgtype: str, fill) -> tuple[bytes, dict[str, int]]:
@@ -245,6 +289,7 @@ class StepEncoder:
         label = "region:" + ",".join(region_names)
         m = len(region_names)
         self.m = m
+        self.names = list(region_names)
 
         def header(s):
             s["sec"], s["nanosec"] = (1_234_567, "<i"), (987_654_321, "<I")

@@ -10,7 +10,7 @@ one process with the same seed. The bag is written under a temporary name and re
 complete, so an interrupted run never leaves a bag that looks finished.
 
     generate_demos --policy out/quick/expert.json --runs 10000 --steps 1000 --out out/demos \
-        [--workers 2] [--address HEAD:6379]
+        [--workers 2] [--address HEAD:6379] [--compression none|lz4|zstd]
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import argparse
 import shutil
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -66,12 +67,37 @@ def write_shard(
     deterministic: bool,
     storage: str,
     custom: dict[str, str],
+    compression: str = bag.DEFAULT_COMPRESSION,
 ) -> dict[str, float]:
     """Roll out ``batches`` and write them to the bag folder ``path`` at their global steps;
-    the seconds spent in the rollout, the CDR encoding and the writing."""
+    the seconds spent in the rollout, the CDR encoding and the writing.
+
+    A batch is encoded and written on a second thread while the next one is rolled out (one
+    batch in flight, so memory stays at two batches): the writing's copies, CRC, compression
+    and file writes release the GIL, so on two cores it hides behind the rollout. The bag is
+    opened, written and closed on that thread alone (sqlite3 insists)."""
     enc = bag.StepEncoder(task.region_names)
     spent = {"rollout_s": 0.0, "encode_s": 0.0, "write_s": 0.0}
-    with bag.BagWriter(path, storage, custom_data=custom) as writer:
+
+    def encode_and_write(ro, b: Batch) -> None:
+        t1 = time.monotonic()
+        # run-major order: run k, step t is global step (first_run + k) * steps + t
+        flat = [
+            x.transpose(1, 0, 2).reshape(-1, x.shape[-1])
+            for x in (ro.states, ro.actions, ro.rewards.astype(np.float64), ro.lambdas)
+        ]
+        runs = np.repeat(b.first_run + np.arange(b.n), steps)  # a run's identity: its index
+        msgs = enc.encode(np.tile(np.arange(steps), b.n), *flat, runs=runs)
+        t2 = time.monotonic()
+        writer.write_steps(msgs, b.first_run * steps)
+        spent["encode_s"] += t2 - t1
+        spent["write_s"] += time.monotonic() - t2
+
+    with ThreadPoolExecutor(1) as pool:  # the bag is opened, written and closed on its thread
+        writer = pool.submit(
+            bag.BagWriter, path, storage, custom_data=custom, compression=compression
+        ).result()
+        in_flight = None
         for b in batches:
             t0 = time.monotonic()
             ro = rollout(
@@ -84,32 +110,29 @@ def write_shard(
                 starts=b.starts,
                 keep_actions=True,
             )
-            t1 = time.monotonic()
-            # run-major order: run k, step t is global step (first_run + k) * steps + t
-            flat = [
-                x.transpose(1, 0, 2).reshape(-1, x.shape[-1])
-                for x in (ro.states, ro.actions, ro.rewards.astype(np.float64), ro.lambdas)
-            ]
-            runs = np.repeat(b.first_run + np.arange(b.n), steps)  # a run's identity: its index
-            msgs = enc.encode(np.tile(np.arange(steps), b.n), *flat, runs=runs)
-            t2 = time.monotonic()
-            writer.write_steps(msgs, b.first_run * steps)
-            t3 = time.monotonic()
-            spent["rollout_s"] += t1 - t0
-            spent["encode_s"] += t2 - t1
-            spent["write_s"] += t3 - t2
+            spent["rollout_s"] += time.monotonic() - t0
+            if in_flight is not None:
+                in_flight.result()
+            in_flight = pool.submit(encode_and_write, ro, b)
+        if in_flight is not None:
+            in_flight.result()
         t3 = time.monotonic()
+        pool.submit(writer.close).result()
     spent["write_s"] += time.monotonic() - t3  # the index and metadata written on close
     return spent
 
 
-def _shard_task(metadata, weights, task_dict, batches, path, steps, deterministic, storage, custom):
+def _shard_task(
+    metadata, weights, task_dict, batches, path, steps, deterministic, storage, custom, compression
+):
     """A Ray worker's shard: the policy is rebuilt (and checked) from its arrays."""
     from acrl_sim.world import task_config_from_dict
 
     policy = Policy(metadata, weights)
     task = task_config_from_dict(task_dict)
-    return write_shard(policy, task, batches, Path(path), steps, deterministic, storage, custom)
+    return write_shard(
+        policy, task, batches, Path(path), steps, deterministic, storage, custom, compression
+    )
 
 
 def generate_demos(
@@ -125,6 +148,7 @@ def generate_demos(
     starts: np.ndarray | None = None,
     workers: int = 1,
     address: str | None = None,
+    compression: str = bag.DEFAULT_COMPRESSION,
 ) -> dict:
     """Write ``runs`` x ``steps`` expert transitions to the bag folder ``out``.
 
@@ -148,7 +172,9 @@ def generate_demos(
         **provenance(policy.kind, policy.sha256, task.to_dict()),
     }
     plan = plan_batches(task, runs, seed, batch_runs, starts)
-    args = (steps, deterministic, storage, custom)
+    if compression not in bag.COMPRESSIONS:
+        raise ValueError(f"compression {compression!r} is not one of {sorted(bag.COMPRESSIONS)}")
+    args = (steps, deterministic, storage, custom, compression)
     shards = min(workers, len(plan))
     if shards == 1:
         spent = [write_shard(policy, task, plan, tmp, *args)]
@@ -202,6 +228,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--deterministic", action="store_true")
     ap.add_argument("--storage", default="mcap", choices=sorted(bag.STORAGES))
+    ap.add_argument(
+        "--compression",
+        default=bag.DEFAULT_COMPRESSION,
+        choices=sorted(bag.COMPRESSIONS),
+        help="MCAP chunk compression (bench/bags.py measures each)",
+    )
     ap.add_argument("--task-config", default=None)
     ap.add_argument(
         "--workers",
@@ -233,6 +265,7 @@ def main(argv: list[str] | None = None) -> None:
         args.storage,
         workers=args.workers,
         address=args.address,
+        compression=args.compression,
     )
     split = ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in rep["spent_s"].items())
     print(

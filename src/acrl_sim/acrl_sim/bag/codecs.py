@@ -1,0 +1,59 @@
+"""MCAP chunk compression: the codecs a bag written here may use, by the names MCAP gives them.
+
+A chunk's records are compressed as one LZ4 frame (``lz4``) or one Zstandard frame (``zstd``),
+or stored as they are (MCAP's empty name); the CRC-32 in the chunk is over the records before
+compression. Both codecs come from wheels the reader of ``rosbags`` already needs (``lz4``,
+``backports.zstd``), so choosing one adds nothing to the set-up. Both release the GIL while
+they work, which is what lets :mod:`acrl_sim.bag.fast_mcap` decompress chunks on threads.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import lz4.frame
+
+try:  # Python >= 3.14
+    from compression import zstd
+except ImportError:  # pragma: no cover - the pinned interpreter is 3.11
+    from backports import zstd
+
+#: the ``--compression`` choices: what the user names -> MCAP's name for the chunk
+COMPRESSIONS = {"none": "", "lz4": "lz4", "zstd": "zstd"}
+#: the default: the fastest to write and read here (``bench/bags.py`` measures all three)
+DEFAULT_COMPRESSION = "none"
+#: zstd's level: on a thesis demo bag, 1 compresses 1.3x as fast as zstd's default 3 for 4 %
+#: more bytes
+ZSTD_LEVEL = 1
+
+
+class CodecError(ValueError):
+    """A chunk that does not decompress to what its record says."""
+
+
+def compressor(name: str) -> Callable[[bytes | memoryview], bytes]:
+    """The function that compresses a chunk's records for the codec ``name`` (a key of
+    :data:`COMPRESSIONS` or an MCAP name)."""
+    mcap = COMPRESSIONS.get(name, name)
+    if mcap == "":
+        return bytes
+    if mcap == "lz4":
+        return lz4.frame.compress
+    if mcap == "zstd":
+        return lambda data: zstd.compress(data, level=ZSTD_LEVEL)
+    raise CodecError(f"compression {name!r} is not one of {sorted(COMPRESSIONS)}")
+
+
+def decompress(mcap: str, data: bytes | memoryview, size: int) -> bytes | memoryview:
+    """A chunk's records from its stored bytes, checked to be ``size`` bytes long."""
+    if mcap == "":
+        out = data
+    elif mcap == "lz4":
+        out = lz4.frame.decompress(data)
+    elif mcap == "zstd":
+        out = zstd.decompress(data)
+    else:
+        raise CodecError(f"chunk compression {mcap!r} is not lz4 or zstd")
+    if len(out) != size:
+        raise CodecError(f"decompressed to {len(out)} bytes, the chunk says {size}")
+    return out
