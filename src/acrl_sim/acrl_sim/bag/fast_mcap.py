@@ -37,7 +37,8 @@ def read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
 
     Each topic's messages have one fixed size in this schema, so a field sits at a fixed offset
     (found by serialising a template with the bag's frame id and region labels) and a chunk's
-    values are gathered with one strided copy per field. The first chunks are read in order
+    fields are copied with one strided copy each (gathered row by row where a chunk's records
+    are not evenly spaced). The first chunks are read in order
     until every topic's first message gave the template; the rest go to :data:`THREADS`
     threads, in order. ``None``: use the slow path."""
     storages = getattr(reader.storage, "storages", [])
@@ -51,7 +52,7 @@ def read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
     enc = None
     for view, chunk, cid in chunks:
         records, entries = _open_chunk(view, chunk, cid, p)
-        for topic, (_, offsets) in entries.items():
+        for topic, offsets in entries.items():
             if topic not in first:
                 at = int(offsets[0])
                 size = struct.unpack_from("<Q", records, at + 1)[0] - 22
@@ -67,12 +68,12 @@ def read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
         return None
     rest = chunks[len(held) :]
 
-    def decode(records, entries):
-        return {
-            t: (lo, _fields(records, off, t, enc, m, sizes[t])) for t, (lo, off) in entries.items()
-        }
+    dtypes = {t: _record_dtype(t, enc, m) for t in STEP_TOPICS}
 
-    parts: dict[str, list[tuple[np.ndarray, np.ndarray | None]]] = {t: [] for t in STEP_TOPICS}
+    def decode(records, entries) -> dict[str, np.ndarray]:
+        return {t: _records(records, off, dtypes[t]) for t, off in entries.items()}
+
+    parts: dict[str, list[np.ndarray]] = {t: [] for t in STEP_TOPICS}
 
     def add(decoded) -> None:
         for topic, part in decoded.items():
@@ -84,9 +85,7 @@ def read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
     with ThreadPoolExecutor(THREADS) as pool:
         for decoded in pool.map(lambda c: decode(*_open_chunk(*c, p)), rest):
             add(decoded)
-    if any(v is None for t in STEP_TOPICS for _, v in parts[t]):
-        return None  # a message of another size
-    return _assemble(parts, enc, n, step_period_ns, p)
+    return _assemble(parts, enc, sizes, m, n, step_period_ns, p)
 
 
 def _template(first: dict[str, bytes], m: int | None, p) -> tuple[StepEncoder | None, int | None]:
@@ -109,8 +108,8 @@ def _template(first: dict[str, bytes], m: int | None, p) -> tuple[StepEncoder | 
 
 
 def _open_chunk(view: np.ndarray, chunk, cid: dict[int, str], p):
-    """A chunk's records (decompressed, CRC checked) and each step topic's log times and
-    record offsets from its message index."""
+    """A chunk's records (decompressed, CRC checked) and each step topic's record offsets from
+    its message index."""
     at = chunk.chunk_start_offset
     rec = view[at : at + chunk.chunk_length]
     _, _, _, _, size, crc, name_len = struct.unpack_from("<BQQQQII", rec, 0)
@@ -139,28 +138,35 @@ def _open_chunk(view: np.ndarray, chunk, cid: dict[int, str], p):
         op, length, channel, nbytes = struct.unpack_from("<BQHI", index, pos)
         if op == 0x07 and channel in cid and nbytes:
             pairs = np.frombuffer(index, dtype="<u8", count=nbytes // 8, offset=pos + 15)
-            pairs = pairs.reshape(-1, 2)
-            entries[cid[channel]] = (pairs[:, 0], pairs[:, 1].astype(np.int64))
+            entries[cid[channel]] = pairs[1::2].astype(np.int64)  # (log time, offset) pairs
         pos += 9 + length
     return records, entries
 
 
-def _assemble(parts, enc: StepEncoder, n: int, step_period_ns: int, p) -> dict:
+def _assemble(
+    parts, enc: StepEncoder, sizes, m: int, n: int, step_period_ns: int, p
+) -> dict | None:
+    """The fields of every topic's messages, in log-time order; None: a message is not of the
+    template's size (the bag is read message by message)."""
     out: dict = {"labels": enc.names, "header": enc.array_header, "arrays": {}}
     for topic in STEP_TOPICS:
-        logs = np.concatenate([x[0] for x in parts[topic]]).astype(np.int64)
-        vals = np.concatenate([x[1] for x in parts[topic]])
+        rec = {f: np.concatenate([part[f] for part in parts[topic]]) for f in parts[topic][0]}
+        if np.any(rec["len"] != sizes[topic] + 22):  # after channel, sequence and two times
+            return None
+        logs = rec["log"]
         if len(logs) > 1 and not np.all(logs[1:] > logs[:-1]):
             order = np.argsort(logs, kind="stable")
-            logs, vals = logs[order], vals[order]
+            rec = {f: v[order] for f, v in rec.items()}
         if topic in (REWARDS_TOPIC, LAMBDA_TOPIC):  # placed by their steps (_place_arrays)
-            out["arrays"][topic] = vals
+            names = [f"v{i}" for i in range(m)] + (["run", "step"] if enc.array_header else [])
+            out["arrays"][topic] = np.stack([rec[c] for c in names], axis=1)
             continue
         # the k-th pose (in log-time order) is global step k; actions are placed by step
-        if topic == POSE_TOPIC and len(vals) != n:
-            raise BagError(f"{p}: {topic} has {len(vals)} messages, not {n}")
-        out["states" if topic == POSE_TOPIC else "actions"] = vals[:, :2]
-        steps = np.rint(vals[:, 2] / step_period_ns).astype(np.int64)
+        if topic == POSE_TOPIC and len(logs) != n:
+            raise BagError(f"{p}: {topic} has {len(logs)} messages, not {n}")
+        out["states" if topic == POSE_TOPIC else "actions"] = np.stack([rec["x"], rec["y"]], 1)
+        stamp = rec["sec"].astype(np.int64) * 1_000_000_000 + rec["nanosec"]
+        steps = np.rint(stamp / step_period_ns).astype(np.int64)
         out["pose_steps" if topic == POSE_TOPIC else "action_steps"] = steps
     return out
 
@@ -176,33 +182,38 @@ def _chunks(storages):
             yield view, chunk, cid
 
 
-def _fields(
-    buf: np.ndarray, offsets: np.ndarray, topic: str, enc: StepEncoder, m: int, size: int
-) -> np.ndarray | None:
-    """The fields of ``topic``'s messages whose records start at ``offsets`` in ``buf``:
-    ``(x, y, stamp)`` for poses and actions, ``(values, [run, step])`` for the arrays. None:
-    a message is not of the template's size (the bag is read message by message)."""
-    at = offsets.astype(np.int64) + 31
-    stride = int(at[1] - at[0]) if len(at) > 1 else 0
-    regular = stride > 0 and np.array_equal(at, at[0] + stride * np.arange(len(at)))
-    if not regular:  # not whole steps in order: one fancy take per field
-        stride = 0
-
-    def get(off: int, dtype: str) -> np.ndarray:
-        if stride:
-            return np.ndarray(
-                (len(at),), dtype=dtype, buffer=buf, offset=int(at[0]) + off, strides=(stride,)
-            ).copy()
-        idx = at[:, None] + off + np.arange(np.dtype(dtype).itemsize)
-        return np.ascontiguousarray(buf[idx]).view(dtype).reshape(-1)
-
-    if np.any(get(-30, "<u8") - 22 != size):  # the record's length, after its opcode
-        return None
+def _record_dtype(topic: str, enc: StepEncoder, m: int) -> np.dtype:
+    """The fields read from a message record of ``topic`` (opcode at 0, its length at 1, the
+    log time at 15, the CDR data at 31), at their offsets in the record."""
     off = enc.templates[topic][1]
+    fields = {"len": ("<u8", 1), "log": ("<u8", 15)}
     if topic in (POSE_TOPIC, ACTION_TOPIC):
-        stamp = get(off["sec"], "<i4").astype(np.int64) * 1_000_000_000
-        stamp += get(off["nanosec"], "<u4")
-        cols = [get(off["x"], "<f8"), get(off["y"], "<f8"), stamp.astype(np.float64)]
-        return np.stack(cols, axis=1)
-    names = [f"v{i}" for i in range(m)] + (["run", "step"] if enc.array_header else [])
-    return np.stack([get(off[c], "<f8") for c in names], axis=1)
+        for name, fmt in (("x", "<f8"), ("y", "<f8"), ("sec", "<i4"), ("nanosec", "<u4")):
+            fields[name] = (fmt, 31 + off[name])
+    else:
+        for name in [f"v{i}" for i in range(m)] + (["run", "step"] if enc.array_header else []):
+            fields[name] = ("<f8", 31 + off[name])
+    return np.dtype(
+        {
+            "names": list(fields),
+            "formats": [f for f, _ in fields.values()],
+            "offsets": [o for _, o in fields.values()],
+            "itemsize": 31 + len(enc.templates[topic][0]),
+        }
+    )
+
+
+def _records(buf: np.ndarray, at: np.ndarray, dtype: np.dtype) -> dict[str, np.ndarray]:
+    """``dtype``'s fields of the records starting at byte offsets ``at`` of ``buf``, a column
+    each: one strided copy per field where the records are evenly spaced (whole steps, as every
+    writer here leaves them), else gathered row by row. A record shorter than the template's is
+    caught later by its length field; one running past the buffer is a corrupt index."""
+    k = len(at)
+    if k == 0 or int(at[-1]) + dtype.itemsize > len(buf) or int(at.min()) < 0:
+        raise ValueError("a message index entry points outside its chunk")
+    stride = int(at[1] - at[0]) if k > 1 else dtype.itemsize
+    if stride >= dtype.itemsize and np.array_equal(at, at[0] + stride * np.arange(k)):
+        view = np.ndarray((k,), dtype=dtype, buffer=buf, offset=int(at[0]), strides=(stride,))
+    else:
+        view = buf[at[:, None] + np.arange(dtype.itemsize)].view(dtype).reshape(k)
+    return {name: view[name].copy() for name in dtype.names}
