@@ -130,7 +130,8 @@ def project_graph(steps: int, domain: int, bridge: bool = False) -> float:
     rate the sim logs between step 0 and the end."""
     import re
 
-    from acrl_policy.policy_file import random_policy, save_policy
+    from acrl_policy.policy_file import save_policy
+    from acrl_policy.untrained import random_policy
     from acrl_sim.launch import NodeProcess, graph_env, wait_until
 
     env = graph_env(domain)

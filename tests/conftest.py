@@ -107,7 +107,8 @@ def domain_id():
 
 @pytest.fixture(scope="session")
 def random_expert(tmp_path_factory):
-    from acrl_policy.policy_file import random_policy, save_policy
+    from acrl_policy.policy_file import save_policy
+    from acrl_policy.untrained import random_policy
 
     return save_policy(
         random_policy(["red", "blue"], expert=True, seed=7),
@@ -117,7 +118,8 @@ def random_expert(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def random_distilled(tmp_path_factory):
-    from acrl_policy.policy_file import random_policy, save_policy
+    from acrl_policy.policy_file import save_policy
+    from acrl_policy.untrained import random_policy
 
     return save_policy(
         random_policy(["red", "blue"], expert=False, seed=8),

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acrl_policy.policy_file import random_policy, save_policy
+from acrl_policy.policy_file import save_policy
+from acrl_policy.untrained import random_policy
 from acrl_sim import interfaces as itf
 from acrl_sim.launch import find_executable, graph_env, ros_args, wait_until
 from acrl_sim.world import TaskConfig, World

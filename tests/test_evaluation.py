@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from acrl_policy.policy_file import random_policy
+from acrl_policy.untrained import random_policy
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import dual_trajectory
 from gail_trainer.report.evaluation import evaluate, passages, rollout

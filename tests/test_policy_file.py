@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from acrl_policy.policy_file import PolicyFileError, load_policy, random_policy, save_policy
+from acrl_policy.policy_file import PolicyFileError, load_policy, save_policy
+from acrl_policy.untrained import random_policy
 
 
 def test_round_trip_gives_the_same_actions(tmp_path):

@@ -97,7 +97,7 @@ def test_task_policy_round_trip_and_refusals(tmp_path):
             ),
         )
     # a thesis-pipeline policy file is not a task policy
-    from acrl_policy.policy_file import random_policy
+    from acrl_policy.untrained import random_policy
 
     thesis = save_policy(random_policy(["dock", "safe"], expert=True), tmp_path / "thesis.json")
     with pytest.raises(PolicyFileError, match="not a task policy"):

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acrl_policy.policy_file import load_policy, random_policy, save_policy
+from acrl_policy.policy_file import load_policy, save_policy
+from acrl_policy.untrained import random_policy
 from acrl_sim.world import TaskConfig
 from gail_trainer.expert.train_expert import train_expert
 from gail_trainer.pipeline.profiles import config_dir, load_profile
