@@ -173,3 +173,16 @@ def test_compression_is_checked_in_one_line(tmp_path):
     with pytest.raises(bag.BagError, match="needs the mcap storage"):
         bag.BagWriter(tmp_path / "b", "sqlite3", compression="lz4")
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_generate_demos_cli_takes_the_compression(random_expert, tmp_path, capsys):
+    from gail_trainer.expert import generate_demos as cli
+
+    base = ["--policy", str(random_expert), "--runs", "2", "--steps", "50"]
+    cli.main([*base, "--out", str(tmp_path / "z"), "--compression", "zstd"])
+    assert set(chunk_codecs(tmp_path / "z")) == {"zstd"}
+    assert len(bag.read_bag(tmp_path / "z", 2)) == 100
+    with pytest.raises(SystemExit) as err:
+        cli.main([*base, "--out", str(tmp_path / "g"), "--compression", "gzip"])
+    assert err.value.code == 2 and not (tmp_path / "g").exists()
+    assert "invalid choice: 'gzip'" in capsys.readouterr().err
