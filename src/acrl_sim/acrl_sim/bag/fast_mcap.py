@@ -36,28 +36,28 @@ def read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
     """Vectorised decoding of MCAP chunks through their message indexes.
 
     Each topic's messages have one fixed size in this schema, so a field sits at a fixed offset
-    (found by serialising a template with the bag's frame id and region labels) and a chunk's
-    fields are copied with one strided copy each (gathered row by row where a chunk's records
-    are not evenly spaced). The first chunks are read in order
-    until every topic's first message gave the template; the rest go to :data:`THREADS`
-    threads, in order. ``None``: use the slow path."""
+    (found by serialising a template with the bag's frame id and region labels). The message
+    indexes say how many messages of each topic every chunk holds, so every output array is
+    allocated once and each chunk's fields are copied straight into their rows, one strided
+    copy per field (gathered row by row where a chunk's records are not evenly spaced). The
+    chunks are read on :data:`THREADS` threads after the first ones, read in order until
+    every topic's first message gave the template. ``None``: use the slow path."""
     storages = getattr(reader.storage, "storages", [])
     if not storages or not all(hasattr(st, "chunks") for st in storages):
         return None
     if any(c.compression not in COMPRESSIONS.values() for st in storages for c in st.chunks):
         return None
-    chunks = list(_chunks(storages))
+    chunks = [(view, chunk, _index(view, chunk, cid)) for view, chunk, cid in _chunks(storages)]
     first: dict[str, bytes] = {}
-    held = []  # (records, index) of the chunks read before the template was known
+    held = {}  # records of the chunks read before the template was known
     enc = None
-    for view, chunk, cid in chunks:
-        records, entries = _open_chunk(view, chunk, cid, p)
+    for i, (view, chunk, entries) in enumerate(chunks):
+        held[i] = records = _records_of(view, chunk, p)
         for topic, offsets in entries.items():
             if topic not in first:
                 at = int(offsets[0])
                 size = struct.unpack_from("<Q", records, at + 1)[0] - 22
                 first[topic] = bytes(records[at + 31 : at + 31 + size])
-        held.append((records, entries))
         if set(first) == set(STEP_TOPICS):
             enc, m = _template(first, m, p)
             break
@@ -66,26 +66,73 @@ def read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
     sizes = {t: len(enc.templates[t][0]) for t in STEP_TOPICS}
     if any(len(first[t]) != sizes[t] for t in STEP_TOPICS):
         return None
-    rest = chunks[len(held) :]
-
+    counts = {t: [len(e.get(t, ())) for _, _, e in chunks] for t in STEP_TOPICS}
+    rows = {t: np.concatenate([[0], np.cumsum(c)]).astype(np.int64) for t, c in counts.items()}
+    out = Output(enc, m, {t: int(r[-1]) for t, r in rows.items()}, step_period_ns)
     dtypes = {t: _record_dtype(t, enc, m) for t in STEP_TOPICS}
 
-    def decode(records, entries) -> dict[str, np.ndarray]:
-        return {t: _records(records, off, dtypes[t]) for t, off in entries.items()}
+    def decode(i: int) -> bool:
+        view, chunk, entries = chunks[i]
+        records = held.pop(i) if i in held else _records_of(view, chunk, p)
+        for topic, offsets in entries.items():
+            rec = _records(records, offsets, dtypes[topic])
+            if np.any(rec["len"] != sizes[topic] + 22):  # after channel, sequence, two times
+                return False  # a message of another size
+            out.put(topic, int(rows[topic][i]), rec)
+        return True
 
-    parts: dict[str, list[np.ndarray]] = {t: [] for t in STEP_TOPICS}
-
-    def add(decoded) -> None:
-        for topic, part in decoded.items():
-            parts[topic].append(part)
-
-    for records, entries in held:
-        add(decode(records, entries))
-    del held
     with ThreadPoolExecutor(THREADS) as pool:
-        for decoded in pool.map(lambda c: decode(*_open_chunk(*c, p)), rest):
-            add(decoded)
-    return _assemble(parts, enc, sizes, m, n, step_period_ns, p)
+        if not all(pool.map(decode, range(len(chunks)))):
+            return None
+    if out.total[POSE_TOPIC] != n:
+        raise BagError(f"{p}: {POSE_TOPIC} has {out.total[POSE_TOPIC]} messages, not {n}")
+    return out.result()
+
+
+class Output:
+    """The arrays :func:`read_fast` returns, allocated once for every message of the bag, each
+    chunk's fields written into its rows (chunks on different threads write different rows)."""
+
+    def __init__(self, enc: StepEncoder, m: int, total: dict[str, int], period: int) -> None:
+        self.enc, self.total, self.period = enc, total, period
+        self.columns = [f"v{i}" for i in range(m)] + (["run", "step"] if enc.array_header else [])
+        self.logs = {t: np.empty(k, dtype=np.uint64) for t, k in total.items()}
+        self.xy = {t: np.empty((total[t], 2)) for t in (POSE_TOPIC, ACTION_TOPIC)}
+        self.steps = {t: np.empty(total[t], dtype=np.int64) for t in (POSE_TOPIC, ACTION_TOPIC)}
+        self.arrays = {
+            t: np.empty((total[t], len(self.columns))) for t in (REWARDS_TOPIC, LAMBDA_TOPIC)
+        }
+
+    def put(self, topic: str, row: int, rec: np.ndarray) -> None:
+        rows = slice(row, row + len(rec))
+        self.logs[topic][rows] = rec["log"]
+        if topic in self.xy:
+            self.xy[topic][rows, 0], self.xy[topic][rows, 1] = rec["x"], rec["y"]
+            stamp = rec["sec"].astype(np.int64) * 1_000_000_000 + rec["nanosec"]
+            self.steps[topic][rows] = np.rint(stamp / self.period)
+        else:
+            for j, c in enumerate(self.columns):
+                self.arrays[topic][rows, j] = rec[c]
+
+    def result(self) -> dict:
+        """In log-time order (every bag written here is; a recording need not be)."""
+        res: dict = {"labels": self.enc.names, "header": self.enc.array_header, "arrays": {}}
+        for topic, logs in self.logs.items():
+            order = None
+            if len(logs) > 1 and not np.all(logs[1:] > logs[:-1]):
+                order = np.argsort(logs, kind="stable")
+            if topic in self.arrays:
+                a = self.arrays[topic]
+                res["arrays"][topic] = a if order is None else a[order]
+                continue
+            xy, steps = self.xy[topic], self.steps[topic]
+            if order is not None:
+                xy, steps = xy[order], steps[order]
+            # the k-th pose (in log-time order) is global step k; actions are placed by step
+            key = "pose" if topic == POSE_TOPIC else "action"
+            res["states" if topic == POSE_TOPIC else "actions"] = xy
+            res[f"{key}_steps"] = steps
+        return res
 
 
 def _template(first: dict[str, bytes], m: int | None, p) -> tuple[StepEncoder | None, int | None]:
@@ -107,9 +154,8 @@ def _template(first: dict[str, bytes], m: int | None, p) -> tuple[StepEncoder | 
     return StepEncoder(names, pose0.header.frame_id, array_header=header == 2), m
 
 
-def _open_chunk(view: np.ndarray, chunk, cid: dict[int, str], p):
-    """A chunk's records (decompressed, CRC checked) and each step topic's record offsets from
-    its message index."""
+def _records_of(view: np.ndarray, chunk, p) -> np.ndarray:
+    """A chunk's records, decompressed and checked against its CRC."""
     at = chunk.chunk_start_offset
     rec = view[at : at + chunk.chunk_length]
     _, _, _, _, size, crc, name_len = struct.unpack_from("<BQQQQII", rec, 0)
@@ -130,7 +176,12 @@ def _open_chunk(view: np.ndarray, chunk, cid: dict[int, str], p):
             f"{p}: the MCAP chunk at byte {at} fails its CRC "
             f"(stored {crc:08x}, computed {crc32(records):08x}): the file is corrupt"
         )
-    start = min(chunk.message_index_offsets.values())
+    return records
+
+
+def _index(view: np.ndarray, chunk, cid: dict[int, str]) -> dict[str, np.ndarray]:
+    """Each step topic's record offsets in the chunk, from its message index records."""
+    start = min(chunk.message_index_offsets.values(), default=0)
     index = view[start : start + chunk.message_index_length]
     entries = {}
     pos = 0
@@ -140,35 +191,7 @@ def _open_chunk(view: np.ndarray, chunk, cid: dict[int, str], p):
             pairs = np.frombuffer(index, dtype="<u8", count=nbytes // 8, offset=pos + 15)
             entries[cid[channel]] = pairs[1::2].astype(np.int64)  # (log time, offset) pairs
         pos += 9 + length
-    return records, entries
-
-
-def _assemble(
-    parts, enc: StepEncoder, sizes, m: int, n: int, step_period_ns: int, p
-) -> dict | None:
-    """The fields of every topic's messages, in log-time order; None: a message is not of the
-    template's size (the bag is read message by message)."""
-    out: dict = {"labels": enc.names, "header": enc.array_header, "arrays": {}}
-    for topic in STEP_TOPICS:
-        rec = {f: np.concatenate([part[f] for part in parts[topic]]) for f in parts[topic][0]}
-        if np.any(rec["len"] != sizes[topic] + 22):  # after channel, sequence and two times
-            return None
-        logs = rec["log"]
-        if len(logs) > 1 and not np.all(logs[1:] > logs[:-1]):
-            order = np.argsort(logs, kind="stable")
-            rec = {f: v[order] for f, v in rec.items()}
-        if topic in (REWARDS_TOPIC, LAMBDA_TOPIC):  # placed by their steps (_place_arrays)
-            names = [f"v{i}" for i in range(m)] + (["run", "step"] if enc.array_header else [])
-            out["arrays"][topic] = np.stack([rec[c] for c in names], axis=1)
-            continue
-        # the k-th pose (in log-time order) is global step k; actions are placed by step
-        if topic == POSE_TOPIC and len(logs) != n:
-            raise BagError(f"{p}: {topic} has {len(logs)} messages, not {n}")
-        out["states" if topic == POSE_TOPIC else "actions"] = np.stack([rec["x"], rec["y"]], 1)
-        stamp = rec["sec"].astype(np.int64) * 1_000_000_000 + rec["nanosec"]
-        steps = np.rint(stamp / step_period_ns).astype(np.int64)
-        out["pose_steps" if topic == POSE_TOPIC else "action_steps"] = steps
-    return out
+    return entries
 
 
 def _chunks(storages):
@@ -203,17 +226,16 @@ def _record_dtype(topic: str, enc: StepEncoder, m: int) -> np.dtype:
     )
 
 
-def _records(buf: np.ndarray, at: np.ndarray, dtype: np.dtype) -> dict[str, np.ndarray]:
-    """``dtype``'s fields of the records starting at byte offsets ``at`` of ``buf``, a column
-    each: one strided copy per field where the records are evenly spaced (whole steps, as every
-    writer here leaves them), else gathered row by row. A record shorter than the template's is
-    caught later by its length field; one running past the buffer is a corrupt index."""
+def _records(buf: np.ndarray, at: np.ndarray, dtype: np.dtype) -> np.ndarray:
+    """The records starting at byte offsets ``at`` of ``buf``, seen through ``dtype`` (its
+    fields at their offsets in a record): a strided view where they are evenly spaced (whole
+    steps, as every writer here leaves them), else gathered row by row. A record shorter than
+    the template's is caught by its length field; one running past the buffer is a corrupt
+    index."""
     k = len(at)
     if k == 0 or int(at[-1]) + dtype.itemsize > len(buf) or int(at.min()) < 0:
         raise ValueError("a message index entry points outside its chunk")
     stride = int(at[1] - at[0]) if k > 1 else dtype.itemsize
     if stride >= dtype.itemsize and np.array_equal(at, at[0] + stride * np.arange(k)):
-        view = np.ndarray((k,), dtype=dtype, buffer=buf, offset=int(at[0]), strides=(stride,))
-    else:
-        view = buf[at[:, None] + np.arange(dtype.itemsize)].view(dtype).reshape(k)
-    return {name: view[name].copy() for name in dtype.names}
+        return np.ndarray((k,), dtype=dtype, buffer=buf, offset=int(at[0]), strides=(stride,))
+    return buf[at[:, None] + np.arange(dtype.itemsize)].view(dtype).reshape(k)

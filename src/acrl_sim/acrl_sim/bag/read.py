@@ -89,16 +89,20 @@ def read_bag(
         raise BagError(f"{p}: pose stamps are not consecutive within runs")
     starts = np.flatnonzero(run_start)
     a_steps = fields["action_steps"]
-    actions = _place(
-        p, ACTION_TOPIC, fields["actions"], np.cumsum(a_steps == 0) - 1, a_steps, starts, n
-    )
+    grid = (run, step_in_run)
+    run_of = np.cumsum(a_steps == 0) - 1
+    actions = _place(p, ACTION_TOPIC, fields["actions"], run_of, a_steps, starts, n, grid)
     placed = {
-        topic: _place_arrays(p, topic, fields["arrays"][topic], fields["header"], starts, n, counts)
+        topic: _place_arrays(
+            p, topic, fields["arrays"][topic], fields["header"], starts, n, counts, grid
+        )
         for topic in (REWARDS_TOPIC, LAMBDA_TOPIC)
     }
     done = np.ones(n, dtype=bool)
     done[:-1] = run[1:] != run[:-1]
-    next_states = np.where(done[:, None], np.nan, np.roll(states, -1, axis=0))
+    next_states = np.empty_like(states)
+    next_states[:-1] = states[1:]
+    next_states[done] = np.nan
     return Transitions(
         states,
         placed[LAMBDA_TOPIC],
@@ -114,7 +118,14 @@ def read_bag(
 
 
 def _place_arrays(
-    p: Path, topic: str, data: np.ndarray, header: bool, starts: np.ndarray, n: int, counts: dict
+    p: Path,
+    topic: str,
+    data: np.ndarray,
+    header: bool,
+    starts: np.ndarray,
+    n: int,
+    counts: dict,
+    grid: tuple[np.ndarray, np.ndarray],
 ) -> np.ndarray:
     """The rows of an array topic: ``data`` is its messages in log-time order, with ``[values,
     run, step]`` columns when the arrays carry their step (``header``)."""
@@ -132,7 +143,7 @@ def _place_arrays(
             raise BagError(f"{p}: {topic} message {k} returns to run {rid:.0f}, which had ended")
         seen.add(rid)
     steps = data[:, -1].astype(np.int64)
-    return _place(p, topic, data[:, :-2], np.cumsum(change) - 1, steps, starts, n)
+    return _place(p, topic, data[:, :-2], np.cumsum(change) - 1, steps, starts, n, grid)
 
 
 def _place(
@@ -143,12 +154,16 @@ def _place(
     steps: np.ndarray,
     starts: np.ndarray,
     n: int,
+    grid: tuple[np.ndarray, np.ndarray],
 ) -> np.ndarray:
-    """One row per step of the bag's runs (``starts``, from the poses) from messages that carry
-    their run index ``run_of`` and step: a re-sent copy is read once; a copy with other
-    values, a step outside its run and a step without a message fail naming the topic and the
-    step. Messages of the step after a run's last pose are not rows: the multiplier after the
-    last step (lambda_T), and a step the sim was killed in, whose pose it did not get out."""
+    """One row per step of the bag's runs (``starts``, from the poses; ``grid``: each row's
+    run index and step) from messages that carry their run index ``run_of`` and step: a
+    re-sent copy is read once; a copy with other values, a step outside its run and a step
+    without a message fail naming the topic and the step. Messages of the step after a run's
+    last pose are not rows: the multiplier after the last step (lambda_T), and a step the sim
+    was killed in, whose pose it did not get out."""
+    if len(steps) == n and np.array_equal(steps, grid[1]) and np.array_equal(run_of, grid[0]):
+        return values  # each message at its own row, in order (every bag written here)
     lengths = np.diff(np.append(starts, n))
     if len(run_of) and run_of[-1] + 1 != len(starts):
         raise BagError(
