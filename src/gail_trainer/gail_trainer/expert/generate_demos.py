@@ -19,7 +19,6 @@ import argparse
 import shutil
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,32 +71,12 @@ def write_shard(
     """Roll out ``batches`` and write them to the bag folder ``path`` at their global steps;
     the seconds spent in the rollout, the CDR encoding and the writing.
 
-    A batch is encoded and written on a second thread while the next one is rolled out (one
-    batch in flight, so memory stays at two batches): the writing's copies, CRC, compression
-    and file writes release the GIL, so on two cores it hides behind the rollout. The bag is
-    opened, written and closed on that thread alone (sqlite3 insists)."""
+    One thread does all three in turn. Writing on a second thread while the next batch rolls
+    out was measured (``bench/bags.py``, 10M transitions on 2 cores): the rollout, a Python
+    loop of small array operations, then waited for the GIL and took 2.4x as long."""
     enc = bag.StepEncoder(task.region_names)
     spent = {"rollout_s": 0.0, "encode_s": 0.0, "write_s": 0.0}
-
-    def encode_and_write(ro, b: Batch) -> None:
-        t1 = time.monotonic()
-        # run-major order: run k, step t is global step (first_run + k) * steps + t
-        flat = [
-            x.transpose(1, 0, 2).reshape(-1, x.shape[-1])
-            for x in (ro.states, ro.actions, ro.rewards.astype(np.float64), ro.lambdas)
-        ]
-        runs = np.repeat(b.first_run + np.arange(b.n), steps)  # a run's identity: its index
-        msgs = enc.encode(np.tile(np.arange(steps), b.n), *flat, runs=runs)
-        t2 = time.monotonic()
-        writer.write_steps(msgs, b.first_run * steps)
-        spent["encode_s"] += t2 - t1
-        spent["write_s"] += time.monotonic() - t2
-
-    with ThreadPoolExecutor(1) as pool:  # the bag is opened, written and closed on its thread
-        writer = pool.submit(
-            bag.BagWriter, path, storage, custom_data=custom, compression=compression
-        ).result()
-        in_flight = None
+    with bag.BagWriter(path, storage, custom_data=custom, compression=compression) as writer:
         for b in batches:
             t0 = time.monotonic()
             ro = rollout(
@@ -110,14 +89,21 @@ def write_shard(
                 starts=b.starts,
                 keep_actions=True,
             )
-            spent["rollout_s"] += time.monotonic() - t0
-            if in_flight is not None:
-                in_flight.result()
-            in_flight = pool.submit(encode_and_write, ro, b)
-        if in_flight is not None:
-            in_flight.result()
+            t1 = time.monotonic()
+            # run-major order: run k, step t is global step (first_run + k) * steps + t
+            flat = [
+                x.transpose(1, 0, 2).reshape(-1, x.shape[-1])
+                for x in (ro.states, ro.actions, ro.rewards.astype(np.float64), ro.lambdas)
+            ]
+            runs = np.repeat(b.first_run + np.arange(b.n), steps)  # a run's identity: its index
+            msgs = enc.encode(np.tile(np.arange(steps), b.n), *flat, runs=runs)
+            t2 = time.monotonic()
+            writer.write_steps(msgs, b.first_run * steps)
+            t3 = time.monotonic()
+            spent["rollout_s"] += t1 - t0
+            spent["encode_s"] += t2 - t1
+            spent["write_s"] += t3 - t2
         t3 = time.monotonic()
-        pool.submit(writer.close).result()
     spent["write_s"] += time.monotonic() - t3  # the index and metadata written on close
     return spent
 
@@ -162,6 +148,8 @@ def generate_demos(
         raise FileExistsError(f"{out}: exists already; generate_demos never overwrites")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    if compression not in bag.COMPRESSIONS:
+        raise ValueError(f"compression {compression!r} is not one of {sorted(bag.COMPRESSIONS)}")
     staging = out.with_name(f".{out.name}.partial")  # bag folder and file keep their names
     shutil.rmtree(staging, ignore_errors=True)
     staging.mkdir(parents=True)
@@ -172,8 +160,6 @@ def generate_demos(
         **provenance(policy.kind, policy.sha256, task.to_dict()),
     }
     plan = plan_batches(task, runs, seed, batch_runs, starts)
-    if compression not in bag.COMPRESSIONS:
-        raise ValueError(f"compression {compression!r} is not one of {sorted(bag.COMPRESSIONS)}")
     args = (steps, deterministic, storage, custom, compression)
     shards = min(workers, len(plan))
     if shards == 1:
