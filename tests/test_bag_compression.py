@@ -42,7 +42,8 @@ def fast_only(monkeypatch) -> None:
 def plain(random_expert, tmp_path_factory):
     """Demos of 30 runs x 400 steps (several chunks), uncompressed."""
     path = tmp_path_factory.mktemp("plain") / "d"
-    generate_demos(load_policy(random_expert, 2), TASK, path, runs=30, steps=400, seed=5)
+    pol = load_policy(random_expert, 2)
+    generate_demos(pol, TASK, path, runs=30, steps=400, seed=5, compression="none")
     return path, bag.read_bag(path, 2)
 
 
@@ -181,6 +182,8 @@ def test_generate_demos_cli_takes_the_compression(random_expert, tmp_path, capsy
     base = ["--policy", str(random_expert), "--runs", "2", "--steps", "50"]
     cli.main([*base, "--out", str(tmp_path / "z"), "--compression", "zstd"])
     assert set(chunk_codecs(tmp_path / "z")) == {"zstd"}
+    cli.main([*base, "--out", str(tmp_path / "d")])  # the default
+    assert set(chunk_codecs(tmp_path / "d")) == {bag.COMPRESSIONS[bag.DEFAULT_COMPRESSION]}
     assert len(bag.read_bag(tmp_path / "z", 2)) == 100
     with pytest.raises(SystemExit) as err:
         cli.main([*base, "--out", str(tmp_path / "g"), "--compression", "gzip"])

@@ -455,7 +455,7 @@ def test_finding_3_chunk_crcs_are_written_and_a_flipped_byte_fails_the_read(
     from acrl_sim.bag_recover import reindex
 
     pol = load_policy(random_expert, 2)
-    generate_demos(pol, TASK, tmp_path / "d", runs=30, steps=200, seed=1)
+    generate_demos(pol, TASK, tmp_path / "d", runs=30, steps=200, seed=1, compression="none")
     good = bag.read_bag(tmp_path / "d", 2)
     mcap = next((tmp_path / "d").glob("*.mcap"))
     with Reader(tmp_path / "d") as r:

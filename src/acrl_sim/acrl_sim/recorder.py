@@ -141,7 +141,9 @@ class Recorder(AcrlNode):
         )
         storage = self.param("storage", "mcap", "mcap | sqlite3.")
         compression = self.param(
-            "compression", bag.DEFAULT_COMPRESSION, "MCAP chunk compression: none | lz4 | zstd."
+            "compression",
+            "",
+            f"MCAP chunk compression: none | lz4 | zstd ('': {bag.DEFAULT_COMPRESSION}).",
         )
         period = self.param("step_period", 0.1, "The sim's step_period, seconds.")
         self.exit_after = self.param(
@@ -166,7 +168,9 @@ class Recorder(AcrlNode):
             raise FatalNodeError(str(exc)) from None
         self.label, self.m = itf.region_label(names), len(names)
         try:
-            self.writer = bag.BagWriter(output, storage, self.period_ns, compression=compression)
+            self.writer = bag.BagWriter(
+                output, storage, self.period_ns, compression=compression or None
+            )
         except bag.BagError as exc:
             raise FatalNodeError(str(exc)) from None
         self.output = output

@@ -40,8 +40,10 @@ class BagWriter:
         storage: str = "mcap",
         step_period_ns: int = DEFAULT_STEP_PERIOD_NS,
         custom_data: dict[str, str] | None = None,
-        compression: str = DEFAULT_COMPRESSION,
+        compression: str | None = None,
     ) -> None:
+        if compression is None:  # the default codec for MCAP; sqlite3 has no chunks
+            compression = DEFAULT_COMPRESSION if storage == "mcap" else "none"
         if storage not in STORAGES:
             raise BagError(f"{path}: storage {storage!r} is not one of {sorted(STORAGES)}")
         if compression not in COMPRESSIONS:

@@ -66,7 +66,7 @@ def write_shard(
     deterministic: bool,
     storage: str,
     custom: dict[str, str],
-    compression: str = bag.DEFAULT_COMPRESSION,
+    compression: str | None = None,
 ) -> dict[str, float]:
     """Roll out ``batches`` and write them to the bag folder ``path`` at their global steps;
     the seconds spent in the rollout, the CDR encoding and the writing.
@@ -134,7 +134,7 @@ def generate_demos(
     starts: np.ndarray | None = None,
     workers: int = 1,
     address: str | None = None,
-    compression: str = bag.DEFAULT_COMPRESSION,
+    compression: str | None = None,
 ) -> dict:
     """Write ``runs`` x ``steps`` expert transitions to the bag folder ``out``.
 
@@ -148,7 +148,7 @@ def generate_demos(
         raise FileExistsError(f"{out}: exists already; generate_demos never overwrites")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    if compression not in bag.COMPRESSIONS:
+    if compression is not None and compression not in bag.COMPRESSIONS:
         raise ValueError(f"compression {compression!r} is not one of {sorted(bag.COMPRESSIONS)}")
     staging = out.with_name(f".{out.name}.partial")  # bag folder and file keep their names
     shutil.rmtree(staging, ignore_errors=True)
@@ -216,9 +216,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--storage", default="mcap", choices=sorted(bag.STORAGES))
     ap.add_argument(
         "--compression",
-        default=bag.DEFAULT_COMPRESSION,
+        default=None,
         choices=sorted(bag.COMPRESSIONS),
-        help="MCAP chunk compression (bench/bags.py measures each)",
+        help=f"MCAP chunk compression (default {bag.DEFAULT_COMPRESSION}; bench/bags.py "
+        "measures each)",
     )
     ap.add_argument("--task-config", default=None)
     ap.add_argument(
