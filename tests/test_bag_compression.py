@@ -111,6 +111,13 @@ def test_rosbags_compressed_chunks_read_equal_to_their_uncompressed_twin(
     assert_same(b, a)
 
 
+def demos(random_expert, path, seed: int, codec: str):
+    """30 runs x 400 steps of demos (several chunks) with ``codec`` chunks."""
+    pol = load_policy(random_expert, 2)
+    generate_demos(pol, TASK, path, runs=30, steps=400, seed=seed, compression=codec)
+    return path
+
+
 def chunks_of(path) -> list[tuple[int, int]]:
     with Reader(path) as r:
         return [(c.chunk_start_offset, c.chunk_length) for c in r.storage.storages[0].chunks]
@@ -120,9 +127,7 @@ def chunks_of(path) -> list[tuple[int, int]]:
 def test_a_flipped_byte_in_a_compressed_chunk_fails_in_one_line_naming_its_offset(
     codec, random_expert, tmp_path
 ):
-    path = tmp_path / "d"
-    pol = load_policy(random_expert, 2)
-    generate_demos(pol, TASK, path, runs=30, steps=400, seed=1, compression=codec)
+    path = demos(random_expert, tmp_path / "d", 1, codec)
     mcap = next(path.glob("*.mcap"))
     start, length = chunks_of(path)[2]
     data = bytearray(mcap.read_bytes())
@@ -143,9 +148,7 @@ def test_a_flipped_byte_in_a_compressed_chunk_fails_in_one_line_naming_its_offse
 def test_a_truncated_compressed_bag_reindexes_to_its_complete_chunks(
     codec, random_expert, tmp_path
 ):
-    path = tmp_path / "d"
-    pol = load_policy(random_expert, 2)
-    generate_demos(pol, TASK, path, runs=30, steps=400, seed=2, compression=codec)
+    path = demos(random_expert, tmp_path / "d", 2, codec)
     whole = bag.read_bag(path, 2)
     with Reader(path) as r:
         chunks = list(r.storage.storages[0].chunks)
