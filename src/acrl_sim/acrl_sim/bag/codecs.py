@@ -20,8 +20,8 @@ except ImportError:  # pragma: no cover - the pinned interpreter is 3.11
 
 #: the ``--compression`` choices: what the user names -> MCAP's name for the chunk
 COMPRESSIONS = {"none": "", "lz4": "lz4", "zstd": "zstd"}
-#: the default: lz4 wrote 10M transitions fastest here, one process and sharded, in 0.39x the
-#: bytes, and read them at 0.93x the speed of uncompressed chunks (``bench/bags.py``, docs/bags.md)
+#: the default: lz4 wrote 10M transitions fastest here in one process, in 0.39x the bytes, and
+#: read them at 0.86-0.93x the speed of uncompressed chunks (``bench/bags.py``, docs/bags.md)
 DEFAULT_COMPRESSION = "lz4"
 #: zstd's level: on a thesis demo bag, 1 compresses 1.3x as fast as zstd's default 3 for 4 %
 #: more bytes
