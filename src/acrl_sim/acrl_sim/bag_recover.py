@@ -23,7 +23,7 @@ import yaml
 from isal.isal_zlib import crc32  # the CRC-32 of zlib, as the bag writer computes it
 
 from acrl_sim import bag
-from acrl_sim.bag.codecs import COMPRESSIONS, decompress
+from acrl_sim.bag.codecs import CHOICE_OF, CodecError, decompress
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -72,7 +72,7 @@ def scan_mcap(path: Path) -> tuple[dict[int, str], list[tuple[int, int, bytes]],
             size = c.take("<Q")
             try:
                 records = decompress(compression, data[c.pos : c.pos + size], uncompressed)
-            except Exception as exc:  # noqa: BLE001 - lz4 and zstd raise their own kinds
+            except CodecError as exc:
                 raise bag.BagError(
                     f"{path}: the MCAP chunk at byte {pos} does not decompress ({exc}): corrupt"
                 ) from None
@@ -84,8 +84,7 @@ def scan_mcap(path: Path) -> tuple[dict[int, str], list[tuple[int, int, bytes]],
         pos = body + length
     if len(codecs) > 1:
         raise bag.BagError(f"{path}: chunks of several compressions {sorted(codecs)}")
-    names = {mcap: name for name, mcap in COMPRESSIONS.items()}
-    return channels, messages, truncated, names.get(codecs.pop() if codecs else "", "none")
+    return channels, messages, truncated, CHOICE_OF[codecs.pop()] if codecs else "none"
 
 
 def _scan_records(records, channels, messages) -> None:

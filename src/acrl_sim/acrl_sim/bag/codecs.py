@@ -20,6 +20,8 @@ except ImportError:  # pragma: no cover - the pinned interpreter is 3.11
 
 #: the ``--compression`` choices: what the user names -> MCAP's name for the chunk
 COMPRESSIONS = {"none": "", "lz4": "lz4", "zstd": "zstd"}
+#: MCAP's name for a chunk's compression -> the ``--compression`` choice
+CHOICE_OF = {mcap: name for name, mcap in COMPRESSIONS.items()}
 #: the default: lz4 wrote 10M transitions fastest here in one process, in 0.39x the bytes, and
 #: read them at 0.86-0.93x the speed of uncompressed chunks (``bench/bags.py``, docs/bags.md)
 DEFAULT_COMPRESSION = "lz4"
@@ -29,7 +31,7 @@ ZSTD_LEVEL = 1
 
 
 class CodecError(ValueError):
-    """A chunk that does not decompress to what its record says."""
+    """A codec we do not know, or a chunk that does not decompress to what its record says."""
 
 
 def compressor(name: str) -> Callable[[bytes | memoryview], bytes]:
@@ -37,7 +39,7 @@ def compressor(name: str) -> Callable[[bytes | memoryview], bytes]:
     :data:`COMPRESSIONS` or an MCAP name)."""
     mcap = COMPRESSIONS.get(name, name)
     if mcap == "":
-        return bytes
+        return lambda data: data  # stored as they are, no copy
     if mcap == "lz4":
         return lz4.frame.compress
     if mcap == "zstd":
@@ -46,15 +48,19 @@ def compressor(name: str) -> Callable[[bytes | memoryview], bytes]:
 
 
 def decompress(mcap: str, data: bytes | memoryview, size: int) -> bytes | memoryview:
-    """A chunk's records from its stored bytes, checked to be ``size`` bytes long."""
-    if mcap == "":
-        out = data
-    elif mcap == "lz4":
-        out = lz4.frame.decompress(data)
-    elif mcap == "zstd":
-        out = zstd.decompress(data)
-    else:
+    """A chunk's records from its stored bytes, checked to be ``size`` bytes long; any
+    failure of the codec is a :class:`CodecError`."""
+    if mcap not in CHOICE_OF:
         raise CodecError(f"chunk compression {mcap!r} is not lz4 or zstd")
+    try:
+        if mcap == "":
+            out = data
+        elif mcap == "lz4":
+            out = lz4.frame.decompress(data)
+        else:
+            out = zstd.decompress(data)
+    except Exception as exc:  # noqa: BLE001 - lz4 and zstd raise their own kinds
+        raise CodecError(f"{mcap}: {exc}") from None
     if len(out) != size:
         raise CodecError(f"decompressed to {len(out)} bytes, the chunk says {size}")
     return out

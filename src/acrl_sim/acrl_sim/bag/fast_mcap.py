@@ -14,7 +14,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from isal.isal_zlib import crc32  # the CRC-32 of zlib, 5x faster here (ISA-L)
 
-from acrl_sim.bag.codecs import COMPRESSIONS, decompress
+from acrl_sim.bag.codecs import CHOICE_OF, CodecError, decompress
 from acrl_sim.bag.schema import (
     ACTION_TOPIC,
     LAMBDA_TOPIC,
@@ -45,7 +45,7 @@ def read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
     storages = getattr(reader.storage, "storages", [])
     if not storages or not all(hasattr(st, "chunks") for st in storages):
         return None
-    if any(c.compression not in COMPRESSIONS.values() for st in storages for c in st.chunks):
+    if any(c.compression not in CHOICE_OF for st in storages for c in st.chunks):
         return None
     chunks = [(view, chunk, _index(view, chunk, cid)) for view, chunk, cid in _chunks(storages)]
     first: dict[str, bytes] = {}
@@ -164,10 +164,9 @@ def _records_of(view: np.ndarray, chunk, p) -> np.ndarray:
     stored = rec[41 + name_len + 8 : 41 + name_len + 8 + stored_len]
     try:
         records = decompress(name, stored, size)
-    except Exception as exc:  # noqa: BLE001 - lz4 and zstd raise their own kinds
+    except CodecError as exc:
         raise BagError(
-            f"{p}: the MCAP chunk at byte {at} does not decompress ({name}: {exc}): the file "
-            "is corrupt"
+            f"{p}: the MCAP chunk at byte {at} does not decompress ({exc}): the file is corrupt"
         ) from None
     if not isinstance(records, np.ndarray):
         records = np.frombuffer(records, dtype=np.uint8)

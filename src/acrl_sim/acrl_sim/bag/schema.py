@@ -87,10 +87,6 @@ def write_provenance_sidecar(folder: str | Path, info: dict[str, str]) -> None:
     tmp.replace(path)
 
 
-#: where a Chunk record's uncompressed_crc sits: opcode (1), record length (8), message start
-#: and end time (8 + 8), uncompressed size (8)
-CHUNK_CRC_AT = 1 + 8 + 24
-
 STEP_TOPICS = [POSE_TOPIC, REWARDS_TOPIC, LAMBDA_TOPIC, ACTION_TOPIC]
 
 

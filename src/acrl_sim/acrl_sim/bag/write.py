@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import struct
 from collections import defaultdict
+from collections.abc import Callable
 from io import BytesIO
 from pathlib import Path
 
@@ -52,8 +53,8 @@ class BagWriter:
             )
         if compression != "none" and storage != "mcap":
             raise BagError(f"{path}: compression {compression!r} needs the mcap storage")
-        #: MCAP's name of the chunks' compression ('' for none)
-        self.compression = COMPRESSIONS[compression]
+        #: MCAP's name of the chunks' compression ('' for none) and its compressor
+        self.codec = (COMPRESSIONS[compression], compressor(compression))
         self.path = Path(path)
         self.step_period_ns = step_period_ns
         self.writer = Writer(self.path, version=9, storage_plugin=STORAGES[storage])
@@ -63,7 +64,7 @@ class BagWriter:
         storage = getattr(self.writer, "storage", None)
         if isinstance(storage, McapWriter):  # every chunk, the per-message ones too, is ours
             storage.close_chunk = lambda: _write_chunk(
-                storage, _NO_RECORDS, [], 2**63 - 1, 0, self.compression
+                storage, _NO_RECORDS, [], 2**63 - 1, 0, self.codec
             )
         self.connections = {
             topic: self.writer.add_connection(
@@ -122,7 +123,7 @@ class BagWriter:
                 col += size
             t_min = int(t0[0]) + min(ranks)
             t_max = int(t0[-1]) + max(ranks)
-            _write_chunk(storage, block.reshape(-1), index, t_min, t_max, self.compression)
+            _write_chunk(storage, block.reshape(-1), index, t_min, t_max, self.codec)
             for cid in ids:
                 storage.channel_stats[cid] += k
                 self.writer.counts[cid] += k
@@ -217,12 +218,12 @@ def _write_chunk(
     index: list[tuple[int, np.ndarray, np.ndarray]],
     t_min: int,
     t_max: int,
-    compression: str,
+    codec: tuple[str, Callable],
 ) -> None:
     """One MCAP chunk of the records rosbags' writer holds (schemas, channels, messages it was
     given one at a time) followed by ``block`` (message records; ``index``: each channel's log
     times and offsets in ``block``), written to the file with its CRC-32 over the records
-    (rosbags leaves 0), compressed as ``compression`` (MCAP's name), then its message index;
+    (rosbags leaves 0), compressed with ``codec`` (MCAP's name, compressor), then its message index;
     its chunk index is kept for the summary rosbags writes on close."""
     pending = storage.chunk
     prefix = pending.bio.getvalue()
@@ -235,8 +236,8 @@ def _write_chunk(
     for cid, ts, offsets in index:
         pairs[cid].append(np.stack([ts, offsets + len(prefix)], axis=1).astype("<u8"))
     records = np.concatenate([np.frombuffer(prefix, np.uint8), block]) if prefix else block
-    data = compressor(compression)(records) if compression else records
-    name = compression.encode()
+    data = codec[1](records)
+    name = codec[0].encode()
     f = storage.bio
     chunk_start = f.tell()
     length = 8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(data)
