@@ -346,9 +346,27 @@ def write_like_ros2_bag_record(path, storage, msgs, n, order, same_instant=False
     t = bag.TYPESTORE.types
     types = {k: v[0] for k, v in bag.SCHEMA.items()}
     types["/rosout"], types["/tf"] = "rcl_interfaces/msg/Log", "tf2_msgs/msg/TFMessage"
-    from acrl_sim.bag import schema
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
 
-    qos = schema._reliable(10, schema.QosDurability.VOLATILE)
+    inf = QosTime(0x7FFFFFFF, 0xFFFFFFFF)  # ros2 bag record's offer: keep-last 10, volatile
+    qos = Qos(
+        QosHistory.KEEP_LAST,
+        10,
+        QosReliability.RELIABLE,
+        QosDurability.VOLATILE,
+        inf,
+        inf,
+        QosLiveliness.AUTOMATIC,
+        inf,
+        False,
+    )
     with Writer(path, version=9, storage_plugin=bag.STORAGES[storage]) as w:
         conns = {
             topic: w.add_connection(

@@ -5,6 +5,9 @@ the runs here are checked offline against the cores, step by step, from the reco
 """
 
 import math
+import os
+import signal
+import subprocess
 import time
 
 import numpy as np
@@ -253,11 +256,12 @@ def test_finding_12_a_node_killed_and_restarted_resumes_exactly_or_starts_a_new_
     dual_updater_node began again at lambda = 0 and replayed 1,000 old rewards (the run
     collapsed, lambda near 550), a restarted sim_node started a new run while the dual kept
     the old lambda; all with diagnostics "ok". Now, killed with SIGKILL past the graph's
-    1,000-step history and started again with the same command: the policy and the dual
-    updater resume exactly (every step once, lambda = Algorithm 2 over the whole run, each
-    action the answer to (s_t, lambda_t)); the sim starts a new run, which the others tell
-    from the old one by its identity (the old run ends, each run exact)."""
-    steps, kill_at = 2500, 1300
+    history (``STEP_WRITER_HISTORY`` steps) and started again with the same command: the
+    policy and the dual updater resume exactly (every step once, lambda = Algorithm 2 over the
+    whole run, each action the answer to (s_t, lambda_t)); the sim starts a new run, which the
+    others tell from the old one by its identity (the old run ends, each run exact)."""
+    kill_at = itf.STEP_WRITER_HISTORY + 300  # past the writers' history
+    steps = kill_at + 1200
     g = Graph(random_expert, steps, domain_id, tmp_path)
     try:
         assert wait_until(lambda: g.monitor.counts()["actions"] >= kill_at, 120), g.monitor.counts()
@@ -286,9 +290,10 @@ def test_finding_12_a_node_killed_and_restarted_resumes_exactly_or_starts_a_new_
 def test_finding_12_a_dual_updater_without_the_runs_state_stops_with_one_line(
     installed, random_expert, domain_id, tmp_path
 ):
-    """Restarted past the graph's 1,000-step history with no saved state, lambda cannot be
-    known: the dual updater exits 1 with one line naming the run and the step."""
-    steps, kill_at = 2500, 1300
+    """Restarted past the graph's history (``STEP_WRITER_HISTORY`` steps) with no saved state,
+    lambda cannot be known: the dual updater exits 1 with one line naming the run and the step."""
+    kill_at = itf.STEP_WRITER_HISTORY + 300  # past the writers' history
+    steps = kill_at + 1200
     g = Graph(random_expert, steps, domain_id, tmp_path, dual_params={"save_state": False})
     try:
         assert wait_until(lambda: g.monitor.counts()["actions"] >= kill_at, 120), g.monitor.counts()
@@ -423,3 +428,51 @@ def test_a_recorder_that_matches_late_is_served_every_step_and_every_tick(
 
     with Reader(tmp_path / "bag") as r:
         assert {c.topic: c.msgcount for c in r.connections}["/clock"] == steps
+
+
+def test_a_recorder_stopped_mid_run_loses_nothing_and_the_graph_waits_for_it(
+    installed, random_expert, domain_id, tmp_path
+):
+    """Before: the step writers kept the last 1,000 samples, and dropped the oldest one a reader
+    had not acknowledged (a recorder stopped for 12 s in a 4,000-step run recorded 1,083 steps;
+    in CI, a recorder behind a flood lost 2 /clock ticks). Now they keep all: the recorder,
+    stopped (SIGSTOP) until the graph cannot go on, gets every step once it is let go, and the
+    graph waits for it at STEP_WRITER_HISTORY steps, saying so on the writers' diagnostics."""
+    steps = itf.STEP_WRITER_HISTORY + 2000
+    out = tmp_path / "bag"
+    seen = {}
+
+    def stop_the_recorder(monitor):
+        assert wait_until(lambda: monitor.run is not None, 30), "no lambda from the graph"
+        pid = int(subprocess.check_output(["pgrep", "-f", f"output:={out}"]).split()[0])
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            seen["at_stop"] = monitor.counts()["poses"]
+
+            def poses_stay() -> bool:  # the same count over 3 s: the graph waits
+                before = monitor.counts()["poses"]
+                time.sleep(3.0)
+                return monitor.counts()["poses"] == before
+
+            assert wait_until(lambda: monitor.counts()["poses"] >= seen["at_stop"] + 100, 120)
+            assert wait_until(poses_stay, 300, poll=0.0), "the graph never waited"
+            seen["waited_at"] = monitor.counts()["poses"]
+        finally:
+            os.kill(pid, signal.SIGCONT)
+
+    run = run_graph(
+        random_expert,
+        steps,
+        seed=6,
+        deterministic=True,
+        timeout=900,
+        record_bag=out,
+        domain_id=domain_id,
+        monitor_hook=stop_the_recorder,
+    )
+    # the graph went on until the recorder was a full history behind, and no further
+    assert seen["waited_at"] < steps, seen
+    assert seen["waited_at"] - seen["at_stop"] <= itf.STEP_WRITER_HISTORY + 1, seen
+    check_bag_offline(out, random_expert, steps)
+    sim = run.recording.diagnostics["sim_node"]  # which of its writers filled first varies
+    assert sum(v for k, v in sim.items() if k.startswith("waits_")) >= 1, sim

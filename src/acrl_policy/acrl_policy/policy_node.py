@@ -77,7 +77,7 @@ class PolicyNode(AcrlNode):
         self.lambdas = LambdaByStep()
         self.seen_pose = False
         self.last_answer: itf.Vector3Stamped | None = None
-        self.action_pub = self.create_publisher(itf.Vector3Stamped, itf.ACTION_TOPIC, itf.STEP_QOS)
+        self.action_pub = self.create_step_publisher(itf.Vector3Stamped, itf.ACTION_TOPIC)
         # latched: a recorder writes it into the bag, so a bag says which policy made it
         self.info_pub = self.create_publisher(itf.String, itf.POLICY_INFO_TOPIC, itf.LATCHED_QOS)
         self.info_pub.publish(

@@ -49,8 +49,8 @@ class TaskPolicyNode(AcrlNode):
         self.lambdas: dict[int, np.ndarray] = {}
         self.run: int | None = None
         self.m = self.task.num_constraints
-        self.action_pub = self.create_publisher(
-            tm.message_type(tm.action_type(self.task)), self.action_topic, itf.STEP_QOS
+        self.action_pub = self.create_step_publisher(
+            tm.message_type(tm.action_type(self.task)), self.action_topic
         )
         readers = {
             self.state_topic: self.create_subscription(

@@ -65,7 +65,7 @@ from acrl_sim.topics import (  # noqa: F401 - the names the nodes use, from thei
     POLICY_INFO_TOPIC,
     POSE_TOPIC,
     REGIONS_TOPIC,
-    STEP_HISTORY_DEPTH,
+    STEP_WRITER_HISTORY,
 )
 from acrl_sim.world import MIN_ACTION_NORM
 
@@ -73,11 +73,15 @@ from acrl_sim.world import MIN_ACTION_NORM
 #: matches a writer and a reader on each side separately, and a volatile reader that matches
 #: its writer a moment after the writer matched it silently misses what was sent in between
 #: (seen here: a recorder that missed the first ~400 lambda messages). With transient-local
-#: the late side is served from the writer's history (the last ``depth`` messages). So start a
-#: graph as a whole: a node restarted mid-run would be served the last 1000 steps again.
+#: the late side is served from the writer's history. So start a graph as a whole: a node
+#: restarted mid-run is served the last ``STEP_WRITER_HISTORY`` steps again.
+#: Keep-all: a keep-last writer drops the oldest sample a reader has not acknowledged once
+#: its depth is reached, and the reader never gets it (a recorder stopped for 12 s in a
+#: 4,000-step run recorded 1,083 steps; in CI, a recorder behind a flood lost 2 /clock ticks).
+#: A keep-all writer keeps them; a reader ``STEP_WRITER_HISTORY`` messages behind makes the
+#: writer wait (:class:`acrl_sim.node_base.StepPublisher`). Nodes write through that class.
 STEP_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=STEP_HISTORY_DEPTH,
+    history=HistoryPolicy.KEEP_ALL,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
@@ -96,7 +100,7 @@ ACTION_READER_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
-#: /clock: the step topics' QoS, for the same reason (a recorder whose /clock reader matched
+#: /clock: the step topics' QoS, for the same reasons (a recorder whose /clock reader matched
 #: late missed every tick; in CI: a complete graph, and a recorder waiting for ticks that never
 #: came). rclpy's time source reads it volatile, which a transient-local writer serves too.
 CLOCK_QOS = STEP_QOS

@@ -11,7 +11,9 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rclpy.task import Future
 
 from acrl_sim import interfaces as itf
@@ -47,6 +49,10 @@ class AcrlNode(Node):
         self.count(f"dropped_{key}")
         self.get_logger().warning(f"dropped {key} message: {reason}", throttle_duration_sec=1.0)
 
+    def create_step_publisher(self, msg_type: Any, topic: str) -> StepPublisher:
+        """A writer of a step topic (:data:`acrl_sim.interfaces.STEP_QOS`, keep-all)."""
+        return StepPublisher(self, self.create_publisher(msg_type, topic, itf.STEP_QOS))
+
     def publish_diagnostics(self) -> None:
         stamp = self.get_clock().now().to_msg()
         self._diagnostics_pub.publish(itf.make_diagnostics(self.get_name(), self.counters, stamp))
@@ -55,6 +61,42 @@ class AcrlNode(Node):
     def _publish_diagnostics_if_dirty(self) -> None:
         if self._diagnostics_dirty:
             self.publish_diagnostics()
+
+
+class StepPublisher:
+    """A step topic's keep-all writer, which waits for a reader instead of losing a message.
+
+    Its history holds what some reader has not acknowledged, up to Fast DDS's 5000 samples. A
+    reader that far behind (a recorder the OS starved, a process stopped in a debugger) makes
+    a write fail after Fast DDS's blocking time; the write is then tried again until the reader
+    catches up, or unmatches (its process gone), or the node is stopped. The wait is counted
+    (``waits_<topic>``) and logged in one line every few seconds, naming the topic."""
+
+    def __init__(self, node: AcrlNode, publisher: Publisher) -> None:
+        self.node, self.publisher = node, publisher
+        self.topic_name = publisher.topic_name
+        self._key = f"waits_{self.topic_name.rsplit('/', 1)[-1]}"
+
+    def publish(self, msg: Any) -> None:
+        while True:
+            try:
+                self.publisher.publish(msg)
+                return
+            except _rclpy.RCLError as exc:
+                if "cannot publish data" not in str(exc) or self.node.done.done():
+                    raise
+            self.node.count(self._key)
+            self.node.get_logger().warning(
+                f"{self.topic_name}: a reader is {itf.STEP_WRITER_HISTORY} messages behind; "
+                "waiting for it",
+                throttle_duration_sec=5.0,
+            )
+
+    def get_subscription_count(self) -> int:
+        return self.publisher.get_subscription_count()
+
+    def wait_for_all_acked(self, timeout: Any) -> bool:
+        return self.publisher.wait_for_all_acked(timeout)
 
 
 class FatalNodeError(RuntimeError):

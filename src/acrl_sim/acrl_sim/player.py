@@ -7,7 +7,8 @@ Messages go out raw, exactly as recorded, with the bag's ``/clock``. Pacing:
   after each pose, for the action answering it on ``/acrl/action`` (from a live policy_node,
   say) before the next step, so a policy can be replayed on recorded states step by step
   (record its answers with ``record``); without it, at most ``max_rate`` messages/s (the
-  subscribers' queues hold 1000 messages, and an acknowledgement is not a processed message).
+  writers keep what a subscriber has not acknowledged, and wait for one 5000 behind; an
+  acknowledgement is not a processed message).
 
 ``topics`` selects (default: all in the bag); ``remap`` renames, ``["/acrl/action:=/rec/action"]``.
 Before the first message it waits until every published topic has ``wait_subscribers``, and
@@ -45,7 +46,7 @@ class Player(AcrlNode):
         )
         self.timeout = self.param("action_timeout", 10.0, "Lockstep: seconds to wait.")
         self.max_rate = self.param(
-            "max_rate", 10000.0, "rate 0 without lockstep: messages/s at most (queues hold 1000)."
+            "max_rate", 10000.0, "rate 0 without lockstep: messages/s at most."
         )
         if not path:
             raise FatalNodeError("parameter bag is required")
@@ -62,8 +63,8 @@ class Player(AcrlNode):
             raise FatalNodeError(f"{path}: topic(s) not in the bag: {', '.join(unknown)}")
         self.pubs = {}
         for c in self.conns:
-            self.pubs[c.topic] = self.create_publisher(  # /clock included (CLOCK_QOS)
-                itf.TOPIC_TYPES[c.topic], rename.get(c.topic, c.topic), itf.STEP_QOS
+            self.pubs[c.topic] = self.create_step_publisher(  # /clock included
+                itf.TOPIC_TYPES[c.topic], rename.get(c.topic, c.topic)
             )
         self._ranks = dict.fromkeys(self.pubs, 0)  # the k-th message of a topic is step k
         self._waiting_for: bytes | None = None

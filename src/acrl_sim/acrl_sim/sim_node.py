@@ -91,11 +91,11 @@ class SimNode(AcrlNode):
         self.latest_action: np.ndarray | None = None
         self.fresh_action = False
 
-        self.pose_pub = self.create_publisher(itf.PoseStamped, itf.POSE_TOPIC, itf.STEP_QOS)
-        self.reward_pub = self.create_publisher(
-            itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC, itf.STEP_QOS
+        self.pose_pub = self.create_step_publisher(itf.PoseStamped, itf.POSE_TOPIC)
+        self.reward_pub = self.create_step_publisher(
+            itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC
         )
-        self.clock_pub = self.create_publisher(itf.Clock, itf.CLOCK_TOPIC, itf.CLOCK_QOS)
+        self.clock_pub = self.create_step_publisher(itf.Clock, itf.CLOCK_TOPIC)
         self.action_sub = self.create_subscription(
             itf.Vector3Stamped, itf.ACTION_TOPIC, self.on_action, itf.ACTION_READER_QOS
         )

@@ -75,11 +75,11 @@ class TaskSimNode(AcrlNode):
         self.latest: tuple[int | None, np.ndarray] | None = None
         self.fresh = False
         msg_type = tm.message_type(tm.state_type(self.task))
-        self.state_pub = self.create_publisher(msg_type, self.state_topic, itf.STEP_QOS)
-        self.reward_pub = self.create_publisher(
-            itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC, itf.STEP_QOS
+        self.state_pub = self.create_step_publisher(msg_type, self.state_topic)
+        self.reward_pub = self.create_step_publisher(
+            itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC
         )
-        self.clock_pub = self.create_publisher(itf.Clock, itf.CLOCK_TOPIC, itf.CLOCK_QOS)
+        self.clock_pub = self.create_step_publisher(itf.Clock, itf.CLOCK_TOPIC)
         self.action_sub = self.create_subscription(
             tm.message_type(tm.action_type(self.task)),
             self.action_topic,

@@ -19,6 +19,8 @@ AGENT_MARKER_TOPIC = "/acrl/agent_marker"
 PATH_TOPIC = "/acrl/path"
 FRAME_ID = "map"
 
-#: The step topics' writers: reliable, transient-local, keep-last of this depth (why:
-#: :data:`acrl_sim.interfaces.STEP_QOS`). /clock shares it.
-STEP_HISTORY_DEPTH = 1000
+#: The step topics' writers are reliable, transient-local and keep-all (why:
+#: :data:`acrl_sim.interfaces.STEP_QOS`; /clock shares it). Their history holds this many
+#: samples, Fast DDS's default resource limit: what a reader has not acknowledged yet, and,
+#: for a reader that joins late, the last steps sent.
+STEP_WRITER_HISTORY = 5000

@@ -74,9 +74,7 @@ class DualUpdaterNode(AcrlNode):
             raise FatalNodeError(f"dual dynamics: {exc}") from None
         self.names = names
         self.pending: deque[itf.Float64MultiArray] = deque()
-        self.lambda_pub = self.create_publisher(
-            itf.Float64MultiArray, itf.LAMBDA_TOPIC, itf.STEP_QOS
-        )
+        self.lambda_pub = self.create_step_publisher(itf.Float64MultiArray, itf.LAMBDA_TOPIC)
         rewards = self.create_subscription(
             itf.Float64MultiArray,
             itf.CONSTRAINT_REWARDS_TOPIC,

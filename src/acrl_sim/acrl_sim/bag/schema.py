@@ -23,7 +23,6 @@ from acrl_sim.topics import (
     CLOCK_TOPIC,
     LAMBDA_TOPIC,
     POSE_TOPIC,
-    STEP_HISTORY_DEPTH,
 )
 from acrl_sim.topics import CONSTRAINT_REWARDS_TOPIC as REWARDS_TOPIC
 
@@ -41,10 +40,10 @@ DEFAULT_STEP_PERIOD_NS = 100_000_000
 _INF = QosTime(0x7FFFFFFF, 0xFFFFFFFF)
 
 
-def _reliable(depth: int, durability: QosDurability) -> Qos:
+def _reliable_keep_all(durability: QosDurability) -> Qos:
     return Qos(
-        QosHistory.KEEP_LAST,
-        depth,
+        QosHistory.KEEP_ALL,
+        0,
         QosReliability.RELIABLE,
         durability,
         _INF,
@@ -56,7 +55,7 @@ def _reliable(depth: int, durability: QosDurability) -> Qos:
 
 
 #: the offered QoS stored with each connection: interfaces.STEP_QOS, which /clock shares
-STEP_QOS = _reliable(STEP_HISTORY_DEPTH, QosDurability.TRANSIENT_LOCAL)
+STEP_QOS = _reliable_keep_all(QosDurability.TRANSIENT_LOCAL)
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
