@@ -30,6 +30,10 @@ setup() {
     source "$VENV/bin/activate"
     set -u
     echo "[setup] colcon build --symlink-install"
+    # the ament_cmake package (acrl_interfaces) finds CMake configs and ament resources in the
+    # venv, where the wheels put them
+    CMAKE_PREFIX_PATH="$VENV${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}" \
+    AMENT_PREFIX_PATH="$VENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}" \
     colcon build --symlink-install --event-handlers console_cohesion- summary- \
         > "$ROOT/log/colcon-build.txt" 2>&1 || { cat "$ROOT/log/colcon-build.txt"; exit 1; }
 }

@@ -134,9 +134,10 @@ def replay_into_policy_node(bag_path, policy_file, domain: int, topics: str, ste
 
     from acrl_sim.launch import NodeProcess, find_executable, graph_env, ros_args, wait_until
     from acrl_sim.monitor import GraphMonitor
+    from acrl_sim.world import TaskConfig
 
     env = graph_env(domain)
-    monitor = GraphMonitor(2, domain_id=domain)
+    monitor = GraphMonitor(TaskConfig().region_names, domain_id=domain)
     policy = NodeProcess(
         "acrl_policy",
         "policy_node",

@@ -19,7 +19,7 @@ def main() -> None:
     types = {itf.POSE_TOPIC: itf.PoseStamped}
     for topic in got:
         node.create_subscription(
-            types.get(topic, itf.Float64MultiArray),
+            types.get(topic, itf.StepValues),
             topic,
             lambda _msg, t=topic: got.__setitem__(t, got[t] + 1),
             itf.STEP_READER_QOS,

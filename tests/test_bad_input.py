@@ -15,6 +15,8 @@ from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import dual_trajectory
 from gail_trainer.pipeline.run_graph import run_graph
 
+PERIOD_NS = 100_000_000  # the graph's default step_period
+
 pytestmark = pytest.mark.graph
 
 
@@ -22,10 +24,10 @@ def inject_bad_messages(monitor):
     node = monitor.node
     pubs = {
         "action": node.create_publisher(itf.Vector3Stamped, itf.ACTION_TOPIC, itf.STEP_QOS),
-        "lambda": node.create_publisher(itf.Float64MultiArray, itf.LAMBDA_TOPIC, itf.STEP_QOS),
+        "lambda": node.create_publisher(itf.StepValues, itf.LAMBDA_TOPIC, itf.STEP_QOS),
         "pose": node.create_publisher(itf.PoseStamped, itf.POSE_TOPIC, itf.STEP_QOS),
         "rewards": node.create_publisher(
-            itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC, itf.STEP_QOS
+            itf.StepValues, itf.CONSTRAINT_REWARDS_TOPIC, itf.STEP_QOS
         ),
     }
     assert wait_until(lambda: all(p.get_subscription_count() >= 2 for p in pubs.values()), 30.0)
@@ -35,12 +37,12 @@ def inject_bad_messages(monitor):
     pubs["action"].publish(itf.make_action(math.nan, 0.0, t0))
     pubs["action"].publish(itf.make_action(0.0, 0.0, t0))
     pubs["action"].publish(itf.make_action(1.0, 0.0, t0))  # valid, but answers step 0: stale
-    pubs["lambda"].publish(itf.make_array([1.0, 2.0, 3.0], ["a", "b", "c"], 1, 0))
-    pubs["lambda"].publish(itf.make_array([math.inf, 0.0], ["red", "blue"], 1, 0))
+    pubs["lambda"].publish(itf.make_values([1.0, 2.0, 3.0], ["a", "b", "c"], 1, 0, PERIOD_NS))
+    pubs["lambda"].publish(itf.make_values([math.inf, 0.0], ["red", "blue"], 1, 0, PERIOD_NS))
     pose = itf.make_pose(0.0, 0.0, t0)
     pose.pose.position.x = math.nan
     pubs["pose"].publish(pose)
-    pubs["rewards"].publish(itf.make_array([1.0], ["red"], 1, 0))
+    pubs["rewards"].publish(itf.make_values([1.0], ["red"], 1, 0, PERIOD_NS))
 
 
 def test_bad_messages_are_dropped_counted_and_the_graph_carries_on(

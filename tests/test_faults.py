@@ -26,6 +26,7 @@ from gail_trainer.pipeline.run_graph import run_graph
 pytestmark = pytest.mark.graph
 
 TASK = TaskConfig()
+PERIOD_NS = 100_000_000  # the graph's default step_period
 
 
 def check_bag_offline(path, policy_file, steps):
@@ -67,15 +68,15 @@ def publish_all(pub, msgs, timeout: float = 120.0) -> int:
 
 def bad_lambdas(run_id: int, n: int):
     """``n`` bad multipliers of every kind a node must drop (cycled)."""
+    names = TASK.region_names
     kinds = [
-        itf.make_array([1.0, 2.0, 3.0], ["a", "b", "c"], run_id, 5),  # 3 regions
-        itf.make_array([math.nan, 0.0], TASK.region_names, run_id, 6),  # not finite
-        itf.make_array([-1.0, 0.0], TASK.region_names, run_id, 7),  # negative
-        itf.make_array([1.0, 1.0], TASK.region_names, run_id + 1, 8),  # another run, step > 0
-        itf.make_array([1.0, 1.0], TASK.region_names, run_id, 9),  # a step's values, data_offset 0
+        itf.make_values([1.0, 2.0, 3.0], ["a", "b", "c"], run_id, 5, PERIOD_NS),  # 3 regions
+        itf.make_values([math.nan, 0.0], names, run_id, 6, PERIOD_NS),  # not finite
+        itf.make_values([-1.0, 0.0], names, run_id, 7, PERIOD_NS),  # negative
+        itf.make_values([1.0, 1.0], names, run_id + 1, 8, PERIOD_NS),  # another run, step > 0
+        itf.make_values([1.0, 1.0], names, run_id, 9, PERIOD_NS),  # stamped as another step
     ]
-    kinds[-1].layout.data_offset = 0
-    kinds[-1].data = [1.0, 1.0]
+    kinds[-1].header.stamp = itf.step_stamp(10, PERIOD_NS)
     return [kinds[i % len(kinds)] for i in range(n)]
 
 
@@ -97,7 +98,7 @@ def test_finding_11_a_flood_of_bad_lambdas_at_full_speed_is_counted_and_lambda_t
             reliability=itf.ReliabilityPolicy.RELIABLE,
             durability=itf.DurabilityPolicy.TRANSIENT_LOCAL,  # as the graph's readers request
         )
-        pub = monitor.node.create_publisher(itf.Float64MultiArray, itf.LAMBDA_TOPIC, qos)
+        pub = monitor.node.create_publisher(itf.StepValues, itf.LAMBDA_TOPIC, qos)
         assert wait_until(lambda: pub.get_subscription_count() >= 3, 30)  # policy, rec., monitor
         # the sim was held (hold_start): the flood meets the run near its start however long
         # discovery took (CI once saw 2,624 of 3,000 steps gone before it)
@@ -155,7 +156,9 @@ class Graph:
 
         self.env = graph_env(domain)
         self.logs = logs
-        self.monitor = GraphMonitor(2, domain_id=domain)  # lambda, pose, action, diagnostics
+        self.monitor = GraphMonitor(
+            TaskConfig().region_names, domain_id=domain
+        )  # lambda, pose, action, diagnostics
         self.commands = {
             "record": ("acrl_sim", "record", {"output": str(logs / "bag")}),
             "dual_updater_node": (
@@ -329,7 +332,7 @@ def test_finding_5_a_run_flooded_with_bad_messages_records_as_the_same_run_unflo
             t: node.create_publisher(itf.TOPIC_TYPES[t], t, keep_all)
             for t in (itf.POSE_TOPIC, itf.ACTION_TOPIC, itf.CONSTRAINT_REWARDS_TOPIC)
         }
-        lam = node.create_publisher(itf.Float64MultiArray, itf.LAMBDA_TOPIC, keep_all)
+        lam = node.create_publisher(itf.StepValues, itf.LAMBDA_TOPIC, keep_all)
         assert wait_until(lambda: monitor.run is not None, 30), "no lambda from the graph"
         period = 100_000_000
         bad = {
@@ -341,7 +344,7 @@ def test_finding_5_a_run_flooded_with_bad_messages_records_as_the_same_run_unflo
                 itf.make_action(math.nan, 0.0, itf.step_stamp(k, period)) for k in range(per_topic)
             ],
             itf.CONSTRAINT_REWARDS_TOPIC: [
-                itf.make_array([1.0], ["red"], monitor.run, k) for k in range(per_topic)
+                itf.make_values([1.0], ["red"], monitor.run, k, PERIOD_NS) for k in range(per_topic)
             ],
         }
 

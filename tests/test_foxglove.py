@@ -13,6 +13,8 @@ from acrl_sim.live_view import LiveView, layout_json
 from acrl_sim.world import TaskConfig, World
 from gail_trainer.pipeline.run_graph import run_graph
 
+PERIOD_NS = 100_000_000  # the graph's default step_period
+
 TASK = TaskConfig()
 JSON_TOPICS = {"/acrl/pose", "/acrl/action", "/acrl/lambda", "/acrl/time_fraction"}
 STEPS = 400
@@ -156,14 +158,14 @@ def test_bad_input_is_dropped_counted_and_the_bridge_keeps_serving(installed, do
     env = graph_env(domain_id)
     log = tmp_path / "bridge.log"
     bridge, url = start_bridge(env, log)
-    monitor = GraphMonitor(2, domain_id=domain_id)
+    monitor = GraphMonitor(TaskConfig().region_names, domain_id=domain_id)
     try:
         with FoxgloveClient(url) as client:
             assert client.wait_for_channels(JSON_TOPICS, 10)
             assert wait_until(lambda: subscribed(log, JSON_TOPICS), 10)
             node = monitor.node
             pose_pub = node.create_publisher(itf.PoseStamped, itf.POSE_TOPIC, itf.STEP_QOS)
-            lam_pub = node.create_publisher(itf.Float64MultiArray, itf.LAMBDA_TOPIC, itf.STEP_QOS)
+            lam_pub = node.create_publisher(itf.StepValues, itf.LAMBDA_TOPIC, itf.STEP_QOS)
             assert wait_until(
                 lambda: (
                     pose_pub.get_subscription_count() >= 2 and lam_pub.get_subscription_count() >= 2
@@ -176,7 +178,9 @@ def test_bad_input_is_dropped_counted_and_the_bridge_keeps_serving(installed, do
             off_step = itf.make_pose(1.0, 1.0, itf.step_stamp(0, 100_000_000))
             off_step.header.stamp.nanosec = 50_000_000  # half a step: no step of 0.1 s
             pose_pub.publish(off_step)
-            lam_pub.publish(itf.make_array([1.0, 2.0, 3.0], ["a", "b", "c"], 1, 0))  # 3 values
+            lam_pub.publish(
+                itf.make_values([1.0, 2.0, 3.0], ["a", "b", "c"], 1, 0, PERIOD_NS)
+            )  # 3 values
             for k in range(3):  # and the valid ones after them are served
                 pose_pub.publish(itf.make_pose(2.5, 7.5, itf.step_stamp(k, 100_000_000)))
 

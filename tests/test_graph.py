@@ -7,6 +7,8 @@ from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import DualDynamics, dual_trajectory
 from gail_trainer.pipeline.run_graph import run_graph
 
+PERIOD_NS = 100_000_000  # the graph's default step_period
+
 pytestmark = pytest.mark.graph
 
 
@@ -136,18 +138,22 @@ def test_the_monitor_files_arrays_by_run_and_step_not_by_arrival(domain_id):
 
     names = ["red", "blue"]
     ours, other = 11, 12
-    monitor = GraphMonitor(2, domain_id=domain_id)  # nothing runs in this domain
+    monitor = GraphMonitor(
+        TaskConfig().region_names, domain_id=domain_id
+    )  # nothing runs in this domain
     try:
         # another run's transient-local history (steps 1000..), then ours out of order
         for k in range(1000, 1010):
-            monitor._lambda(itf.make_array([1.0, 2.0], names, other, k))
+            monitor._lambda(itf.make_values([1.0, 2.0], names, other, k, PERIOD_NS))
         for k in (1, 0, 2, 0):  # the second 0 is a re-send
-            monitor._rewards(itf.make_array([float(k), 0.0], names, ours, k))
+            monitor._rewards(itf.make_values([float(k), 0.0], names, ours, k, PERIOD_NS))
         for k in (0, 2):
-            monitor._lambda(itf.make_array([0.1 * k, 0.0], names, ours, k))
-        monitor._lambda(itf.make_array([-1.0, 0.0], names, ours, 1))  # negative: refused
+            monitor._lambda(itf.make_values([0.1 * k, 0.0], names, ours, k, PERIOD_NS))
+        monitor._lambda(
+            itf.make_values([-1.0, 0.0], names, ours, 1, PERIOD_NS)
+        )  # negative: refused
         assert monitor.counts()["rewards"] == 3 and monitor.counts()["lambdas"] == 1
-        monitor._lambda(itf.make_array([0.1, 0.0], names, ours, 1))
+        monitor._lambda(itf.make_values([0.1, 0.0], names, ours, 1, PERIOD_NS))
         assert monitor.run == ours
         rec = monitor.snapshot()
         assert rec.rewards == [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]

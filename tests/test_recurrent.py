@@ -282,7 +282,7 @@ def test_a_gap_in_the_pose_stamps_is_counted_not_absorbed(installed, recurrent_f
     from acrl_sim.monitor import GraphMonitor
 
     env = graph_env(domain_id)
-    monitor = GraphMonitor(2, domain_id=domain_id)
+    monitor = GraphMonitor(TaskConfig().region_names, domain_id=domain_id)
     answers = []  # every action, in arrival order (the monitor keeps increasing steps only)
     monitor.node.create_subscription(
         itf.Vector3Stamped,

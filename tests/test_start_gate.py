@@ -27,7 +27,7 @@ def test_the_sim_holds_step_0_until_every_follower_hears_its_writers(
         itf.STEP_READER_QOS,
     )
     lambda_reader = node.create_subscription(
-        itf.Float64MultiArray, itf.LAMBDA_TOPIC, lambda _msg: None, itf.STEP_READER_QOS
+        itf.StepValues, itf.LAMBDA_TOPIC, lambda _msg: None, itf.STEP_READER_QOS
     )
     gate = StartGate(node, {itf.POSE_TOPIC: pose_reader, itf.LAMBDA_TOPIC: lambda_reader})
     executor, thread = spin_in_background(context, node)
@@ -54,7 +54,7 @@ def test_the_sim_holds_step_0_until_every_follower_hears_its_writers(
         assert not gate.ready and poses == []
         assert "starting" not in log.read_text()
         # a lambda writer appears: the follower says it is ready, and step 0 comes
-        node.create_publisher(itf.Float64MultiArray, itf.LAMBDA_TOPIC, itf.STEP_QOS)
+        node.create_publisher(itf.StepValues, itf.LAMBDA_TOPIC, itf.STEP_QOS)
         assert wait_until(lambda: poses, 30), sim.log_tail()
         assert gate.ready and poses[0] == 0
         assert "ready_subscribers': 1" in log.read_text()

@@ -66,7 +66,7 @@ class PolicyNode(AcrlNode):
             raise FatalNodeError(
                 f"{policy_path}: a {self.policy.kind} policy file, but {expect} is required"
             )
-        self.m = task.num_regions
+        self.m, self.names = task.num_regions, task.region_names
         self.rng = np.random.default_rng(seed)
         self.memory = (
             StepMemory(self.policy, self.rng, self.deterministic)
@@ -88,7 +88,7 @@ class PolicyNode(AcrlNode):
         readers = {}
         if self.policy.is_expert:
             readers[itf.LAMBDA_TOPIC] = self.create_subscription(
-                itf.Float64MultiArray, itf.LAMBDA_TOPIC, self.on_lambda, itf.STEP_READER_QOS
+                itf.StepValues, itf.LAMBDA_TOPIC, self.on_lambda, itf.STEP_READER_QOS
             )
         readers[itf.POSE_TOPIC] = self.create_subscription(
             itf.PoseStamped, itf.POSE_TOPIC, self.on_pose, itf.STEP_READER_QOS
@@ -138,9 +138,9 @@ class PolicyNode(AcrlNode):
         self.poses[step] = (msg.header.stamp, state)
         self.act()
 
-    def on_lambda(self, msg: itf.Float64MultiArray) -> None:
+    def on_lambda(self, msg: itf.StepValues) -> None:
         try:
-            run, step, values = itf.read_lambda(msg, self.m)
+            run, step, values = itf.read_lambda(msg, self.names, self.period_ns)
         except itf.BadMessage as exc:
             self.drop("lambda", str(exc))
             return

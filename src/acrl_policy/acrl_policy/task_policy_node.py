@@ -62,7 +62,7 @@ class TaskPolicyNode(AcrlNode):
         }
         if self.policy.is_expert:
             readers[itf.LAMBDA_TOPIC] = self.create_subscription(
-                itf.Float64MultiArray, itf.LAMBDA_TOPIC, self.on_lambda, itf.STEP_READER_QOS
+                itf.StepValues, itf.LAMBDA_TOPIC, self.on_lambda, itf.STEP_READER_QOS
             )
         self.gate = StartGate(self, readers)
         self.get_logger().info(
@@ -70,9 +70,9 @@ class TaskPolicyNode(AcrlNode):
             f"{self.state_topic} -> {self.action_topic}"
         )
 
-    def on_lambda(self, msg: itf.Float64MultiArray) -> None:
+    def on_lambda(self, msg: itf.StepValues) -> None:
         try:
-            run, step, values = itf.read_lambda(msg, self.m)
+            run, step, values = itf.read_lambda(msg, self.task.constraint_names, self.period_ns)
         except itf.BadMessage as exc:
             self.drop("lambda", str(exc))
             return

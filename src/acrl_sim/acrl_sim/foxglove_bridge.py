@@ -128,11 +128,11 @@ class FoxgloveBridge(AcrlNode):
                 self.task = load_task(task_name, task_path or None)
                 period = self.task.step_period
                 self.view = TaskLiveView(self.task, round(period * 1e9), path_length)
-                self.m = self.task.num_constraints
+                self.m, self.names = self.task.num_constraints, self.task.constraint_names
             else:
                 self.task = load_task_config(task_path)
                 self.view = LiveView(self.task, round(period * 1e9), path_length)
-                self.m = self.task.num_regions
+                self.m, self.names = self.task.num_regions, self.task.region_names
         except (ConfigError, TaskError) as exc:
             raise FatalNodeError(str(exc)) from None
         self.period_ns = round(period * 1e9)
@@ -180,8 +180,8 @@ class FoxgloveBridge(AcrlNode):
         if task_name:
             default_state, default_action = tm.default_topics(self.task)
             topics = (
-                (itf.Float64MultiArray, itf.LAMBDA_TOPIC, self.on_lambda),
-                (itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC, self.on_task_rewards),
+                (itf.StepValues, itf.LAMBDA_TOPIC, self.on_lambda),
+                (itf.StepValues, itf.CONSTRAINT_REWARDS_TOPIC, self.on_task_rewards),
                 (
                     tm.message_type(tm.state_type(self.task)),
                     state_topic or default_state,
@@ -195,7 +195,7 @@ class FoxgloveBridge(AcrlNode):
             )
         else:
             topics = (
-                (itf.Float64MultiArray, itf.LAMBDA_TOPIC, self.on_lambda),
+                (itf.StepValues, itf.LAMBDA_TOPIC, self.on_lambda),
                 (itf.PoseStamped, itf.POSE_TOPIC, self.on_pose),
                 (itf.Vector3Stamped, itf.ACTION_TOPIC, self.on_action),
             )
@@ -267,9 +267,9 @@ class FoxgloveBridge(AcrlNode):
         if step is not None:
             self._log("action", self.view.on_action(step, ax, ay))
 
-    def on_lambda(self, msg: itf.Float64MultiArray, info) -> None:
+    def on_lambda(self, msg: itf.StepValues, info) -> None:
         try:
-            _, step, values = itf.read_lambda(msg, self.m)
+            _, step, values = itf.read_lambda(msg, self.names, self.period_ns)
         except itf.BadMessage as exc:
             return self.drop("lambda", str(exc))
         self._log("lambda", self.view.on_lambda(step, values))
@@ -292,7 +292,7 @@ class FoxgloveBridge(AcrlNode):
 
     def on_task_rewards(self, msg, _info=None) -> None:
         try:
-            _, step, values = itf.read_array(msg, self.m, "rewards")
+            _, step, values = itf.read_values(msg, self.names, "rewards", self.period_ns)
         except itf.BadMessage as exc:
             return self.drop("rewards", str(exc))
         out = self.view.on_rewards(step, values)

@@ -8,9 +8,9 @@ topic                       type                            content
 ``/acrl/pose``              geometry_msgs/PoseStamped       agent position s_t (x, y, z=0) in
                                                             frame ``map``; stamp = sim time of
                                                             step t (``t * step_period``)
-``/acrl/constraint_rewards`` std_msgs/Float64MultiArray     r_i(s_t), one per region, sent with
+``/acrl/constraint_rewards`` acrl_interfaces/StepValues    r_i(s_t), one per region, sent with
                                                             the pose of step t, carrying t
-``/acrl/lambda``            std_msgs/Float64MultiArray      lambda_0 and lambda_1 in answer to the
+``/acrl/lambda``            acrl_interfaces/StepValues      lambda_0 and lambda_1 in answer to the
                                                             rewards of step 0, then lambda_{t+1}
                                                             to those of step t, carrying t + 1
 ``/acrl/action``            geometry_msgs/Vector3Stamped    unit direction a_t (z=0); stamp = the
@@ -24,15 +24,19 @@ topic                       type                            content
                                                             ``custom_data``)
 ==========================  ==============================  ======================================
 
-Array layout: ``layout.dim`` has one dimension, ``label = "region:<name>,<name>,..."`` (the
-task config's region names, in config order), ``size = stride = m``; ``data_offset = 2``, and
-the two elements before the values are the **run** and the **step** they belong to:
-``data = [run, step, v_1 .. v_m]`` (integers below 2**53, exact in float64).
+The per-region values (``acrl_interfaces/msg/StepValues``, the package ``src/acrl_interfaces``)
+carry the **run** and the **step** they belong to as integers, the task config's region names
+in config order, one value per name, and ``header.stamp`` = the step's sim time. Bags written
+before that package carried them as ``std_msgs/Float64MultiArray`` (``data = [run, step,
+values]``, ``data_offset = 2``, or the values alone); :mod:`acrl_sim.bag` still reads those.
+The task graph's generic states and actions (:mod:`acrl_sim.task_messages`) keep that array
+layout: :func:`make_array` and :func:`read_array`.
 
 Step alignment: every step message carries its step, and a node pairs by step, never by
-count. Poses and actions carry it in their stamp (``step * step_period``), the arrays in
-``data[1]``. The run is a random identity the sim draws when it starts (``data[0]``), so a node
-tells a new run from an old one, e.g. after a restart; a pose of step 0 starts a run too.
+count. Poses and actions carry it in their stamp (``step * step_period``), the values in
+``step``. The run is a random identity the sim draws when it starts (``run``, below 2**53),
+so a node tells a new run from an old one, e.g. after a restart; a pose of step 0 starts a
+run too.
 Readers of step topics keep every message (``STEP_READER_QOS``, keep-all): a flood of foreign
 messages is read, counted and dropped, and can never push a real message out of a queue.
 """
@@ -53,6 +57,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension, String
 from visualization_msgs.msg import Marker, MarkerArray
 
+from acrl_interfaces.msg import StepValues
 from acrl_sim.topics import (  # noqa: F401 - the names the nodes use, from their one module
     ACTION_TOPIC,
     AGENT_MARKER_TOPIC,
@@ -114,8 +119,8 @@ VIZ_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
 #: Message types by topic, for the recorder and the player.
 TOPIC_TYPES = {
     POSE_TOPIC: PoseStamped,
-    CONSTRAINT_REWARDS_TOPIC: Float64MultiArray,
-    LAMBDA_TOPIC: Float64MultiArray,
+    CONSTRAINT_REWARDS_TOPIC: StepValues,
+    LAMBDA_TOPIC: StepValues,
     ACTION_TOPIC: Vector3Stamped,
     CLOCK_TOPIC: Clock,
 }
@@ -158,7 +163,8 @@ MAX_ID = 2**53
 def make_array(
     values: Sequence[float], names: Sequence[str], run: int, step: int
 ) -> Float64MultiArray:
-    """A labelled per-region array (constraint rewards or lambda) of ``step`` of ``run``."""
+    """A labelled array of ``step`` of ``run``: the task graph's generic states and actions, and
+    the per-region values as bags before ``acrl_interfaces`` carried them."""
     msg = Float64MultiArray()
     msg.layout.dim = [
         MultiArrayDimension(label=region_label(names), size=len(names), stride=len(names))
@@ -174,9 +180,47 @@ class StepArray(NamedTuple):
     values: list[float]
 
 
+def make_values(
+    values: Sequence[float], names: Sequence[str], run: int, step: int, step_period_ns: int
+) -> StepValues:
+    """The per-region values (constraint rewards or lambda) of ``step`` of ``run``."""
+    msg = StepValues(run=int(run), step=int(step), names=list(names))
+    msg.values = [float(v) for v in values]
+    msg.header.stamp = step_stamp(step, step_period_ns)
+    return msg
+
+
+def read_values(msg: StepValues, names: Sequence[str], what: str, step_period_ns: int) -> StepArray:
+    """Run, step and values of per-region values; :class:`BadMessage` says what is wrong (other
+    regions, a wrong count, a non-finite value, a stamp that is not the step's)."""
+    if list(msg.names) != list(names):
+        raise BadMessage(f"{what}: regions {list(msg.names)}, the task's are {list(names)}")
+    values = [float(v) for v in msg.values]
+    if len(values) != len(names):
+        raise BadMessage(f"{what}: {len(values)} values for the {len(names)} regions")
+    if not all(math.isfinite(v) for v in values):
+        raise BadMessage(f"{what}: non-finite value in {values}")
+    if msg.run >= MAX_ID:
+        raise BadMessage(f"{what}: run {msg.run} is not below 2**53")
+    if stamp_ns(msg.header.stamp) != msg.step * step_period_ns:
+        raise BadMessage(
+            f"{what}: stamp {stamp_ns(msg.header.stamp)} ns is not the sim time of step "
+            f"{msg.step} ({step_period_ns} ns per step)"
+        )
+    return StepArray(int(msg.run), int(msg.step), values)
+
+
+def read_lambda(msg: StepValues, names: Sequence[str], step_period_ns: int) -> StepArray:
+    """Multipliers (:func:`read_values`), refused when one is negative."""
+    arr = read_values(msg, names, "lambda", step_period_ns)
+    if min(arr.values, default=0.0) < 0:
+        raise BadMessage(f"lambda: negative multiplier in {arr.values} (step {arr.step})")
+    return arr
+
+
 def read_array(msg: Float64MultiArray, m: int, what: str) -> StepArray:
-    """Run, step and values of a per-region array; :class:`BadMessage` says what is wrong
-    (no run and step, a wrong count, a non-finite value)."""
+    """Run, step and values of an array (:func:`make_array`); :class:`BadMessage` says what is
+    wrong (no run and step, a wrong count, a non-finite value)."""
     if msg.layout.data_offset != ARRAY_HEADER:
         raise BadMessage(
             f"{what}: data_offset {msg.layout.data_offset}, expected {ARRAY_HEADER} "
@@ -192,14 +236,6 @@ def read_array(msg: Float64MultiArray, m: int, what: str) -> StepArray:
         if not (v == int(v) and 0 <= v < MAX_ID):
             raise BadMessage(f"{what}: {name} {v!r} is not an integer in 0..2**53")
     return StepArray(int(run), int(step), data[ARRAY_HEADER:])
-
-
-def read_lambda(msg: Float64MultiArray, m: int) -> StepArray:
-    """A multiplier array (:func:`read_array`), refused when a multiplier is negative."""
-    arr = read_array(msg, m, "lambda")
-    if min(arr.values) < 0:
-        raise BadMessage(f"lambda: negative multiplier in {arr.values} (step {arr.step})")
-    return arr
 
 
 def make_pose(x: float, y: float, stamp: Time) -> PoseStamped:

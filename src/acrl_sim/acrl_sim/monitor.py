@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -109,13 +110,13 @@ class GraphMonitor:
 
     def __init__(
         self,
-        num_regions: int,
+        region_names: Sequence[str],
         step_period: float = 0.1,
         domain_id: int | None = None,
         full: bool = True,
         expect_lambda: bool = True,
     ) -> None:
-        self.m = num_regions
+        self.names = list(region_names)
         self.rejected: dict[str, int] = {}
         self.pose_times: list[float] = []  # monotonic arrival time of each recorded pose
         self.context = Context()
@@ -134,9 +135,9 @@ class GraphMonitor:
         }
         if full:
             readers[itf.CONSTRAINT_REWARDS_TOPIC] = n.create_subscription(
-                itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC, self._rewards, qos
+                itf.StepValues, itf.CONSTRAINT_REWARDS_TOPIC, self._rewards, qos
             )
-            lam = n.create_subscription(itf.Float64MultiArray, itf.LAMBDA_TOPIC, self._lambda, qos)
+            lam = n.create_subscription(itf.StepValues, itf.LAMBDA_TOPIC, self._lambda, qos)
             if expect_lambda:
                 readers[itf.LAMBDA_TOPIC] = lam
             readers[itf.ACTION_TOPIC] = n.create_subscription(
@@ -170,7 +171,7 @@ class GraphMonitor:
             self.rec.poses.append(xy)
             self.pose_times.append(time.monotonic())
 
-    def _array(self, msg: itf.Float64MultiArray, what: str) -> None:
+    def _array(self, msg: itf.StepValues, what: str) -> None:
         """File the array under its run and step. Nothing assumes arrival order or that the
         first array seen is of this graph's run: the arrays of another run in the domain (a
         writer's transient-local history) are kept apart, and the graph's run is chosen when
@@ -178,9 +179,9 @@ class GraphMonitor:
         with self.lock:
             try:
                 if what == "lambda":
-                    run, step, values = itf.read_lambda(msg, self.m)
+                    run, step, values = itf.read_lambda(msg, self.names, self.period_ns)
                 else:
-                    run, step, values = itf.read_array(msg, self.m, what)
+                    run, step, values = itf.read_values(msg, self.names, what, self.period_ns)
             except itf.BadMessage:
                 return self._reject(what)
             if not self.runs.setdefault(run, _RunArrays()).add(what, step, values):
@@ -207,10 +208,10 @@ class GraphMonitor:
             return [], []
         return self.runs[run].rows("rewards"), self.runs[run].rows("lambda")
 
-    def _rewards(self, msg: itf.Float64MultiArray) -> None:
+    def _rewards(self, msg: itf.StepValues) -> None:
         self._array(msg, "rewards")
 
-    def _lambda(self, msg: itf.Float64MultiArray) -> None:
+    def _lambda(self, msg: itf.StepValues) -> None:
         self._array(msg, "lambda")
 
     def _action(self, msg: itf.Vector3Stamped) -> None:

@@ -26,6 +26,7 @@ from rclpy.duration import Duration
 from rosbags.rosbag2 import Reader
 
 from acrl_sim import interfaces as itf
+from acrl_sim.bag.schema import SCHEMA
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
 from acrl_sim.start_gate import ready_publisher
 
@@ -61,6 +62,13 @@ class Player(AcrlNode):
         unknown = sorted(set(chosen) - {c.topic for c in self.conns})
         if unknown or not self.conns:
             raise FatalNodeError(f"{path}: topic(s) not in the bag: {', '.join(unknown)}")
+        for c in self.conns:  # the nodes take the graph's types only
+            want = SCHEMA.get(c.topic, (c.msgtype,))[0]
+            if c.msgtype != want:
+                raise FatalNodeError(
+                    f"{path}: {c.topic} holds {c.msgtype}, the graph's nodes take {want} (a bag "
+                    "from before acrl_interfaces: read_bag reads it, play does not send it)"
+                )
         self.pubs = {}
         for c in self.conns:
             self.pubs[c.topic] = self.create_step_publisher(  # /clock included

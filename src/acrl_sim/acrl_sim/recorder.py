@@ -166,7 +166,7 @@ class Recorder(AcrlNode):
             names = load_task_config(task_path).region_names
         except ConfigError as exc:
             raise FatalNodeError(str(exc)) from None
-        self.label, self.m = itf.region_label(names), len(names)
+        self.names = names
         try:
             self.writer = bag.BagWriter(
                 output, storage, self.period_ns, compression=compression or None
@@ -298,12 +298,9 @@ class Recorder(AcrlNode):
             itf.read_action(msg)
         if topic in (itf.POSE_TOPIC, itf.ACTION_TOPIC):
             return 0, itf.read_step(msg.header.stamp, self.period_ns)
-        label = msg.layout.dim[0].label if msg.layout.dim else ""
-        if label != self.label:
-            raise itf.BadMessage(f"label {label!r}, the task's regions are {self.label!r}")
         if topic == itf.LAMBDA_TOPIC:
-            return itf.read_lambda(msg, self.m)[:2]
-        return itf.read_array(msg, self.m, topic.rsplit("/", 1)[-1])[:2]
+            return itf.read_lambda(msg, self.names, self.period_ns)[:2]
+        return itf.read_values(msg, self.names, "constraint_rewards", self.period_ns)[:2]
 
     def _complete(self) -> bool:
         n = self.exit_after

@@ -92,9 +92,7 @@ class SimNode(AcrlNode):
         self.fresh_action = False
 
         self.pose_pub = self.create_step_publisher(itf.PoseStamped, itf.POSE_TOPIC)
-        self.reward_pub = self.create_step_publisher(
-            itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC
-        )
+        self.reward_pub = self.create_step_publisher(itf.StepValues, itf.CONSTRAINT_REWARDS_TOPIC)
         self.clock_pub = self.create_step_publisher(itf.Clock, itf.CLOCK_TOPIC)
         self.action_sub = self.create_subscription(
             itf.Vector3Stamped, itf.ACTION_TOPIC, self.on_action, itf.ACTION_READER_QOS
@@ -113,7 +111,7 @@ class SimNode(AcrlNode):
             self.create_timer(1.0 / self.viz_rate_hz, self.publish_viz)
         self.step_timer = None
         self.last_pose: itf.PoseStamped | None = None
-        self.last_rewards: itf.Float64MultiArray | None = None
+        self.last_rewards: itf.StepValues | None = None
         self.last_publish = time.monotonic()
         if self.mode == "lockstep" and self.resend_after > 0:
             self.create_timer(self.resend_after / 2, self.resend_if_stalled)
@@ -145,7 +143,9 @@ class SimNode(AcrlNode):
         stamp = itf.step_stamp(self.step_index, self.period_ns)
         # rewards first: they start the longer path (sim -> dual_updater -> policy)
         rewards = self.world.constraint_rewards(self.state)
-        self.last_rewards = itf.make_array(rewards, self.names, self.run_id, self.step_index)
+        self.last_rewards = itf.make_values(
+            rewards, self.names, self.run_id, self.step_index, self.period_ns
+        )
         self.reward_pub.publish(self.last_rewards)
         self.last_pose = itf.make_pose(self.state[0], self.state[1], stamp)
         self.last_publish = time.monotonic()

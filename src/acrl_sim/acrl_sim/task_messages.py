@@ -42,6 +42,7 @@ TYPES = {
     "geometry_msgs/TwistStamped": TwistStamped,
     "geometry_msgs/Twist": Twist,
     "std_msgs/Float64MultiArray": Float64MultiArray,
+    "acrl_interfaces/StepValues": itf.StepValues,
 }
 DEFAULT_TOPICS = {
     "nav_msgs/Odometry": "/odom",

@@ -61,8 +61,8 @@ class TaskRecorder:
         self.topics = {
             state_topic: tm.state_type(task),
             action_topic: tm.action_type(task),
-            itf.CONSTRAINT_REWARDS_TOPIC: "std_msgs/Float64MultiArray",
-            itf.LAMBDA_TOPIC: "std_msgs/Float64MultiArray",
+            itf.CONSTRAINT_REWARDS_TOPIC: "acrl_interfaces/StepValues",
+            itf.LAMBDA_TOPIC: "acrl_interfaces/StepValues",
         }
         self.state_topic, self.action_topic = state_topic, action_topic
         self.messages: list[tuple[str, bytes, int]] = []  # topic, bytes, arrival ns
@@ -161,10 +161,13 @@ def read_task_bag(path: str | Path, task: Task, steps: int | None = None) -> Tas
         for conn, _, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
             if conn.topic == itf.CONSTRAINT_REWARDS_TOPIC or conn.topic == itf.LAMBDA_TOPIC:
-                run, step = int(msg.data[0]), int(msg.data[1])
+                if conn.msgtype == "acrl_interfaces/msg/StepValues":
+                    run, step, values = int(msg.run), int(msg.step), msg.values
+                else:  # std_msgs/Float64MultiArray [run, step, values], bags before the type
+                    run, step, values = int(msg.data[0]), int(msg.data[1]), msg.data[2:]
                 runs.add(run)
                 key = "rewards" if conn.topic == itf.CONSTRAINT_REWARDS_TOPIC else "lambda"
-                got[key].append((step, np.asarray(msg.data[2:], dtype=np.float64)))
+                got[key].append((step, np.asarray(values, dtype=np.float64)))
             elif conn.msgtype == "nav_msgs/msg/Odometry":
                 p, q = msg.pose.pose.position, msg.pose.pose.orientation
                 step = (msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec) // period

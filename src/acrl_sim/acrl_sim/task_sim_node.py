@@ -76,9 +76,7 @@ class TaskSimNode(AcrlNode):
         self.fresh = False
         msg_type = tm.message_type(tm.state_type(self.task))
         self.state_pub = self.create_step_publisher(msg_type, self.state_topic)
-        self.reward_pub = self.create_step_publisher(
-            itf.Float64MultiArray, itf.CONSTRAINT_REWARDS_TOPIC
-        )
+        self.reward_pub = self.create_step_publisher(itf.StepValues, itf.CONSTRAINT_REWARDS_TOPIC)
         self.clock_pub = self.create_step_publisher(itf.Clock, itf.CLOCK_TOPIC)
         self.action_sub = self.create_subscription(
             tm.message_type(tm.action_type(self.task)),
@@ -115,8 +113,12 @@ class TaskSimNode(AcrlNode):
         """The rewards of the transition into this step (none at step 0), the state, /clock."""
         msgs: list = []
         if rewards is not None:
-            arr = itf.make_array(
-                rewards, self.task.constraint_names, self.run_id, self.step_index - 1
+            arr = itf.make_values(
+                rewards,
+                self.task.constraint_names,
+                self.run_id,
+                self.step_index - 1,
+                self.period_ns,
             )
             self.reward_pub.publish(arr)
             msgs.append((self.reward_pub, arr))

@@ -55,12 +55,18 @@ class DualUpdaterNode(AcrlNode):
         self.save_state = self.param(
             "save_state", True, "Save the state after every step (to resume after a crash)."
         )
+        period = self.param(
+            "step_period",
+            0.1,
+            "Sim-time seconds per step, as the sim's (lambda's stamps); with task, the task's.",
+        )
         self.state_dir = state_dir or str(default_dir())
         self.state: StateFile | None = None
         try:
             if task_name:
                 api = load_task(task_name, task_path or None)
                 c, names = api.dual_requirements, list(api.constraint_names)
+                period = api.step_period
                 eta, epoch = eta or api.spec.eta, epoch or api.spec.epoch
             else:
                 task = load_task_config(task_path)
@@ -73,10 +79,13 @@ class DualUpdaterNode(AcrlNode):
         except ValueError as exc:
             raise FatalNodeError(f"dual dynamics: {exc}") from None
         self.names = names
-        self.pending: deque[itf.Float64MultiArray] = deque()
-        self.lambda_pub = self.create_step_publisher(itf.Float64MultiArray, itf.LAMBDA_TOPIC)
+        if period <= 0:
+            raise FatalNodeError("parameter step_period must be > 0")
+        self.period_ns = round(period * 1e9)
+        self.pending: deque[itf.StepValues] = deque()
+        self.lambda_pub = self.create_step_publisher(itf.StepValues, itf.LAMBDA_TOPIC)
         rewards = self.create_subscription(
-            itf.Float64MultiArray,
+            itf.StepValues,
             itf.CONSTRAINT_REWARDS_TOPIC,
             self.on_rewards,
             itf.STEP_READER_QOS,
@@ -88,11 +97,11 @@ class DualUpdaterNode(AcrlNode):
             f"dual dynamics eta={d.eta} T0={d.epoch} c={d.requirements.tolist()}"
         )
 
-    def on_rewards(self, msg: itf.Float64MultiArray) -> None:
+    def on_rewards(self, msg: itf.StepValues) -> None:
         if self.done.done():
             return
         try:
-            run, step, values = itf.read_array(msg, self.dual.dual.num_constraints, "rewards")
+            run, step, values = itf.read_values(msg, self.names, "rewards", self.period_ns)
         except itf.BadMessage as exc:
             self.drop("rewards", str(exc))
             return
@@ -126,7 +135,7 @@ class DualUpdaterNode(AcrlNode):
         if event in ("run_start", "applied"):
             self.count("steps")
         for s, lam in out:
-            self.pending.append(itf.make_array(lam, self.names, run, s))
+            self.pending.append(itf.make_values(lam, self.names, run, s, self.period_ns))
         self.flush()
         if self.state is not None and event in ("run_start", "applied"):
             _, next_step, lam, acc = self.dual.state()

@@ -23,6 +23,7 @@ from acrl_sim.bag.schema import (
     SCHEMA,
     STEP_TOPICS,
     TYPESTORE,
+    VALUES_TYPE,
     BagError,
     region_names,
 )
@@ -59,7 +60,7 @@ def read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
                 size = struct.unpack_from("<Q", records, at + 1)[0] - 22
                 first[topic] = bytes(records[at + 31 : at + 31 + size])
         if set(first) == set(STEP_TOPICS):
-            enc, m = _template(first, m, p)
+            enc, m = _template(first, topics[LAMBDA_TOPIC].msgtype, m, p)
             break
     if enc is None:
         return None
@@ -135,23 +136,29 @@ class Output:
         return res
 
 
-def _template(first: dict[str, bytes], m: int | None, p) -> tuple[StepEncoder | None, int | None]:
-    """The encoder whose templates give the field offsets, from every topic's first message."""
+def _template(
+    first: dict[str, bytes], array_type: str, m: int | None, p
+) -> tuple[StepEncoder | None, int | None]:
+    """The encoder whose templates give the field offsets, from every topic's first message
+    (the per-region values typed, or an array of a bag written before the type)."""
     pose0 = TYPESTORE.deserialize_cdr(first[POSE_TOPIC], SCHEMA[POSE_TOPIC][0])
-    lam0 = TYPESTORE.deserialize_cdr(first[LAMBDA_TOPIC], SCHEMA[LAMBDA_TOPIC][0])
-    header = int(lam0.layout.data_offset)
-    if header not in (0, 2):
-        return None, m
-    if m is not None and len(lam0.data) - header != m:
+    lam0 = TYPESTORE.deserialize_cdr(first[LAMBDA_TOPIC], array_type)
+    if array_type == VALUES_TYPE:
+        names, values, form = list(lam0.names), lam0.values, "typed"
+    else:
+        header = int(lam0.layout.data_offset)
+        if header not in (0, 2):
+            return None, m
+        values, form = lam0.data[header:], "header" if header == 2 else "bare"
+        names = region_names(lam0.layout.dim[0].label) if lam0.layout.dim else []
+    if m is not None and len(values) != m:
         raise BagError(
-            f"{p}: {LAMBDA_TOPIC} message 0 has {len(lam0.data) - header} values, "
-            f"the config has {m} regions"
+            f"{p}: {LAMBDA_TOPIC} message 0 has {len(values)} values, the config has {m} regions"
         )
-    m = len(lam0.data) - header
-    names = region_names(lam0.layout.dim[0].label) if lam0.layout.dim else []
+    m = len(values)
     if len(names) != m:
         return None, m
-    return StepEncoder(names, pose0.header.frame_id, array_header=header == 2), m
+    return StepEncoder(names, pose0.header.frame_id, arrays=form), m
 
 
 def _records_of(view: np.ndarray, chunk, p) -> np.ndarray:
@@ -210,11 +217,12 @@ def _record_dtype(topic: str, enc: StepEncoder, m: int) -> np.dtype:
     off = enc.templates[topic][1]
     fields = {"len": ("<u8", 1), "log": ("<u8", 15)}
     if topic in (POSE_TOPIC, ACTION_TOPIC):
-        for name, fmt in (("x", "<f8"), ("y", "<f8"), ("sec", "<i4"), ("nanosec", "<u4")):
-            fields[name] = (fmt, 31 + off[name])
+        names = ["x", "y", "sec", "nanosec"]
     else:
-        for name in [f"v{i}" for i in range(m)] + (["run", "step"] if enc.array_header else []):
-            fields[name] = ("<f8", 31 + off[name])
+        names = [f"v{i}" for i in range(m)] + (["run", "step"] if enc.array_header else [])
+    for name in names:
+        at, fmt = off[name]
+        fields[name] = (fmt, 31 + at)
     return np.dtype(
         {
             "names": list(fields),

@@ -15,11 +15,13 @@ from acrl_sim.bag.schema import (
     ACTION_TOPIC,
     DEFAULT_STEP_PERIOD_NS,
     LAMBDA_TOPIC,
+    LEGACY_ARRAY_TYPE,
     POSE_TOPIC,
     REWARDS_TOPIC,
     SCHEMA,
     STEP_TOPICS,
     TYPESTORE,
+    VALUES_TYPE,
     BagError,
     region_names,
 )
@@ -63,8 +65,15 @@ def read_bag(
         if missing:
             raise BagError(f"{p}: missing topic(s) {', '.join(missing)}")
         for t in needed:
-            if topics[t].msgtype != SCHEMA[t][0]:
-                raise BagError(f"{p}: {t} has type {topics[t].msgtype}, expected {SCHEMA[t][0]}")
+            got = topics[t].msgtype
+            legacy = t in (REWARDS_TOPIC, LAMBDA_TOPIC) and got == LEGACY_ARRAY_TYPE
+            if got != SCHEMA[t][0] and not legacy:
+                raise BagError(f"{p}: {t} has type {got}, expected {SCHEMA[t][0]}")
+        if topics[REWARDS_TOPIC].msgtype != topics[LAMBDA_TOPIC].msgtype:
+            raise BagError(
+                f"{p}: {REWARDS_TOPIC} is {topics[REWARDS_TOPIC].msgtype} but {LAMBDA_TOPIC} "
+                f"is {topics[LAMBDA_TOPIC].msgtype}"
+            )
         counts = {t: topics[t].msgcount for t in needed}
         n = counts[POSE_TOPIC]
         if n == 0:
@@ -220,6 +229,19 @@ def _read_slow(reader, topics, n, m, step_period_ns, p) -> dict:
             stamped[topic].append((xy.x, xy.y, step))
             continue
         k = len(arrays[topic])
+        if conn.msgtype == VALUES_TYPE:
+            values = np.asarray(msg.values, dtype=np.float64)
+            if m is None:
+                m = len(values)
+            if len(values) != m or len(msg.names) != m:
+                raise BagError(
+                    f"{p}: {topic} message {k} has {len(values)} values and "
+                    f"{len(msg.names)} names, the config has {m} regions"
+                )
+            labels = labels or list(msg.names)
+            header = True
+            arrays[topic].append(np.concatenate([values, [msg.run, msg.step]]))
+            continue
         offset = int(msg.layout.data_offset)
         if header is None:
             header = offset == 2

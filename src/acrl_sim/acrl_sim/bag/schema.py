@@ -16,7 +16,7 @@ from rosbags.interfaces import (
     QosTime,
 )
 from rosbags.rosbag2 import StoragePlugin
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from acrl_sim.topics import (
     ACTION_TOPIC,
@@ -26,12 +26,16 @@ from acrl_sim.topics import (
 )
 from acrl_sim.topics import CONSTRAINT_REWARDS_TOPIC as REWARDS_TOPIC
 
+#: the per-region values of a step (package ``acrl_interfaces``)
+VALUES_TYPE = "acrl_interfaces/msg/StepValues"
+#: what bags before ``acrl_interfaces`` hold on the rewards and lambda topics (still read)
+LEGACY_ARRAY_TYPE = "std_msgs/msg/Float64MultiArray"
 #: topic -> (message type, rank of its log time within a step)
 SCHEMA: dict[str, tuple[str, int]] = {
-    REWARDS_TOPIC: ("std_msgs/msg/Float64MultiArray", 0),
+    REWARDS_TOPIC: (VALUES_TYPE, 0),
     POSE_TOPIC: ("geometry_msgs/msg/PoseStamped", 1),
     CLOCK_TOPIC: ("rosgraph_msgs/msg/Clock", 2),
-    LAMBDA_TOPIC: ("std_msgs/msg/Float64MultiArray", 3),
+    LAMBDA_TOPIC: (VALUES_TYPE, 3),
     ACTION_TOPIC: ("geometry_msgs/msg/Vector3Stamped", 4),
 }
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
@@ -57,7 +61,26 @@ def _reliable_keep_all(durability: QosDurability) -> Qos:
 #: the offered QoS stored with each connection: interfaces.STEP_QOS, which /clock shares
 STEP_QOS = _reliable_keep_all(QosDurability.TRANSIENT_LOCAL)
 
+
+def _acrl_types() -> dict:
+    """The definitions of ``acrl_interfaces``, from the ``.msg`` files the package installs
+    (found through ``AMENT_PREFIX_PATH``, as ROS 2 finds them): rosbags then writes and reads
+    them with no ROS runtime, and every MCAP bag stores them."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+    try:
+        share = Path(get_package_share_directory("acrl_interfaces"))
+    except PackageNotFoundError:
+        raise ImportError(
+            "acrl_interfaces is not installed: build it (colcon build) and source "
+            "install/setup.bash"
+        ) from None
+    name = VALUES_TYPE.rsplit("/", 1)[-1]
+    return get_types_from_msg((share / "msg" / f"{name}.msg").read_text(), VALUES_TYPE)
+
+
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+TYPESTORE.register(_acrl_types())
 
 
 class BagError(ValueError):

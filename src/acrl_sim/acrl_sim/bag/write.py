@@ -21,12 +21,14 @@ from acrl_sim.bag.schema import (
     CLOCK_TOPIC,
     DEFAULT_STEP_PERIOD_NS,
     LAMBDA_TOPIC,
+    LEGACY_ARRAY_TYPE,
     POSE_TOPIC,
     REWARDS_TOPIC,
     SCHEMA,
     STEP_QOS,
     STORAGES,
     TYPESTORE,
+    VALUES_TYPE,
     BagError,
     log_time,
 )
@@ -263,8 +265,9 @@ def _write_chunk(
     storage.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
 
 
-def _template(msgtype: str, fill) -> tuple[bytes, dict[str, int]]:
-    """Serialise a message with sentinel values; return it and the byte offset of each field."""
+def _template(msgtype: str, fill) -> tuple[bytes, dict[str, tuple[int, str]]]:
+    """Serialise a message with sentinel values; return it and each field's byte offset and
+    struct format."""
     sentinels = {}
     msg = fill(sentinels)
     raw = bytes(TYPESTORE.serialize_cdr(msg, msgtype))
@@ -273,7 +276,7 @@ def _template(msgtype: str, fill) -> tuple[bytes, dict[str, int]]:
         at = raw.find(struct.pack(fmt, value))
         if at < 0 or raw.find(struct.pack(fmt, value), at + 1) >= 0:
             raise AssertionError(f"template field {name} of {msgtype} not unique")
-        offsets[name] = at
+        offsets[name] = (at, fmt)
     return raw, offsets
 
 
@@ -281,13 +284,20 @@ class StepEncoder:
     """Vectorised CDR encoding of a batch of steps: one template per topic, fields patched in
     with numpy, so generating millions of messages needs no per-message Python objects."""
 
+    #: the forms of the per-region values: the graph's ``acrl_interfaces/msg/StepValues``, and,
+    #: for reading bags written before it, ``std_msgs/msg/Float64MultiArray`` with ``[run, step,
+    #: values]`` (``header``) or the values alone (``bare``, before the values carried a step)
+    ARRAY_FORMS = ("typed", "header", "bare")
+
     def __init__(
-        self, region_names: list[str], frame_id: str = "map", array_header: bool = True
+        self, region_names: list[str], frame_id: str = "map", arrays: str = "typed"
     ) -> None:
+        if arrays not in self.ARRAY_FORMS:
+            raise ValueError(f"arrays {arrays!r}: one of {', '.join(self.ARRAY_FORMS)}")
         t = TYPESTORE.types
-        #: arrays as the graph sends them, ``[run, step, values]`` (False: values alone, as in
-        #: bags written before the arrays carried their step; for reading those)
-        self.array_header = array_header
+        self.arrays = arrays
+        #: the values carry their run and step
+        self.array_header = arrays != "bare"
         Time, Header = t["builtin_interfaces/msg/Time"], t["std_msgs/msg/Header"]
         label = "region:" + ",".join(region_names)
         m = len(region_names)
@@ -321,26 +331,42 @@ class StepEncoder:
             s["sec"], s["nanosec"] = (1_234_567, "<i"), (987_654_321, "<I")
             return t["rosgraph_msgs/msg/Clock"](clock=Time(sec=1_234_567, nanosec=987_654_321))
 
+        def values(s):
+            h = header(s)
+            vals = [1000.5 + 17.25 * i for i in range(m)]
+            for i, v in enumerate(vals):
+                s[f"v{i}"] = (v, "<d")
+            s["run"], s["step"] = (0x7A5A_5A5A_5A5A_5A01, "<Q"), (0x7B5B_5B5B_5B5B_5B02, "<Q")
+            h.frame_id = ""
+            return t[VALUES_TYPE](
+                header=h,
+                run=s["run"][0],
+                step=s["step"][0],
+                names=list(region_names),
+                values=np.array(vals, dtype=np.float64),
+            )
+
         def array(s):
             values = [1000.5 + 17.25 * i for i in range(m)]
             for i, v in enumerate(values):
                 s[f"v{i}"] = (v, "<d")
-            if array_header:
+            if self.array_header:
                 s["run"], s["step"] = (-7777.125, "<d"), (-8888.375, "<d")
                 values = [-7777.125, -8888.375, *values]
             dim = t["std_msgs/msg/MultiArrayDimension"](label=label, size=m, stride=m)
-            header = 2 if array_header else 0
+            header = 2 if self.array_header else 0
             layout = t["std_msgs/msg/MultiArrayLayout"](dim=[dim], data_offset=header)
-            return t["std_msgs/msg/Float64MultiArray"](
-                layout=layout, data=np.array(values, dtype=np.float64)
-            )
+            return t[LEGACY_ARRAY_TYPE](layout=layout, data=np.array(values, dtype=np.float64))
 
+        #: the message type of the per-region values in this form
+        self.array_type = VALUES_TYPE if arrays == "typed" else LEGACY_ARRAY_TYPE
+        fill = values if arrays == "typed" else array
         self.templates = {
             POSE_TOPIC: _template(SCHEMA[POSE_TOPIC][0], pose),
             ACTION_TOPIC: _template(SCHEMA[ACTION_TOPIC][0], action),
             CLOCK_TOPIC: _template(SCHEMA[CLOCK_TOPIC][0], clock),
-            REWARDS_TOPIC: _template(SCHEMA[REWARDS_TOPIC][0], array),
-            LAMBDA_TOPIC: _template(SCHEMA[LAMBDA_TOPIC][0], array),
+            REWARDS_TOPIC: _template(self.array_type, fill),
+            LAMBDA_TOPIC: _template(self.array_type, fill),
         }
 
     def _batch(self, topic: str, n: int) -> tuple[np.ndarray, dict[str, int]]:
@@ -348,8 +374,9 @@ class StepEncoder:
         return np.tile(np.frombuffer(raw, dtype=np.uint8), (n, 1)), offsets
 
     @staticmethod
-    def _put(buf: np.ndarray, at: int, values: np.ndarray, dtype: str) -> None:
-        v = np.ascontiguousarray(values, dtype=dtype)
+    def _put(buf: np.ndarray, field: tuple[int, str], values: np.ndarray) -> None:
+        at, fmt = field
+        v = np.ascontiguousarray(values, dtype=fmt)
         buf[:, at : at + v.itemsize] = v.view(np.uint8).reshape(len(v), v.itemsize)
 
     def encode(
@@ -373,19 +400,22 @@ class StepEncoder:
         out = {}
         for topic in (POSE_TOPIC, ACTION_TOPIC, CLOCK_TOPIC):
             buf, off = self._batch(topic, n)
-            self._put(buf, off["sec"], sec, "<i4")
-            self._put(buf, off["nanosec"], nsec, "<u4")
+            self._put(buf, off["sec"], sec)
+            self._put(buf, off["nanosec"], nsec)
             if topic != CLOCK_TOPIC:
                 xy = states if topic == POSE_TOPIC else actions
-                self._put(buf, off["x"], xy[:, 0], "<f8")
-                self._put(buf, off["y"], xy[:, 1], "<f8")
+                self._put(buf, off["x"], xy[:, 0])
+                self._put(buf, off["y"], xy[:, 1])
             out[topic] = buf
         for topic, values in ((REWARDS_TOPIC, rewards), (LAMBDA_TOPIC, lambdas)):
             buf, off = self._batch(topic, n)
             for i in range(self.m):
-                self._put(buf, off[f"v{i}"], values[:, i], "<f8")
+                self._put(buf, off[f"v{i}"], values[:, i])
             if self.array_header:
-                self._put(buf, off["run"], runs, "<f8")
-                self._put(buf, off["step"], steps_in_run, "<f8")
+                self._put(buf, off["run"], runs)
+                self._put(buf, off["step"], steps_in_run)
+            if self.arrays == "typed":
+                self._put(buf, off["sec"], sec)
+                self._put(buf, off["nanosec"], nsec)
             out[topic] = buf
         return out

@@ -153,7 +153,7 @@ def run_graph(
     logs = Path(log_dir) if log_dir else None
     task_param = {"task_config": str(task_config) if task_config else ""}
     monitor = GraphMonitor(
-        task.num_regions, domain_id=domain, full=full_record, expect_lambda=with_dual
+        task.region_names, domain_id=domain, full=full_record, expect_lambda=with_dual
     )
     mon = int(full_record)
     rec_n = int(record_bag is not None)
