@@ -1,6 +1,8 @@
 """Bags: record the live graph, read it back exactly, replay it, and generated demos."""
 
+import json
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -279,8 +281,9 @@ def test_recorder_keeps_the_clock(recorded):
         assert clock.msgcount == steps
 
 
-def encoded_steps(n: int, runs: int = 1, seed: int = 0):
-    """``n`` steps (``runs`` runs of n // runs steps) as StepEncoder messages, with their values."""
+def encoded_steps(n: int, runs: int = 1, seed: int = 0, arrays: str = "typed"):
+    """``n`` steps (``runs`` runs of n // runs steps) as StepEncoder messages, with their values
+    (``arrays``: the form of the per-region values, see ``StepEncoder.ARRAY_FORMS``)."""
     task = TaskConfig()
     rng = np.random.default_rng(seed)
     states = rng.uniform(0, 10, (n, 2))
@@ -289,7 +292,7 @@ def encoded_steps(n: int, runs: int = 1, seed: int = 0):
     rewards = rng.integers(0, 2, (n, 2)).astype(float)
     lambdas = rng.uniform(0, 5, (n + 1, 2))  # lambda_T too
     steps_in_run = np.tile(np.arange(n // runs), runs)
-    enc = bag.StepEncoder(task.region_names)
+    enc = bag.StepEncoder(task.region_names, arrays=arrays)
     msgs = enc.encode(steps_in_run, states, actions, rewards, lambdas[:n])
     # lambda_T: the multiplier after the last run's last step, of that run
     last = dict(runs=np.array([runs - 1]))
@@ -338,32 +341,29 @@ def test_finding_1_every_row_is_filled_from_the_step_its_message_carries(tmp_pat
         bag.read_bag(tmp_path / "twice", 2)
 
 
-def write_like_ros2_bag_record(path, storage, msgs, n, order, same_instant=False):
+def write_like_ros2_bag_record(
+    path, storage, msgs, n, order, same_instant=False, array_type=bag.SCHEMA[bag.LAMBDA_TOPIC][0]
+):
     """A bag as ``ros2 bag record`` writes one: wall-clock receive times as log times, the
-    messages of a step in ``order``, extra topics (/rosout, /tf) and other offered QoS."""
+    messages of a step in ``order``, extra topics (/rosout, /tf) and other offered QoS; the
+    per-region values as ``array_type``."""
     from rosbags.rosbag2 import Writer
 
     t = bag.TYPESTORE.types
     types = {k: v[0] for k, v in bag.SCHEMA.items()}
+    types[bag.REWARDS_TOPIC] = types[bag.LAMBDA_TOPIC] = array_type
     types["/rosout"], types["/tf"] = "rcl_interfaces/msg/Log", "tf2_msgs/msg/TFMessage"
-    from rosbags.interfaces import (
-        Qos,
-        QosDurability,
-        QosHistory,
-        QosLiveliness,
-        QosReliability,
-        QosTime,
-    )
+    from rosbags import interfaces as ri
 
-    inf = QosTime(0x7FFFFFFF, 0xFFFFFFFF)  # ros2 bag record's offer: keep-last 10, volatile
-    qos = Qos(
-        QosHistory.KEEP_LAST,
+    inf = ri.QosTime(0x7FFFFFFF, 0xFFFFFFFF)  # ros2 bag record's offer: keep-last 10, volatile
+    qos = ri.Qos(
+        ri.QosHistory.KEEP_LAST,
         10,
-        QosReliability.RELIABLE,
-        QosDurability.VOLATILE,
+        ri.QosReliability.RELIABLE,
+        ri.QosDurability.VOLATILE,
         inf,
         inf,
-        QosLiveliness.AUTOMATIC,
+        ri.QosLiveliness.AUTOMATIC,
         inf,
         False,
     )
@@ -419,6 +419,69 @@ def test_finding_2_a_bag_recorded_by_ros2_bag_record_reads_back_exactly(
     np.testing.assert_array_equal(tr.rewards, v["rewards"])
     np.testing.assert_array_equal(tr.lambdas, v["lambdas"][:n])
     assert np.array_equal(tr.step, np.tile(np.arange(20), 3)) and tr.done.sum() == 3
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+@pytest.mark.parametrize("arrays", ["header", "bare"])
+def test_bags_from_before_acrl_interfaces_read_as_the_typed_bag_of_the_same_steps(
+    tmp_path, storage, arrays
+):
+    """Bags written before the per-region values were typed hold std_msgs/Float64MultiArray:
+    ``[run, step, values]`` (``data_offset`` 2) or, older, the values alone (0). Each reads
+    exactly as the typed bag of the same steps, on the fast MCAP path and message by message
+    (sqlite3), runs and lambda_T included."""
+    n = 60
+    order = [bag.REWARDS_TOPIC, bag.POSE_TOPIC, bag.CLOCK_TOPIC, bag.LAMBDA_TOPIC, bag.ACTION_TOPIC]
+    typed, v = encoded_steps(n, runs=3, seed=2)
+    old, _ = encoded_steps(n, runs=3, seed=2, arrays=arrays)
+    write_like_ros2_bag_record(tmp_path / "typed", storage, typed, n, order)
+    write_like_ros2_bag_record(
+        tmp_path / "old", storage, old, n, order, array_type="std_msgs/msg/Float64MultiArray"
+    )
+    new, before = (bag.read_bag(tmp_path / name, 2) for name in ("typed", "old"))
+    for name in ("states", "actions", "rewards", "lambdas", "run", "step", "done"):
+        np.testing.assert_array_equal(getattr(before, name), getattr(new, name), err_msg=name)
+    np.testing.assert_array_equal(new.lambdas, v["lambdas"][:n])
+    assert before.region_labels == new.region_labels == TASK.region_names
+
+
+def test_a_bag_decodes_with_rosbags_alone_from_the_definitions_it_stores(tmp_path):
+    """The MCAP bag stores acrl_interfaces' definitions: rosbags alone decodes its values, in a
+    process where acrl_interfaces cannot be imported (no ROS environment)."""
+    n = 6
+    msgs, v = encoded_steps(n)
+    with bag.BagWriter(tmp_path / "b", "mcap") as w:
+        w.write_steps(msgs, 0)
+    script = """
+import json, sys
+from pathlib import Path
+try:
+    import acrl_interfaces  # noqa: F401
+    sys.exit("acrl_interfaces is importable here")
+except ImportError:
+    pass
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+out = []
+with AnyReader([Path(sys.argv[1])], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+    conns = [c for c in r.connections if c.topic == "/acrl/lambda"]
+    for c, _, raw in r.messages(conns):
+        m = r.deserialize(raw, c.msgtype)
+        stamp = m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+        out.append([c.msgtype, m.run, m.step, list(m.names), [float(x) for x in m.values], stamp])
+print(json.dumps(out))
+"""
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(tmp_path / "b")], env=env, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr
+    got = json.loads(done.stdout)
+    assert [g[0] for g in got] == ["acrl_interfaces/msg/StepValues"] * n
+    assert [g[1:3] for g in got] == [[0, k] for k in range(n)]
+    assert all(g[3] == TASK.region_names for g in got)
+    np.testing.assert_array_equal([g[4] for g in got], v["lambdas"][:n])
+    assert [g[5] for g in got] == [k * bag.DEFAULT_STEP_PERIOD_NS for k in range(n)]
 
 
 @pytest.mark.graph

@@ -99,6 +99,19 @@ def spin_in_background(context: Context, node: Node):
     return executor, thread
 
 
+def stop_in_background(context: Context, node: Node, executor, thread: threading.Thread) -> None:
+    """Undo :func:`spin_in_background`: shut the context down (the spin loop ends), wait for
+    the thread, then shut the executor down and destroy the node. The executor is never shut
+    down under a spin in progress (EventsExecutor then raises ``KeyError: Attempt to remove
+    nonexistent callback``), nor left to the interpreter's exit (which can abort the process:
+    ``terminate called without an active exception``)."""
+    context.try_shutdown()
+    thread.join(timeout=5.0)
+    if not thread.is_alive():
+        executor.shutdown()
+    node.destroy_node()
+
+
 class GraphMonitor:
     """Subscribe to pose, rewards, lambda, action and diagnostics; record the valid ones.
 
@@ -266,6 +279,4 @@ class GraphMonitor:
         )
 
     def close(self) -> None:
-        self.context.try_shutdown()
-        self._thread.join(timeout=2.0)
-        self.node.destroy_node()
+        stop_in_background(self.context, self.node, self.executor, self._thread)

@@ -12,16 +12,18 @@ other software reads them:
                                 default topic ``/cmd_vel``
 ``geometry_msgs/Twist``         the same action without a header: it carries no step, so a
                                 graph with it runs ``fixed_rate`` only
-``std_msgs/Float64MultiArray``  any other state or action: ``data = [run, step, values...]``,
-                                ``layout.data_offset = 2`` (topics ``/acrl/state``,
-                                ``/acrl/command``)
+``acrl_interfaces/StepValues``  any other state or action: the run, the step, the task's
+                                state (action) names and one value per name (topics
+                                ``/acrl/state``, ``/acrl/command``)
+``std_msgs/Float64MultiArray``  a task that names it: ``data = [run, step, values...]``,
+                                ``layout.data_offset = 2``, label ``state:<names>``
 ==============================  ===========================================================
 
 Every stamped message carries its step in ``header.stamp`` (``step * step_period``), as the
-thesis graph's poses and actions do; the constraint rewards and lambda keep the thesis graph's
-arrays (:mod:`acrl_sim.interfaces`). For a task, the rewards array of step t holds the rewards
-of the transition from step t to t + 1 and is published with the state of step t + 1; the dual
-updater answers it with lambda_{t+1}, and lambda_0 = 0 needs no message.
+thesis graph's poses and actions do; the constraint rewards and lambda are the thesis graph's
+``StepValues`` (:mod:`acrl_sim.interfaces`). For a task, the rewards array of step t holds the
+rewards of the transition from step t to t + 1 and is published with the state of step t + 1;
+the dual updater answers it with lambda_{t+1}, and lambda_0 = 0 needs no message.
 """
 
 from __future__ import annotations
@@ -57,12 +59,16 @@ def message_type(name: str):
     return TYPES[name]
 
 
+#: the type of a state or action no standard message of :data:`TYPES` carries
+GENERIC = "acrl_interfaces/StepValues"
+
+
 def state_type(task: Task) -> str:
-    return task.state_message if task.state_message in TYPES else "std_msgs/Float64MultiArray"
+    return task.state_message if task.state_message in TYPES else GENERIC
 
 
 def action_type(task: Task) -> str:
-    return task.action_message if task.action_message in TYPES else "std_msgs/Float64MultiArray"
+    return task.action_message if task.action_message in TYPES else GENERIC
 
 
 def default_topics(task: Task) -> tuple[str, str]:
@@ -101,6 +107,8 @@ def make_state(
         if command is not None:
             msg.twist.twist.linear.x, msg.twist.twist.angular.z = map(float, command[:2])
         return msg
+    if kind == GENERIC:
+        return itf.make_values(state, task.state_names, run, step, period_ns)
     return _array(state, run, step, "state:" + ",".join(task.state_names))
 
 
@@ -114,7 +122,10 @@ def read_state(task: Task, msg, period_ns: int) -> tuple[int, np.ndarray]:
             raise itf.BadMessage(f"odometry: not a planar pose ({p.x}, {p.y}, {q.z}, {q.w})")
         s[2] = math.atan2(math.sin(s[2]), math.cos(s[2]))
         return step, s
-    arr = itf.read_array(msg, task.state_dim, "state")
+    if state_type(task) == GENERIC:
+        arr = itf.read_values(msg, task.state_names, "state", period_ns)
+    else:
+        arr = itf.read_array(msg, task.state_dim, "state")
     return arr.step, np.array(arr.values)
 
 
@@ -130,6 +141,8 @@ def make_action(task: Task, action: np.ndarray, step: int, period_ns: int, run: 
         msg.header.frame_id = BASE_FRAME
         msg.twist = twist
         return msg
+    if kind == GENERIC:
+        return itf.make_values(action, task.action_names, run, step, period_ns)
     return _array(action, run, step, "action:" + ",".join(task.action_names))
 
 
@@ -142,7 +155,10 @@ def read_action(task: Task, msg, period_ns: int) -> tuple[int | None, np.ndarray
         step = itf.read_step(msg.header.stamp, period_ns)
         a = np.array([msg.twist.linear.x, msg.twist.angular.z])
     else:
-        arr = itf.read_array(msg, task.action_dim, "action")
+        if kind == GENERIC:
+            arr = itf.read_values(msg, task.action_names, "action", period_ns)
+        else:
+            arr = itf.read_array(msg, task.action_dim, "action")
         step, a = arr.step, np.array(arr.values)
     if not np.isfinite(a).all():
         raise itf.BadMessage(f"action: non-finite {a.tolist()}")

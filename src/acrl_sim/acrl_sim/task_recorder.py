@@ -23,16 +23,14 @@ from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
 
 from acrl_sim import interfaces as itf
 from acrl_sim import task_messages as tm
+from acrl_sim.bag.schema import TYPESTORE  # the Jazzy types and acrl_interfaces'
 from acrl_sim.launch import loopback_here
-from acrl_sim.monitor import spin_in_background
+from acrl_sim.monitor import spin_in_background, stop_in_background
 from acrl_sim.start_gate import StartGate
 from acrl_sim.tasks.api import Task
-
-TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
 class TaskBagError(ValueError):
@@ -132,9 +130,7 @@ class TaskRecorder:
         return Path(path)
 
     def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+        stop_in_background(self.context, self.node, self.executor, self._thread)
 
 
 def _by_step(items: list[tuple[int, np.ndarray]], first: int, n: int, what: str) -> np.ndarray:
@@ -160,8 +156,13 @@ def read_task_bag(path: str | Path, task: Task, steps: int | None = None) -> Tas
     with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
         for conn, _, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
-            if conn.topic == itf.CONSTRAINT_REWARDS_TOPIC or conn.topic == itf.LAMBDA_TOPIC:
-                if conn.msgtype == "acrl_interfaces/msg/StepValues":
+            values_of = conn.msgtype == "acrl_interfaces/msg/StepValues"
+            if values_of and conn.topic not in (itf.CONSTRAINT_REWARDS_TOPIC, itf.LAMBDA_TOPIC):
+                # a generic state or action: which, by its names (the state's when both match)
+                key = "state" if list(msg.names) == list(task.state_names) else "action"
+                got[key].append((int(msg.step), np.asarray(msg.values, dtype=np.float64)))
+            elif conn.topic == itf.CONSTRAINT_REWARDS_TOPIC or conn.topic == itf.LAMBDA_TOPIC:
+                if values_of:
                     run, step, values = int(msg.run), int(msg.step), msg.values
                 else:  # std_msgs/Float64MultiArray [run, step, values], bags before the type
                     run, step, values = int(msg.data[0]), int(msg.data[1]), msg.data[2:]

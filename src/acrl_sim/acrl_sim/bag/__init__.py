@@ -6,28 +6,29 @@ holding the graph's topics as they are on the wire (CDR, the Jazzy message defin
 ===========================  ============================  =================================
 topic                        type                          one message per step t
 ===========================  ============================  =================================
-``/acrl/constraint_rewards`` std_msgs/msg/Float64MultiArray r(s_t)
+``/acrl/constraint_rewards`` acrl_interfaces/msg/StepValues r(s_t)
 ``/acrl/pose``               geometry_msgs/msg/PoseStamped s_t, stamp = t * step_period
 ``/clock``                   rosgraph_msgs/msg/Clock       t * step_period
-``/acrl/lambda``             std_msgs/msg/Float64MultiArray lambda in force at step t
+``/acrl/lambda``             acrl_interfaces/msg/StepValues lambda in force at step t
 ``/acrl/action``             geometry_msgs/msg/Vector3Stamped a_t (unit), stamp = the pose's
 ===========================  ============================  =================================
 
 Poses and actions: the k-th message of the topic, in log-time order, belongs to global step k
-(the lock-step contract), and the k-th action carries the stamp of the k-th pose. The arrays
-carry their run and step (``data = [run, step, values]``, see :mod:`acrl_sim.interfaces`) and
-are placed by them: the i-th run identity to appear is the bag's i-th run, a re-sent copy is
-read once, and a copy with other values, a step outside its run or a step without its message
-fails the read naming the topic and the step (bags written before the arrays carried steps,
-``data_offset = 0``, are placed by rank). The reader takes the steps from that alone, so a bag
-of ``ros2 bag record`` (wall-clock receive times, a step's messages in any order, extra
-topics, other QoS) reads like one of ours. Ours
-log at ``k * step_period + rank`` nanoseconds, rank 0..4 in the order above, so log time is sim
-time. **Runs** (episodes) are delimited by the pose stamp: a run starts where a pose is stamped
-at step 0. Every MCAP chunk written here carries the CRC-32 of its records (rosbags leaves 0),
-and a chunk that fails it fails the read. A transition (s, lambda, a, r, s') is read back as
-step k's pose, lambda, action and rewards, and the next step's pose in the same run (the last
-step of a run has ``done=True``).
+(the lock-step contract), and the k-th action carries the stamp of the k-th pose. The
+per-region values carry their run and step (see :mod:`acrl_sim.interfaces`) and are placed by
+them: the i-th run identity to appear is the bag's i-th run, a re-sent copy is read once, and a
+copy with other values, a step outside its run or a step without its message fails the read
+naming the topic and the step. Bags written before ``acrl_interfaces`` hold them as
+``std_msgs/msg/Float64MultiArray``, ``data = [run, step, values]``, or the values alone
+(``data_offset = 0``, placed by rank); they read as the typed bag of the same steps. The reader
+takes the steps from that alone, so a bag of ``ros2 bag record`` (wall-clock receive times, a
+step's messages in any order, extra topics, other QoS) reads like one of ours. Ours log at ``k
+* step_period + rank`` nanoseconds, rank 0..4 in the order above, so log time is sim time.
+**Runs** (episodes) are delimited by the pose stamp: a run starts where a pose is stamped at
+step 0. Every MCAP chunk written here carries the CRC-32 of its records (rosbags leaves 0), and
+a chunk that fails it fails the read. A transition (s, lambda, a, r, s') is read back as step
+k's pose, lambda, action and rewards, and the next step's pose in the same run (the last step
+of a run has ``done=True``).
 """
 
 from acrl_sim.bag.codecs import COMPRESSIONS, DEFAULT_COMPRESSION
