@@ -198,7 +198,8 @@ def test_bad_input_is_dropped_counted_and_the_bridge_keeps_serving(installed, do
         bridge.stop(timeout=30.0)  # a clean shutdown, however busy the cores are
     text = log.read_text()  # a line for the first drop taken (then at most one a second)
     assert (
-        "dropped lambda message: lambda: expected run, step and 2 values, got 5" in text
+        "dropped lambda message: lambda: regions ['a', 'b', 'c'], the task's are ['red', 'blue']"
+        in text
         or "dropped pose message: pose: non-finite position (nan, 0.0)" in text
     ), text
     assert "Exception" not in text and "Traceback" not in text  # and a clean shutdown
