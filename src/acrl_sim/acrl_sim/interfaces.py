@@ -29,8 +29,9 @@ carry the **run** and the **step** they belong to as integers, the task config's
 in config order, one value per name, and ``header.stamp`` = the step's sim time. Bags written
 before that package carried them as ``std_msgs/Float64MultiArray`` (``data = [run, step,
 values]``, ``data_offset = 2``, or the values alone); :mod:`acrl_sim.bag` still reads those.
-The task graph's generic states and actions (:mod:`acrl_sim.task_messages`) keep that array
-layout: :func:`make_array` and :func:`read_array`.
+A task that names ``std_msgs/Float64MultiArray`` for its state or action keeps that layout
+(:func:`make_array`, :func:`read_array`, used by :mod:`acrl_sim.task_messages`); a task with
+no message of its own sends ``StepValues``.
 
 Step alignment: every step message carries its step, and a node pairs by step, never by
 count. Poses and actions carry it in their stamp (``step * step_period``), the values in
