@@ -83,8 +83,14 @@ class StepPublisher:
                 self.publisher.publish(msg)
                 return
             except _rclpy.RCLError as exc:
-                if "cannot publish data" not in str(exc) or self.node.done.done():
+                if "cannot publish data" not in str(exc):
                     raise
+            if self.node.done.done():  # stopped (Ctrl-C) while waiting: say what is not sent
+                self.node.get_logger().error(
+                    f"{self.topic_name}: stopping with a message unsent (a reader is "
+                    f"{itf.STEP_WRITER_HISTORY} messages behind)"
+                )
+                return
             self.node.count(self._key)
             self.node.get_logger().warning(
                 f"{self.topic_name}: a reader is {itf.STEP_WRITER_HISTORY} messages behind; "

@@ -153,13 +153,18 @@ def read_task_bag(path: str | Path, task: Task, steps: int | None = None) -> Tas
     with Reader(Path(path)) as plain:
         custom = dict(plain.storage.metadata.custom or {})  # metadata.yaml custom_data
     runs: set[int] = set()
+    kinds = {tuple(task.action_names): "action", tuple(task.state_names): "state"}
     with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
         for conn, _, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
             values_of = conn.msgtype == "acrl_interfaces/msg/StepValues"
             if values_of and conn.topic not in (itf.CONSTRAINT_REWARDS_TOPIC, itf.LAMBDA_TOPIC):
-                # a generic state or action: which, by its names (the state's when both match)
-                key = "state" if list(msg.names) == list(task.state_names) else "action"
+                key = kinds.get(tuple(msg.names))  # a generic state or action, by its names
+                if key is None:
+                    raise TaskBagError(
+                        f"{path}: {conn.topic} carries values named {list(msg.names)}, neither "
+                        f"the task's state {task.state_names} nor its action {task.action_names}"
+                    )
                 got[key].append((int(msg.step), np.asarray(msg.values, dtype=np.float64)))
             elif conn.topic == itf.CONSTRAINT_REWARDS_TOPIC or conn.topic == itf.LAMBDA_TOPIC:
                 if values_of:
