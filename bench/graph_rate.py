@@ -2,13 +2,16 @@
 
 The ring is the least a 3-process lock-step loop can do: A -> B -> C -> A, each hop one
 std_msgs/Int64 on the same reliable QoS, the next message sent when the previous returned
-(3 hops a step). The graph moves five messages a step (rewards, pose, /clock, lambda, action);
+(3 hops a step). The graph moves five messages a step (rewards, pose, /clock, lambda, action),
+and, authenticated, each one's tag on its ``/auth`` topic;
 its critical path is sim -> policy -> sim, the dual updater sending lambda one step ahead. The
 ring is measured with both rclpy executors; the graph's nodes use EventsExecutor. The graph's
 rate is the one sim_node logs between step 0 and its last step (no monitor attached).
 
     python bench/graph_rate.py [--steps 5000] [--rounds 2]
-Goal: graph / bare ring (same executor) >= 0.5.
+Goals: graph / bare ring (same executor) >= 0.5; the graph with authenticated step messages
+(acrl_sim.auth, the default) / the same graph with ``authenticate:=false`` >= 0.9; with the
+Foxglove bridge / without >= 0.95.
 """
 
 from __future__ import annotations
@@ -125,25 +128,35 @@ def start_viewer(env, d: str):
     return bridge, client
 
 
-def project_graph(steps: int, domain: int, bridge: bool = False) -> float:
-    """The three nodes (no monitor), with the Foxglove bridge and a client if ``bridge``: the
+def project_graph(
+    steps: int, domain: int, bridge: bool = False, authenticate: bool = True
+) -> float:
+    """The three nodes (no monitor), with the Foxglove bridge and a client if ``bridge``, their
+    step messages authenticated with a key of their own unless ``authenticate`` is off: the
     rate the sim logs between step 0 and the end."""
     import re
 
     from acrl_policy.policy_file import save_policy
     from acrl_policy.untrained import random_policy
+    from acrl_sim.auth import KEY_ENV, new_key_file
     from acrl_sim.launch import NodeProcess, graph_env, wait_until
 
-    env = graph_env(domain)
     with tempfile.TemporaryDirectory() as d:
+        key = str(new_key_file(os.path.join(d, "graph.key"))) if authenticate else None
+        env = graph_env(domain, key_file=key)
+        if not authenticate:
+            env.pop(KEY_ENV, None)
+        auth = {} if authenticate else {"authenticate": False}
         viewer = start_viewer(env, d) if bridge else None
         pol = save_policy(random_policy(["red", "blue"], seed=1), os.path.join(d, "p.json"))
-        dual = NodeProcess("dual_updater", "dual_updater_node", env=env)
-        policy = NodeProcess("acrl_policy", "policy_node", {"policy_file": str(pol)}, env=env)
+        dual = NodeProcess("dual_updater", "dual_updater_node", auth, env=env)
+        policy = NodeProcess(
+            "acrl_policy", "policy_node", {"policy_file": str(pol), **auth}, env=env
+        )
         sim = NodeProcess(
             "acrl_sim",
             "sim_node",
-            {"max_steps": steps, "seed": 1, "wait_pose_subscribers": 1 + int(bridge)},
+            {"max_steps": steps, "seed": 1, "wait_pose_subscribers": 1 + int(bridge), **auth},
             env=env,
             log_path=os.path.join(d, "sim.log"),
         )
@@ -178,6 +191,7 @@ def main() -> None:
         return
     results: dict[str, list[float]] = {
         "graph": [],
+        "graph_open": [],
         "graph_bridge": [],
         "ring_events": [],
         "ring_single": [],
@@ -186,21 +200,28 @@ def main() -> None:
         results["ring_events"].append(bare_ring(args.steps, "events", 150 + r))
         results["ring_single"].append(bare_ring(args.steps, "single", 160 + r))
         results["graph"].append(project_graph(args.steps, 170 + r))
+        results["graph_open"].append(project_graph(args.steps, 190 + r, authenticate=False))
         results["graph_bridge"].append(project_graph(args.steps, 180 + r, bridge=True))
     best = {k: max(v) for k, v in results.items()}
     print(f"lock-step steps/s over {args.steps} steps, best of {args.rounds} rounds")
     print(f"  bare ring, SingleThreadedExecutor : {best['ring_single']:8.0f}")
     print(f"  bare ring, EventsExecutor         : {best['ring_events']:8.0f}")
-    print(f"  acrl graph (sim, dual, policy)    : {best['graph']:8.0f}")
+    print(f"  acrl graph (sim, dual, policy)    : {best['graph']:8.0f}   authenticated")
+    print(f"  acrl graph, authentication off    : {best['graph_open']:8.0f}")
     print(
         f"  ratio graph / ring (events)       : {best['graph'] / best['ring_events']:8.2f}"
         "   goal >= 0.5"
     )
+    print(f"  ratio graph off / ring (events)   : {best['graph_open'] / best['ring_events']:8.2f}")
     print(f"  ratio graph / ring (single)       : {best['graph'] / best['ring_single']:8.2f}")
     print(f"  acrl graph + foxglove_bridge      : {best['graph_bridge']:8.0f}")
     print(
-        f"graph with the Foxglove bridge / without: {best['graph_bridge'] / best['graph']:.3f}"
-        "   goal >= 0.95"
+        f"  graph with the Foxglove bridge / without: "
+        f"{best['graph_bridge'] / best['graph']:.3f}   goal >= 0.95"
+    )
+    print(
+        f"graph with authentication / without: {best['graph'] / best['graph_open']:.3f}"
+        "   goal >= 0.9"
     )
 
 

@@ -28,6 +28,24 @@ def ros_home(tmp_path_factory):
 
 
 @pytest.fixture(scope="session", autouse=True)
+def graph_key(tmp_path_factory):
+    """Every graph the tests start by hand authenticates its step messages with one session
+    key (``$ACRL_KEY_FILE``, as a user exports it); launchers make their own unless it is set."""
+    from acrl_sim.auth import KEY_ENV, new_key_file
+
+    folder = tmp_path_factory.mktemp("key")
+    folder.chmod(0o700)
+    key = new_key_file(folder / "graph.key")
+    old = os.environ.get(KEY_ENV)
+    os.environ[KEY_ENV] = str(key)
+    yield key
+    if old is None:
+        os.environ.pop(KEY_ENV, None)
+    else:
+        os.environ[KEY_ENV] = old
+
+
+@pytest.fixture(scope="session", autouse=True)
 def loopback_dds():
     """In-process participants (monitors, recorders) use the graph's DDS settings, as a
     launcher's do (acrl_sim.launch.loopback_here); without an install there are none."""

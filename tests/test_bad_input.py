@@ -48,6 +48,9 @@ def inject_bad_messages(monitor):
 def test_bad_messages_are_dropped_counted_and_the_graph_carries_on(
     installed, random_expert, domain_id, tmp_path
 ):
+    """With authentication off (a graph with a foreign driver), the nodes' own checks of the
+    contract are what stands: malformed messages of the current run are dropped and counted.
+    (With it on they are dropped before, unauthenticated: tests/test_attacks.py.)"""
     steps = 1500
     run = run_graph(
         random_expert,
@@ -57,6 +60,7 @@ def test_bad_messages_are_dropped_counted_and_the_graph_carries_on(
         log_dir=tmp_path,
         monitor_hook=inject_bad_messages,
         hold_start=True,
+        authenticate=False,
     )
     diag = run.recording.diagnostics
     assert diag["sim_node"]["dropped_action"] >= 3

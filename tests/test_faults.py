@@ -118,6 +118,8 @@ def test_finding_11_a_flood_of_bad_lambdas_at_full_speed_is_counted_and_lambda_t
         # the policy keeps serving after the sim's last step, so it can be asked what it counted
         wait_until(lambda: counted() >= flood, 120)
 
+    # authentication off: the nodes' own checks and pairing by step are what is tested (with
+    # it on, the flood is refused before them, unauthenticated: tests/test_attacks.py)
     run = run_graph(
         random_expert,
         steps,
@@ -128,6 +130,7 @@ def test_finding_11_a_flood_of_bad_lambdas_at_full_speed_is_counted_and_lambda_t
         record_bag=tmp_path / "flooded",
         monitor_hook=flood_lambda,
         hold_start=True,
+        authenticate=False,
         timeout=600,
     )
     # the whole flood hit the run under way: the policy had answered a step before it, and
@@ -377,10 +380,12 @@ def test_finding_5_a_run_flooded_with_bad_messages_records_as_the_same_run_unflo
     for path in (tmp_path / "clean", tmp_path / "flooded"):
         with Reader(path) as r:
             assert {c.topic: c.msgcount for c in r.connections}["/clock"] == steps
+    # without the graph's key, the flood is refused unread (unauthenticated)
     dropped = flooded.recording.diagnostics["recorder"]
-    assert dropped["dropped_pose"] >= 1 and dropped["dropped_action"] >= 1, dropped
+    assert dropped["dropped_unauthenticated_pose"] >= 1, dropped
+    assert dropped["dropped_unauthenticated_action"] >= 1, dropped
     # a node publishes its counters only once they change: no entry, nothing dropped
-    assert clean.recording.diagnostics.get("recorder", {}).get("dropped_action", 0) == 0
+    assert not any(k.startswith("dropped") for k in clean.recording.diagnostics.get("recorder", {}))
 
 
 def test_a_recorder_that_matches_late_is_served_every_step_and_every_tick(

@@ -281,8 +281,8 @@ def test_a_gap_in_the_pose_stamps_is_counted_not_absorbed(installed, recurrent_f
     nothing more until a new run starts at step 0, which it answers like a fresh node."""
     from acrl_sim.monitor import GraphMonitor
 
-    env = graph_env(domain_id)
-    monitor = GraphMonitor(TaskConfig().region_names, domain_id=domain_id)
+    env = graph_env(domain_id)  # authentication off: the test plays the sim
+    monitor = GraphMonitor(TaskConfig().region_names, domain_id=domain_id, authenticate=False)
     answers = []  # every action, in arrival order (the monitor keeps increasing steps only)
     monitor.node.create_subscription(
         itf.Vector3Stamped,
@@ -293,7 +293,7 @@ def test_a_gap_in_the_pose_stamps_is_counted_not_absorbed(installed, recurrent_f
     node = NodeProcess(
         "acrl_policy",
         "policy_node",
-        {"policy_file": str(recurrent_file), "deterministic": True},
+        {"policy_file": str(recurrent_file), "deterministic": True, "authenticate": False},
         env=env,
     )
     pub = monitor.node.create_publisher(itf.PoseStamped, itf.POSE_TOPIC, itf.STEP_QOS)

@@ -22,6 +22,7 @@ foreach(target
 endforeach()
 
 rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/StepAuth.msg"
   "msg/StepValues.msg"
   DEPENDENCIES std_msgs
 )

@@ -33,6 +33,7 @@ setup(
             "play = acrl_sim.player:main",
             "reindex = acrl_sim.bag_recover:main",
             "foxglove_bridge = acrl_sim.foxglove_bridge:main",
+            "key = acrl_sim.auth:main",
         ],
     },
 )

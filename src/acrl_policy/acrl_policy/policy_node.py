@@ -87,11 +87,12 @@ class PolicyNode(AcrlNode):
         )
         readers = {}
         if self.policy.is_expert:
-            readers[itf.LAMBDA_TOPIC] = self.create_subscription(
-                itf.StepValues, itf.LAMBDA_TOPIC, self.on_lambda, itf.STEP_READER_QOS
+            readers[itf.LAMBDA_TOPIC] = self.create_step_subscription(
+                itf.StepValues, itf.LAMBDA_TOPIC, self.on_lambda
             )
-        readers[itf.POSE_TOPIC] = self.create_subscription(
-            itf.PoseStamped, itf.POSE_TOPIC, self.on_pose, itf.STEP_READER_QOS
+        # an action is sent for the run of the pose it answers (the run its tag names)
+        self.pose_reader = readers[itf.POSE_TOPIC] = self.create_step_subscription(
+            itf.PoseStamped, itf.POSE_TOPIC, self.on_pose
         )
         self.gate = StartGate(self, readers)
         self.create_timer(0.05, self.act)
@@ -115,7 +116,8 @@ class PolicyNode(AcrlNode):
             return
         first, self.seen_pose = not self.seen_pose, True
         if self.last_answer is not None and msg.header.stamp == self.last_answer.header.stamp:
-            self.action_pub.publish(self.last_answer)  # the sim re-sent a step: same answer
+            # the sim re-sent a step: the same answer
+            self.action_pub.publish(self.last_answer, self.pose_reader.last_run)
             self.count("repeated_actions")
             return
         if self.memory is not None and first and step != 0:
@@ -189,7 +191,7 @@ class PolicyNode(AcrlNode):
                 del self.poses[step]
                 a = self.policy.act(state[None], None, self.rng, self.deterministic)[0]
             self.last_answer = itf.make_action(a[0], a[1], stamp)
-            self.action_pub.publish(self.last_answer)
+            self.action_pub.publish(self.last_answer, self.pose_reader.last_run)
             self.count("actions")
 
     def recurrent_action(self, step: int, state: np.ndarray) -> np.ndarray | None:

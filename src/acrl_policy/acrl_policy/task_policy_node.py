@@ -52,17 +52,14 @@ class TaskPolicyNode(AcrlNode):
         self.action_pub = self.create_step_publisher(
             tm.message_type(tm.action_type(self.task)), self.action_topic
         )
-        readers = {
-            self.state_topic: self.create_subscription(
-                tm.message_type(tm.state_type(self.task)),
-                self.state_topic,
-                self.on_state,
-                itf.STEP_READER_QOS,
-            )
-        }
+        # an action is sent for the run of the state it answers (the run its tag names)
+        self.state_reader = self.create_step_subscription(
+            tm.message_type(tm.state_type(self.task)), self.state_topic, self.on_state
+        )
+        readers = {self.state_topic: self.state_reader}
         if self.policy.is_expert:
-            readers[itf.LAMBDA_TOPIC] = self.create_subscription(
-                itf.StepValues, itf.LAMBDA_TOPIC, self.on_lambda, itf.STEP_READER_QOS
+            readers[itf.LAMBDA_TOPIC] = self.create_step_subscription(
+                itf.StepValues, itf.LAMBDA_TOPIC, self.on_lambda
             )
         self.gate = StartGate(self, readers)
         self.get_logger().info(
@@ -96,7 +93,7 @@ class TaskPolicyNode(AcrlNode):
             self.answered, self.waiting = {}, {}
         if step in self.answered:
             self.count("repeated_states")
-            self.action_pub.publish(self.answered[step])
+            self.action_pub.publish(self.answered[step], self.state_reader.last_run)
             return
         if not self.policy.is_expert or step == 0 or step in self.lambdas:
             self.act(step, state)
@@ -109,8 +106,9 @@ class TaskPolicyNode(AcrlNode):
             lam = np.zeros((1, self.m)) if step == 0 else self.lambdas.pop(step)[None]
         f = self.task.features(state[None])
         a = self.policy.act(f, lam, self.rng, self.deterministic, memory=self.memory)[0]
-        msg = tm.make_action(self.task, a, step, self.period_ns)
-        self.action_pub.publish(msg)
+        run = self.state_reader.last_run
+        msg = tm.make_action(self.task, a, step, self.period_ns, run)
+        self.action_pub.publish(msg, run)
         self.answered = {step: msg}
         self.count("actions")
 

@@ -91,13 +91,32 @@ def loopback_here() -> None:
     loopback_env(os.environ)  # type: ignore[arg-type]
 
 
+def graph_key(folder: str | os.PathLike) -> str:
+    """The graph's key file (:mod:`acrl_sim.auth`): ``$ACRL_KEY_FILE`` when it is set (a graph
+    across hosts shares one, like the Ray token), else a new one in ``folder`` (which must be
+    private to us: a fresh ``tempfile.mkdtemp`` is 0700)."""
+    from acrl_sim.auth import KEY_ENV, load_key, new_key_file
+
+    shared = os.environ.get(KEY_ENV, "")
+    if shared:
+        load_key(shared)  # refused in one line now, not in every node
+        return shared
+    return str(new_key_file(Path(folder) / "graph.key"))
+
+
 def graph_env(
-    domain_id: int | None = None, extra: dict[str, str] | None = None, hosts: bool = False
+    domain_id: int | None = None,
+    extra: dict[str, str] | None = None,
+    hosts: bool = False,
+    key_file: str | None = None,
 ) -> dict[str, str]:
     """A copy of this environment for child nodes, optionally on its own ``ROS_DOMAIN_ID``; DDS
     on loopback only unless ``hosts`` (then the DDS settings are this environment's and
-    ``extra``'s, as a multi-host deployment sets them)."""
+    ``extra``'s, as a multi-host deployment sets them); ``key_file``: the graph's key, which
+    the nodes read from ``$ACRL_KEY_FILE``."""
     env = dict(os.environ)
+    if key_file is not None:
+        env["ACRL_KEY_FILE"] = str(key_file)
     if env.get("_ROS_WHEELS_BOOTSTRAP_COMPLETE") and not env.get("LD_LIBRARY_PATH"):
         env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE")  # let the child bootstrap itself again
     if domain_id is not None:

@@ -18,7 +18,9 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 from acrl_sim import interfaces as itf
+from acrl_sim.auth import load_authenticator
 from acrl_sim.launch import loopback_here
+from acrl_sim.node_base import StepSubscription
 from acrl_sim.start_gate import StartGate
 
 
@@ -128,7 +130,11 @@ class GraphMonitor:
         domain_id: int | None = None,
         full: bool = True,
         expect_lambda: bool = True,
+        key_file: str = "",
+        authenticate: bool = True,
     ) -> None:
+        """``key_file``: the graph's key (:mod:`acrl_sim.auth`; '': ``$ACRL_KEY_FILE``), used
+        unless ``authenticate`` is off."""
         self.names = list(region_names)
         self.rejected: dict[str, int] = {}
         self.pose_times: list[float] = []  # monotonic arrival time of each recorded pose
@@ -143,19 +149,23 @@ class GraphMonitor:
         n = self.node
         self.full = full
         qos = itf.STEP_READER_QOS
-        readers = {
-            itf.POSE_TOPIC: n.create_subscription(itf.PoseStamped, itf.POSE_TOPIC, self._pose, qos)
-        }
+        auth = load_authenticator(key_file, authenticate)
+        self.step_readers: list[StepSubscription] = []
+
+        def reader(msg_type, topic: str, callback) -> StepSubscription:
+            sub = StepSubscription(n, auth, msg_type, topic, callback, qos, on_drop=self._drop)
+            self.step_readers.append(sub)
+            return sub
+
+        readers = {itf.POSE_TOPIC: reader(itf.PoseStamped, itf.POSE_TOPIC, self._pose)}
         if full:
-            readers[itf.CONSTRAINT_REWARDS_TOPIC] = n.create_subscription(
-                itf.StepValues, itf.CONSTRAINT_REWARDS_TOPIC, self._rewards, qos
+            readers[itf.CONSTRAINT_REWARDS_TOPIC] = reader(
+                itf.StepValues, itf.CONSTRAINT_REWARDS_TOPIC, self._rewards
             )
-            lam = n.create_subscription(itf.StepValues, itf.LAMBDA_TOPIC, self._lambda, qos)
+            lam = reader(itf.StepValues, itf.LAMBDA_TOPIC, self._lambda)
             if expect_lambda:
                 readers[itf.LAMBDA_TOPIC] = lam
-            readers[itf.ACTION_TOPIC] = n.create_subscription(
-                itf.Vector3Stamped, itf.ACTION_TOPIC, self._action, qos
-            )
+            readers[itf.ACTION_TOPIC] = reader(itf.Vector3Stamped, itf.ACTION_TOPIC, self._action)
         #: a follower of the run (:mod:`acrl_sim.start_gate`): ready once its readers hear
         self.gate = StartGate(n, readers)
         # the rewards and lambdas of each run identity seen, by step
@@ -170,6 +180,11 @@ class GraphMonitor:
 
     def _reject(self, key: str) -> None:
         self.rejected[key] = self.rejected.get(key, 0) + 1
+
+    def _drop(self, key: str, _reason: str) -> None:
+        """A message that failed authentication (``unauthenticated_pose``, ...)."""
+        with self.lock:
+            self._reject(key)
 
     def _pose(self, msg: itf.PoseStamped) -> None:
         with self.lock:
@@ -280,3 +295,5 @@ class GraphMonitor:
 
     def close(self) -> None:
         stop_in_background(self.context, self.node, self.executor, self._thread)
+        for sub in self.step_readers:  # count what never authenticated
+            sub.flush()

@@ -1,6 +1,8 @@
 """play: publish a bag's topics in their recorded order (ros2bag is not available here).
 
-Messages go out raw, exactly as recorded, with the bag's ``/clock``. Pacing:
+Messages go out raw, exactly as recorded, with the bag's ``/clock``; with the graph's key
+(:mod:`acrl_sim.auth`) each goes out with a tag of this graph, for the run its values name.
+Pacing:
 
 * ``rate`` > 0: log-time gaps scaled by 1/rate (``rate:=1.0`` is real time at the sim's period);
 * ``rate`` = 0: as fast as the subscribers take them: with ``lockstep:=true`` the player waits,
@@ -23,6 +25,7 @@ import sys
 import time
 
 from rclpy.duration import Duration
+from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader
 
 from acrl_sim import interfaces as itf
@@ -79,8 +82,9 @@ class Player(AcrlNode):
         self._asked_stamp: bytes | None = None
         self._asked_step = -1
         self._end_after_answer = False
+        self._run = 0  # the run of the values played last: poses and actions are tagged for it
         if self.lockstep:
-            self.create_subscription(
+            self.create_step_subscription(
                 itf.Vector3Stamped, itf.ACTION_TOPIC, self._on_action, itf.STEP_QOS, raw=True
             )
         self.path = path
@@ -146,7 +150,9 @@ class Player(AcrlNode):
                 if time.monotonic() < due:
                     self._pending = item
                     return
-            self.pubs[conn.topic].publish(bytes(raw))
+            if itf.TOPIC_TYPES[conn.topic] is itf.StepValues:
+                self._run = deserialize_message(bytes(raw), itf.StepValues).run
+            self.pubs[conn.topic].publish_raw(bytes(raw), self._run)
             self._n += 1
             if self.lockstep and conn.topic == itf.POSE_TOPIC:
                 self._asked_stamp, self._asked_step = bytes(raw[4:12]), step

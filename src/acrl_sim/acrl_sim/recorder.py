@@ -183,11 +183,15 @@ class Recorder(AcrlNode):
         self.run_base = 0  # global step of the current run's step 0 (for /clock)
         self.answers = ActionPlacer()
         readers = {
-            topic: self.create_subscription(  # keep-all for /clock too (rclpy's keeps 1)
-                itf.TOPIC_TYPES[topic], topic, self._callback(topic), itf.STEP_READER_QOS, raw=True
+            topic: self.create_step_subscription(  # keep-all for /clock too (rclpy's keeps 1)
+                itf.TOPIC_TYPES[topic], topic, self._callback(topic), raw=True
             )
             for topic in bag.SCHEMA
         }
+        # whether every message in the bag was checked against the graph's key
+        self.writer.set_custom_data(
+            bag.AUTHENTICATED_KEY, "true" if self.authenticator is not None else "false"
+        )
         if not self.expect_lambda:
             readers.pop(itf.LAMBDA_TOPIC)
         self.gate = StartGate(self, readers)

@@ -94,7 +94,7 @@ class SimNode(AcrlNode):
         self.pose_pub = self.create_step_publisher(itf.PoseStamped, itf.POSE_TOPIC)
         self.reward_pub = self.create_step_publisher(itf.StepValues, itf.CONSTRAINT_REWARDS_TOPIC)
         self.clock_pub = self.create_step_publisher(itf.Clock, itf.CLOCK_TOPIC)
-        self.action_sub = self.create_subscription(
+        self.action_sub = self.create_step_subscription(
             itf.Vector3Stamped, itf.ACTION_TOPIC, self.on_action, itf.ACTION_READER_QOS
         )
         self.ready_pub = ready_publisher(self)
@@ -149,8 +149,8 @@ class SimNode(AcrlNode):
         self.reward_pub.publish(self.last_rewards)
         self.last_pose = itf.make_pose(self.state[0], self.state[1], stamp)
         self.last_publish = time.monotonic()
-        self.pose_pub.publish(self.last_pose)
-        self.clock_pub.publish(itf.make_clock(stamp))
+        self.pose_pub.publish(self.last_pose, self.run_id)
+        self.clock_pub.publish(itf.make_clock(stamp), self.run_id)
         self.path.append(self.last_pose)
 
     def publish_viz(self) -> None:
@@ -169,7 +169,7 @@ class SimNode(AcrlNode):
             self.count("pose_resends")
             self.last_publish = time.monotonic()
             self.reward_pub.publish(self.last_rewards)
-            self.pose_pub.publish(self.last_pose)
+            self.pose_pub.publish(self.last_pose, self.run_id)
 
     def advance(self, action: np.ndarray) -> None:
         self.state = self.world.step(self.state, action)

@@ -26,9 +26,11 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from acrl_sim import interfaces as itf
 from acrl_sim import task_messages as tm
-from acrl_sim.bag.schema import TYPESTORE  # the Jazzy types and acrl_interfaces'
+from acrl_sim.auth import load_authenticator
+from acrl_sim.bag.schema import AUTHENTICATED_KEY, TYPESTORE  # Jazzy's and acrl_interfaces'
 from acrl_sim.launch import loopback_here
 from acrl_sim.monitor import spin_in_background, stop_in_background
+from acrl_sim.node_base import StepSubscription
 from acrl_sim.start_gate import StartGate
 from acrl_sim.tasks.api import Task
 
@@ -53,8 +55,16 @@ class TaskRecorder:
     """Every step message of a task graph, in arrival order, serialized."""
 
     def __init__(
-        self, task: Task, state_topic: str, action_topic: str, domain_id: int | None = None
+        self,
+        task: Task,
+        state_topic: str,
+        action_topic: str,
+        domain_id: int | None = None,
+        key_file: str = "",
+        authenticate: bool = True,
     ) -> None:
+        """``key_file``: the graph's key (:mod:`acrl_sim.auth`; '': ``$ACRL_KEY_FILE``), used
+        unless ``authenticate`` is off."""
         self.task = task
         self.topics = {
             state_topic: tm.state_type(task),
@@ -69,13 +79,20 @@ class TaskRecorder:
         loopback_here()  # the graph's own DDS settings, in this process too
         rclpy.init(context=self.context, **({} if domain_id is None else {"domain_id": domain_id}))
         self.node = Node("acrl_task_recorder", context=self.context)
+        #: messages refused: unauthenticated or with a tag that authenticates nothing
+        self.rejected: dict[str, int] = {}
+        auth = load_authenticator(key_file, authenticate)
+        self.authenticated = auth is not None
         self.subscriptions = {
-            topic: self.node.create_subscription(
+            topic: StepSubscription(
+                self.node,
+                auth,
                 tm.message_type(kind),
                 topic,
                 lambda raw, t=topic: self._on(t, raw),
                 itf.STEP_READER_QOS,
                 raw=True,
+                on_drop=self._reject,
             )
             for topic, kind in self.topics.items()
         }
@@ -87,6 +104,9 @@ class TaskRecorder:
             itf.DiagnosticArray, itf.DIAGNOSTICS_TOPIC, self._on_diagnostics, itf.DIAGNOSTICS_QOS
         )
         self.executor, self._thread = spin_in_background(self.context, self.node)
+
+    def _reject(self, key: str, _reason: str) -> None:
+        self.rejected[key] = self.rejected.get(key, 0) + 1
 
     def _on(self, topic: str, raw: bytes) -> None:
         with self.lock:
@@ -116,6 +136,7 @@ class TaskRecorder:
     def write_bag(self, path: str | Path, custom: dict[str, str]) -> Path:
         """The recorded messages, as received, into an MCAP bag at ``path`` (a new folder)."""
         writer = Writer(Path(path), version=9, storage_plugin=StoragePlugin.MCAP)
+        custom = {AUTHENTICATED_KEY: "true" if self.authenticated else "false", **custom}
         for key, value in custom.items():
             writer.set_custom_data(key, value)
         with writer:

@@ -78,7 +78,7 @@ class TaskSimNode(AcrlNode):
         self.state_pub = self.create_step_publisher(msg_type, self.state_topic)
         self.reward_pub = self.create_step_publisher(itf.StepValues, itf.CONSTRAINT_REWARDS_TOPIC)
         self.clock_pub = self.create_step_publisher(itf.Clock, itf.CLOCK_TOPIC)
-        self.action_sub = self.create_subscription(
+        self.action_sub = self.create_step_subscription(
             tm.message_type(tm.action_type(self.task)),
             self.action_topic,
             self.on_action,
@@ -125,16 +125,18 @@ class TaskSimNode(AcrlNode):
         state = tm.make_state(
             self.task, self.state, self.step_index, self.period_ns, self.run_id, self.command
         )
-        self.state_pub.publish(state)
+        self.state_pub.publish(state, self.run_id)
         msgs.append((self.state_pub, state))
-        self.clock_pub.publish(itf.make_clock(itf.step_stamp(self.step_index, self.period_ns)))
+        self.clock_pub.publish(
+            itf.make_clock(itf.step_stamp(self.step_index, self.period_ns)), self.run_id
+        )
         self.last, self.last_publish = msgs, time.monotonic()
 
     def resend_if_stalled(self) -> None:
         if self.started and time.monotonic() - self.last_publish > self.resend_after:
             self.count("resends")
             for pub, msg in self.last:
-                pub.publish(msg)
+                pub.publish(msg, self.run_id)
             self.last_publish = time.monotonic()
 
     def advance(self, action: np.ndarray) -> None:

@@ -84,13 +84,12 @@ class DualUpdaterNode(AcrlNode):
         self.period_ns = round(period * 1e9)
         self.pending: deque[itf.StepValues] = deque()
         self.lambda_pub = self.create_step_publisher(itf.StepValues, itf.LAMBDA_TOPIC)
-        rewards = self.create_subscription(
-            itf.StepValues,
-            itf.CONSTRAINT_REWARDS_TOPIC,
-            self.on_rewards,
-            itf.STEP_READER_QOS,
+        rewards = self.create_step_subscription(
+            itf.StepValues, itf.CONSTRAINT_REWARDS_TOPIC, self.on_rewards
         )
         self.gate = StartGate(self, {itf.CONSTRAINT_REWARDS_TOPIC: rewards})
+        # the state files carry a MAC under the graph's key where there is one
+        self._mac = self.authenticator.mac if self.authenticator is not None else None
         self.create_timer(0.05, self.flush)
         d = self.dual.dual
         self.get_logger().info(
@@ -125,7 +124,7 @@ class DualUpdaterNode(AcrlNode):
                 self.count("run_starts")
             if self.state is not None:
                 self.state.remove()  # the earlier run's
-            self.state = StateFile(self.state_dir, run) if self.save_state else None
+            self.state = StateFile(self.state_dir, run, self._mac) if self.save_state else None
         elif event == "repeated":
             self.count("repeated_rewards")
         elif event == "ahead":
@@ -148,7 +147,7 @@ class DualUpdaterNode(AcrlNode):
 
     def resume(self, run: int, step: int) -> None:
         """Take up run ``run`` from its saved state, if this machine has one."""
-        state = StateFile(self.state_dir, run)
+        state = StateFile(self.state_dir, run, self._mac)
         try:
             saved = state.load(self.dual.dual.num_constraints)
         except StateFileError as exc:

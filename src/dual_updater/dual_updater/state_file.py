@@ -9,20 +9,24 @@ The run's identity is public (every rewards message carries it), so the files ar
 against another local user: the folder is made 0700 and must be ours and not a symlink, a
 file is created 0600 and opened with ``O_NOFOLLOW`` (a planted symlink is refused, never
 followed), and a restored record must hold finite values with lambda >= 0. Each refusal is a
-:class:`StateFileError` naming the file and the reason. The CRC is no MAC: a local user who can
-write our files can forge a record; these checks keep everyone else out.
+:class:`StateFileError` naming the file and the reason. The CRC is no MAC; in a graph with a key
+(:mod:`acrl_sim.auth`) each record also carries an HMAC-SHA256 under that key, so a record
+that someone without the key wrote (or one of another graph) is refused.
 
 Record: ``magic "ACRLDUAL"``, run (u64), next step (u64), m (u32), lambda (m f64),
-accumulated rewards (m f64), CRC-32 of everything before it (u32).
+accumulated rewards (m f64), CRC-32 of everything before it (u32), and with a key the MAC of
+everything before it (32 bytes).
 """
 
 from __future__ import annotations
 
 import errno
+import hmac
 import os
 import stat
 import struct
 import zlib
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -73,9 +77,13 @@ def _open(path: Path, flags: int, mode: int = 0o600) -> int:
 class StateFile:
     """The state file of run ``run`` in ``folder``."""
 
-    def __init__(self, folder: str | Path, run: int) -> None:
+    def __init__(
+        self, folder: str | Path, run: int, mac: Callable[[bytes], bytes] | None = None
+    ) -> None:
+        """``mac``: the graph key's MAC of a record (``Authenticator.mac``), None without one."""
         self.path = Path(folder) / f"{run}.state"
         self.run = run
+        self.mac = mac
         self._fd: int | None = None
 
     def load(self, m: int) -> tuple[int, np.ndarray, np.ndarray] | None:
@@ -90,8 +98,16 @@ class StateFile:
         finally:
             os.close(fd)
         size = 8 + 8 + 8 + 4 + 16 * m + 4
-        if len(raw) != size or raw[:8] != MAGIC:
+        mac_size = 32 if self.mac is not None else 0
+        if raw[:8] != MAGIC or len(raw) not in (size, size + 32):
             raise StateFileError(f"{self.path}: not a dual updater state of {m} regions")
+        if len(raw) != size + mac_size:
+            raise StateFileError(
+                f"{self.path}: "
+                + ("has no MAC of the graph's key" if mac_size else "carries a MAC (pass key_file)")
+            )
+        if mac_size and not hmac.compare_digest(self.mac(raw[:size]), raw[size:]):
+            raise StateFileError(f"{self.path}: fails its MAC (not written with the graph's key)")
         (crc,) = struct.unpack_from("<I", raw, size - 4)
         if zlib.crc32(raw[: size - 4]) != crc:
             raise StateFileError(f"{self.path}: fails its CRC (damaged)")
@@ -124,7 +140,10 @@ class StateFile:
             + struct.pack("<QQI", self.run, next_step, m)
             + np.concatenate([lambdas, accumulated]).astype("<f8").tobytes()
         )
-        os.pwrite(self._fd, body + struct.pack("<I", zlib.crc32(body)), 0)
+        record = body + struct.pack("<I", zlib.crc32(body))
+        if self.mac is not None:
+            record += self.mac(record)
+        os.pwrite(self._fd, record, 0)
 
     def remove(self) -> None:
         self.close()

@@ -35,6 +35,7 @@ from acrl_sim.bag.codecs import COMPRESSIONS, DEFAULT_COMPRESSION
 from acrl_sim.bag.read import Transitions, read_bag
 from acrl_sim.bag.schema import (
     ACTION_TOPIC,
+    AUTHENTICATED_KEY,
     CLOCK_TOPIC,
     DEFAULT_STEP_PERIOD_NS,
     LAMBDA_TOPIC,
@@ -54,6 +55,7 @@ from acrl_sim.bag.write import BagWriter, StepEncoder, merge_bags
 
 __all__ = [
     "ACTION_TOPIC",
+    "AUTHENTICATED_KEY",
     "CLOCK_TOPIC",
     "COMPRESSIONS",
     "DEFAULT_COMPRESSION",

@@ -98,6 +98,9 @@ def stamp_step(raw: bytes | memoryview, step_period_ns: int = DEFAULT_STEP_PERIO
 
 
 PROVENANCE_SIDECAR = "acrl_provenance.json"
+#: custom_data: "true" when the recorder took only messages authenticated with the graph's key
+#: (:mod:`acrl_sim.auth`), "false" when the graph ran with authentication off
+AUTHENTICATED_KEY = "acrl.authenticated"
 
 
 def write_provenance_sidecar(folder: str | Path, info: dict[str, str]) -> None:

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from acrl_policy.policy_file import PolicyFileError, load_policy
-from acrl_sim.launch import LaunchError, NodeProcess, graph_env, wait_until
+from acrl_sim.launch import LaunchError, NodeProcess, graph_env, graph_key, wait_until
 from acrl_sim.monitor import GraphMonitor, Recording
 from acrl_sim.world import ConfigError, TaskConfig, World, load_task_config
 from dual_updater.dual import DualDynamics, dual_trajectory
@@ -111,6 +111,7 @@ def run_graph(
     expect_kind: str | None = None,
     foxglove: str | None = None,
     foxglove_public: bool = False,
+    authenticate: bool = True,
 ) -> GraphRun:
     """Run the three-node graph for ``steps`` lock-step steps and return what it did.
 
@@ -125,7 +126,9 @@ def run_graph(
     matched before step 0 (the Foxglove app reconnects by itself when a later run's bridge
     takes the port).
     ``full_record=False`` records poses only (benchmarks): the summary then has no reward-based
-    figures.
+    figures. Step messages are authenticated with a key made for this graph in a private
+    folder (or ``$ACRL_KEY_FILE``'s, :func:`acrl_sim.launch.graph_key`); ``authenticate=False``
+    runs the graph without (every node then takes any well-formed message).
     """
     if hold_start and monitor_hook is None:
         raise ValueError("hold_start needs a monitor_hook to release the sim")
@@ -149,18 +152,26 @@ def run_graph(
                 "authentication: add --foxglove-public to serve it anyway"
             )
     domain = random.Random().randrange(1, 200) if domain_id is None else domain_id
-    env = graph_env(domain)
     logs = Path(log_dir) if log_dir else None
-    task_param = {"task_config": str(task_config) if task_config else ""}
+    task_param: dict[str, Any] = {"task_config": str(task_config) if task_config else ""}
+    # the recorder always logs, so that its failure can quote its counts
+    scratch = tempfile.TemporaryDirectory(prefix="acrl_record_")
+    key_file = graph_key(scratch.name) if authenticate else None
+    if not authenticate:
+        task_param["authenticate"] = False
+    env = graph_env(domain, key_file=key_file)
     monitor = GraphMonitor(
-        task.region_names, domain_id=domain, full=full_record, expect_lambda=with_dual
+        task.region_names,
+        domain_id=domain,
+        full=full_record,
+        expect_lambda=with_dual,
+        key_file=key_file or "",
+        authenticate=authenticate,
     )
     mon = int(full_record)
     rec_n = int(record_bag is not None)
     fox_n = int(foxglove is not None)
     procs: list[NodeProcess] = []
-    # the recorder always logs, so that its failure can quote its counts
-    scratch = tempfile.TemporaryDirectory(prefix="acrl_record_")
     t0 = time.monotonic()
     try:
         if record_bag is not None:
@@ -288,6 +299,9 @@ def run_graph(
         scratch.cleanup()
     rate = (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else 0.0
     summary = summarize(rec, task, steps)
+    # what the monitor refused: broken messages, and (with a key) unauthenticated ones
+    summary["rejected"] = dict(monitor.rejected)
+    summary["authenticated"] = authenticate
     if record_bag is not None:
         summary["recorder"] = {"bag": str(record_bag), "exit_code": procs[0].proc.returncode}
     return GraphRun(rec, summary, wall, rate)

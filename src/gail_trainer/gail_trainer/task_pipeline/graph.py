@@ -17,6 +17,7 @@ import argparse
 import json
 import random
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,7 @@ from acrl_policy.policy_file import Policy, PolicyFileError
 from acrl_policy.task_policy import load_task_policy
 from acrl_sim import interfaces as itf
 from acrl_sim import task_messages as tm
-from acrl_sim.launch import LaunchError, NodeProcess, graph_env, wait_until
+from acrl_sim.launch import LaunchError, NodeProcess, graph_env, graph_key, wait_until
 from acrl_sim.task_recorder import TaskRecorder, TaskRun, provenance, read_task_bag
 from acrl_sim.tasks.api import Task, TaskError
 from acrl_sim.tasks.registry import load_task
@@ -53,6 +54,7 @@ def run_task_graph(
     domain_id: int | None = None,
     extra_subscribers: int = 0,
     extra_followers: int = 0,
+    authenticate: bool = True,
 ) -> dict[str, Any]:
     """Run the graph for ``steps`` steps, write the bag, return what it did (with every node's
     last ``/diagnostics`` counters). ``sim_params`` override the sim's parameters, e.g.
@@ -61,17 +63,24 @@ def run_task_graph(
     a random one), ``extra_subscribers`` (their state and rewards readers) and
     ``extra_followers`` (the nodes, each with a :class:`~acrl_sim.start_gate.StartGate`) let
     other readers, a ``foxglove_bridge`` with ``task:=...`` for one, follow the run from its
-    step 0."""
+    step 0. Step messages are authenticated with a key made for this graph
+    (:func:`acrl_sim.launch.graph_key`) unless ``authenticate`` is off."""
     task = load_task(task_name, task_config)
     policy = load_task_policy(policy_path, task)
     default_state, default_action = tm.default_topics(task)
     state_topic, action_topic = state_topic or default_state, action_topic or default_action
     domain = domain_id if domain_id is not None else random.Random().randrange(1, 200)
-    env = graph_env(domain)
-    common = {"task": task_name, "task_config": str(task_config or "")}
+    keys = tempfile.TemporaryDirectory(prefix="acrl_graph_")  # 0700
+    key_file = graph_key(keys.name) if authenticate else None
+    env = graph_env(domain, key_file=key_file)
+    common: dict[str, Any] = {"task": task_name, "task_config": str(task_config or "")}
+    if not authenticate:
+        common["authenticate"] = False
     topics = {"state_topic": state_topic, "action_topic": action_topic}
     logs = Path(log_dir) if log_dir else None
-    recorder = TaskRecorder(task, state_topic, action_topic, domain)
+    recorder = TaskRecorder(
+        task, state_topic, action_topic, domain, key_file or "", authenticate=authenticate
+    )
     procs: list[NodeProcess] = []
     t0 = time.monotonic()
     try:
@@ -138,6 +147,7 @@ def run_task_graph(
         for p in procs:
             p.stop()
         recorder.close()
+        keys.cleanup()
     run = read_task_bag(bag, task, steps)
     return {
         "steps": steps,
@@ -146,6 +156,8 @@ def run_task_graph(
         "bag": str(bag),
         "topics": [state_topic, action_topic],
         "diagnostics": dict(recorder.diagnostics),
+        "authenticated": authenticate,
+        "rejected": dict(recorder.rejected),
         "check": check_run(run, task, policy, seed),
         **figures(run, task),
     }
