@@ -148,6 +148,7 @@ class StepPublisher:
         self.is_values = msg_type is itf.StepValues
         self.auth_publisher: Publisher | None = None
         if auth is not None:
+            _require_stamp(msg_type, topic)
             self.auth_publisher = node.create_publisher(
                 StepAuth, au.auth_topic(self.topic_name), itf.STEP_QOS
             )
@@ -230,11 +231,7 @@ class StepSubscription:
             self.sub = node.create_subscription(msg_type, topic, callback, qos, raw=raw)
             self.topic_name = self.sub.topic_name
             return
-        if not (hasattr(msg_type, "get_fields_and_field_types") and _stamped(msg_type)):
-            raise FatalNodeError(
-                f"{topic}: {msg_type.__name__} carries no stamp, so it cannot be authenticated; "
-                "run the graph with authenticate:=false"
-            )
+        _require_stamp(msg_type, topic)
         self.sub = node.create_subscription(msg_type, topic, self._on_data, qos, raw=True)
         self.topic_name = self.sub.topic_name
         name = self.topic_name.rsplit("/", 1)[-1]
@@ -272,10 +269,15 @@ class StepSubscription:
             self.matcher.flush()
 
 
-def _stamped(msg_type: Any) -> bool:
-    """Does the message start with a stamp (a Header, or the Clock's Time)?"""
-    first = next(iter(msg_type.get_fields_and_field_types().values()), "")
-    return first in ("std_msgs/Header", "builtin_interfaces/Time")
+def _require_stamp(msg_type: Any, topic: str) -> None:
+    """A tag names its message's stamp: refuse a type that does not start with one (a Header,
+    or the Clock's Time), e.g. an unstamped Twist, in one line."""
+    fields = msg_type.get_fields_and_field_types()
+    if next(iter(fields.values()), "") not in ("std_msgs/Header", "builtin_interfaces/Time"):
+        raise FatalNodeError(
+            f"{topic}: {msg_type.__name__} carries no stamp, so it cannot be authenticated; "
+            "run the graph with authenticate:=false"
+        )
 
 
 class FatalNodeError(RuntimeError):
