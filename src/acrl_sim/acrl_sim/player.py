@@ -150,9 +150,10 @@ class Player(AcrlNode):
                 if time.monotonic() < due:
                     self._pending = item
                     return
-            if itf.TOPIC_TYPES[conn.topic] is itf.StepValues:
+            pub = self.pubs[conn.topic]
+            if pub.auth is not None and pub.is_values:  # the run the next tags name
                 self._run = deserialize_message(bytes(raw), itf.StepValues).run
-            self.pubs[conn.topic].publish_raw(bytes(raw), self._run)
+            pub.publish_raw(bytes(raw), self._run)
             self._n += 1
             if self.lockstep and conn.topic == itf.POSE_TOPIC:
                 self._asked_stamp, self._asked_step = bytes(raw[4:12]), step
