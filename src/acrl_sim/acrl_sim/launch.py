@@ -29,6 +29,8 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
+from acrl_sim.auth import KEY_ENV, load_key, new_key_file
+
 
 class LaunchError(RuntimeError):
     pass
@@ -95,8 +97,6 @@ def graph_key(folder: str | os.PathLike) -> str:
     """The graph's key file (:mod:`acrl_sim.auth`): ``$ACRL_KEY_FILE`` when it is set (a graph
     across hosts shares one, like the Ray token), else a new one in ``folder`` (which must be
     private to us: a fresh ``tempfile.mkdtemp`` is 0700)."""
-    from acrl_sim.auth import KEY_ENV, load_key, new_key_file
-
     shared = os.environ.get(KEY_ENV, "")
     if shared:
         load_key(shared)  # refused in one line now, not in every node
@@ -116,7 +116,7 @@ def graph_env(
     the nodes read from ``$ACRL_KEY_FILE``."""
     env = dict(os.environ)
     if key_file is not None:
-        env["ACRL_KEY_FILE"] = str(key_file)
+        env[KEY_ENV] = str(key_file)
     if env.get("_ROS_WHEELS_BOOTSTRAP_COMPLETE") and not env.get("LD_LIBRARY_PATH"):
         env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE")  # let the child bootstrap itself again
     if domain_id is not None:
