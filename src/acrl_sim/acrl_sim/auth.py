@@ -231,13 +231,16 @@ class TagMatcher:
         if not held:
             self.messages.pop(stamp, None)
         kept = self.tags.setdefault(stamp, [])
-        if any(t == tag and r == run for r, t, _ in kept):
-            return out  # the same tag again: a lock-step re-send of its message
-        if len(kept) >= MAX_PER_STAMP:
-            self.on_drop("unmatched_tag", f"over {MAX_PER_STAMP} tags for one stamp")
-            return out
-        kept.append((run, bytes(tag), used))
-        self._prune(self.tags, "unmatched_tag")
+        for i, (r, t, was_used) in enumerate(kept):
+            if t == tag and r == run:  # the same tag again: a lock-step re-send
+                kept[i] = (r, t, was_used or used)
+                break
+        else:
+            if len(kept) < MAX_PER_STAMP:
+                kept.append((run, bytes(tag), used))
+                self._prune(self.tags, "unmatched_tag")
+            elif not used:
+                self.on_drop("unmatched_tag", f"over {MAX_PER_STAMP} tags for one stamp")
         if used:
             self._settle(stamp)
         return out

@@ -152,6 +152,8 @@ class TaskRecorder:
 
     def close(self) -> None:
         stop_in_background(self.context, self.node, self.executor, self._thread)
+        for sub in self.subscriptions.values():  # count what never authenticated
+            sub.flush()
 
 
 def _by_step(items: list[tuple[int, np.ndarray]], first: int, n: int, what: str) -> np.ndarray:
