@@ -25,8 +25,9 @@ POLICIES = {"expert", "primal_dual", "unconstrained", "recurrent", "memoryless"}
 
 
 def random_task_policy(task, kind="expert", seed=0, hidden=16, head=0):
-    """A task policy with random weights (no training): an MLP expert / memoryless, or a GRU
-    (with ``head`` > 0, a tanh layer over [memory, features] before the mean)."""
+    """A task policy with random weights (no training): an MLP expert / memoryless, a GRU
+    (with ``head`` > 0, a tanh layer over [memory, features] before the mean), or integrator
+    units and an MLP (``integrator``, a recurrent policy)."""
     rng = np.random.default_rng(seed)
     k = len(task.feature_names) + (task.num_constraints if kind == "expert" else 0)
     a = task.action_dim
@@ -50,6 +51,24 @@ def random_task_policy(task, kind="expert", seed=0, hidden=16, head=0):
             "obs_dim": k,
             "head_hidden": head,
         }
+    elif kind == "integrator":  # integrator units (lambda-like memory) and an MLP head
+        m = task.num_constraints
+        w = {
+            "memory.weight_hh": np.eye(m),
+            "memory.weight_ih": rng.normal(0, 0.05, (m, k)),
+            "memory.bias": rng.normal(0, 0.01, m),
+            "hidden.0.weight": rng.normal(0, 0.5, (hidden, k + m)),
+            "hidden.0.bias": np.zeros(hidden),
+            "mu.weight": rng.normal(0, 0.5, (a, hidden)),
+            "mu.bias": np.zeros(a),
+        }
+        arch = {
+            "type": "integrator_mlp",
+            "activation": "relu",
+            "memory_size": m,
+            "obs_dim": k,
+            "hidden": [hidden],
+        }
     else:
         w = {
             "hidden.0.weight": rng.normal(0, 0.5, (hidden, k)),
@@ -65,12 +84,14 @@ def random_task_policy(task, kind="expert", seed=0, hidden=16, head=0):
             "hidden": [hidden],
             "obs_dim": k,
         }
-    return make_task_policy("distilled" if kind == "memoryless" else kind, task, arch, w)
+    named = {"memoryless": "distilled", "integrator": "recurrent"}
+    return make_task_policy(named.get(kind, kind), task, arch, w)
 
 
 def test_task_policy_round_trip_and_refusals(tmp_path):
     task = DiffDriveTask()
-    for kind, head in (("expert", 0), ("memoryless", 0), ("recurrent", 0), ("recurrent", 8)):
+    kinds = (("expert", 0), ("memoryless", 0), ("recurrent", 0), ("recurrent", 8))
+    for kind, head in (*kinds, ("integrator", 0)):
         pol = random_task_policy(task, kind, head=head)
         path = save_policy(pol, tmp_path / f"{kind}.json")
         back = load_task_policy(path, task)
@@ -171,7 +192,8 @@ def test_diff_drive_graph_over_dds_is_the_offline_core_step_by_step(installed, t
 
     task = DiffDriveTask()
     results = {}
-    for kind in ("expert", "recurrent"):  # the policy node's one parameter swaps them
+    # the policy node's one parameter swaps them; both recurrent memories
+    for kind in ("expert", "recurrent", "integrator"):
         path = save_policy(random_task_policy(task, kind, seed=2), tmp_path / f"{kind}.json")
         g = run_task_graph(
             "diff_drive",

@@ -49,6 +49,15 @@ lambda_i / lambda_scale ...]`` in layout order. Architectures:
   ``tanh(head [h_t, x_t])`` (``head.weight (W, H + obs_dim)``, ``mu.weight (action_dim, W)``);
   the action is ``tanh(mu)``, the fitted mean (no sampling).
 
+* ``integrator_mlp`` (kind ``recurrent``, a task policy's integrator learner): a memory of
+  ``memory_size`` M rectified linear integrator units, ``m_t = max(0, U m_(t-1) + W x_t + b)``
+  from step 1 on and ``m_0 = 0`` (``memory.weight_hh`` U ``(M, M)``, ``memory.weight_ih`` W
+  ``(M, obs_dim)``, ``memory.bias`` b ``(M,)``), then an MLP over ``[x_t, m_t]``
+  (``hidden.K.*``, the first ``(hidden[0], obs_dim + M)``) and ``mu.*``; the action is
+  ``tanh(mu)``. Algorithm 2 with T_0 = 1 is such a unit whenever the constraint rewards are
+  linear in the features: a memory that can hold what lambda holds. The memory array is
+  ``(N, M + 1)``: the units, then 1 once the run has taken its first step.
+
 Every kind's 2-d output is a direction; :meth:`Policy.act` returns it at unit length, as the
 simulator applies it. Inference is numpy only (no torch needed to serve a policy).
 
@@ -90,6 +99,7 @@ ARCHITECTURES = (
     "categorical_direction_mlp",
     "categorical_direction_gru",
     "gaussian_gru",
+    "integrator_mlp",
 )
 #: expert: pi(s, lambda); distilled: memoryless pi(s); recurrent: pi(s_t | s_0..s_t)
 KINDS = ("expert", "distilled", "recurrent")
@@ -97,7 +107,7 @@ KINDS = ("expert", "distilled", "recurrent")
 KIND_ARCHITECTURES = {
     "expert": ARCHITECTURES[:3],
     "distilled": ARCHITECTURES[:3],
-    "recurrent": ("categorical_direction_gru", "gaussian_gru"),
+    "recurrent": ("categorical_direction_gru", "gaussian_gru", "integrator_mlp"),
 }
 ACTIVATIONS = {"relu": lambda x: np.maximum(x, 0.0), "tanh": np.tanh}
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
@@ -131,8 +141,9 @@ class Policy:
         w = self.weights
         self.position_scale = float(self.metadata["observation"]["position_scale"])
         self.lambda_scale = float(self.metadata["observation"]["lambda_scale"])
-        self._recurrent = arch["type"] in ("categorical_direction_gru", "gaussian_gru")
+        self._recurrent = arch["type"] in KIND_ARCHITECTURES["recurrent"]
         self._gaussian_gru = arch["type"] == "gaussian_gru"
+        self._integrator = arch["type"] == "integrator_mlp"
         box = self.metadata.get("task_api")
         self._box = (
             None
@@ -143,7 +154,15 @@ class Policy:
             "categorical_direction_mlp",
             "categorical_direction_gru",
         )
-        if self._recurrent:
+        if self._integrator:
+            self._memory = (
+                np.ascontiguousarray(w["memory.weight_hh"].T),
+                np.ascontiguousarray(w["memory.weight_ih"].T),
+                w["memory.bias"],
+            )
+            self.hidden_size = int(arch["memory_size"]) + 1  # the units and the started flag
+            self._centers = None
+        elif self._recurrent:
             # x @ W_ih.T and h @ W_hh.T, gates (r, z, n) in columns [0:H], [H:2H], [2H:3H]
             self._gru_ih = (np.ascontiguousarray(w["gru.weight_ih"].T), w["gru.bias_ih"])
             self._gru_hh = (np.ascontiguousarray(w["gru.weight_hh"].T), w["gru.bias_hh"])
@@ -211,6 +230,14 @@ class Policy:
         z = sigmoid(gi[:, hs : 2 * hs] + gh[:, hs : 2 * hs])
         n = np.tanh(gi[:, 2 * hs :] + r * gh[:, 2 * hs :])
         return (1.0 - z) * n + z * h
+
+    def integrator_step(self, obs: np.ndarray, memory: np.ndarray) -> np.ndarray:
+        """The integrator units' next memory ``(N, M + 1)`` from the input of this step: the
+        units stay 0 at a run's step 0 (flag 0), then ``max(0, U m + W x + b)``."""
+        u, w, b = self._memory
+        units, started = memory[:, :-1], memory[:, -1:]
+        new = np.where(started > 0, np.maximum(units @ u + obs @ w + b, 0.0), 0.0)
+        return np.concatenate([new, np.ones_like(started)], axis=-1)
 
     def memory_logits(self, obs: np.ndarray, h: np.ndarray) -> np.ndarray:
         """A recurrent policy's ``(N, K)`` bin logits from the input and the memory of the
@@ -296,7 +323,15 @@ class Policy:
         recurrent policy takes its runs' ``memory`` (:meth:`initial_memory`) and advances it in
         place by this step, so call it exactly once per step of each run."""
         obs = self.observe(states, lambdas, dense_tiles=False)
-        if self._recurrent:
+        if self._integrator:
+            if memory is None or memory.shape != (len(obs), self.hidden_size):
+                raise ValueError(
+                    f"{self.path}: a recurrent policy needs memory of shape "
+                    f"({len(obs)}, {self.hidden_size}) (initial_memory)"
+                )
+            memory[...] = self.integrator_step(obs, memory)
+            a = np.tanh(self._head(np.concatenate([obs, memory[:, :-1]], axis=-1))[1])
+        elif self._recurrent:
             if memory is None or memory.shape != (len(obs), self.hidden_size):
                 raise ValueError(
                     f"{self.path}: a recurrent policy needs memory of shape "
@@ -424,6 +459,19 @@ def _expected_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
         if width:  # a tanh layer over [hidden state, input] before the mean
             shapes["head.weight"] = (width, h + arch["obs_dim"])
             shapes["head.bias"] = (width,)
+        return shapes
+    if arch["type"] == "integrator_mlp":
+        m, k, a = int(arch["memory_size"]), int(arch["obs_dim"]), int(arch["action_dim"])
+        sizes = [k + m, *arch["hidden"]]
+        shapes = {
+            "memory.weight_hh": (m, m),
+            "memory.weight_ih": (m, k),
+            "memory.bias": (m,),
+        }
+        for i in range(len(arch["hidden"])):
+            shapes[f"hidden.{i}.weight"] = (sizes[i + 1], sizes[i])
+            shapes[f"hidden.{i}.bias"] = (sizes[i + 1],)
+        shapes["mu.weight"], shapes["mu.bias"] = (a, sizes[-1]), (a,)
         return shapes
     if arch["type"] == "categorical_direction_gru":
         h, k = int(arch["hidden_size"]), int(arch["directions"])

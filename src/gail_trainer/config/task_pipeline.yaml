@@ -30,6 +30,13 @@ default:
   demo_runs: 256
   demo_steps: 0              # 0: the task's run_steps
   demo_sampled: true         # demos execute the expert's sampled actions, labelled with its mean
+  recurrent_memory: integrator  # integrator: units that can hold lambda exactly, an MLP head
+                             #   (integrator_*); gru: a GRU over the features (recurrent_*)
+  integrator_hidden: [256, 256]
+  integrator_lr: 0.001
+  integrator_epochs: 5       # BC epochs of the head (each as many pairs as the demos) between
+                             #   two rounds (an evaluation, then a DAgger round)
+  integrator_rounds: 3       # DAgger rounds at most; stops once criterion and imitation are met
   recurrent_hidden: 64
   recurrent_head: 128        # a tanh layer over [memory, features] before the action (0: none)
   recurrent_epochs: 60
@@ -59,6 +66,9 @@ tiny:
   final_runs: 8
   demo_runs: 8
   demo_steps: 200
+  integrator_hidden: [32, 32]
+  integrator_epochs: 2
+  integrator_rounds: 1
   recurrent_hidden: 16
   recurrent_epochs: 2
   recurrent_eval_every: 1

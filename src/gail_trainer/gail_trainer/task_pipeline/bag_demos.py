@@ -34,7 +34,7 @@ from acrl_sim.tasks.api import Task, TaskError
 from acrl_sim.tasks.registry import load_task
 from acrl_sim.world import ConfigError
 from gail_trainer.pipeline.profiles import config_dir, load_profile
-from gail_trainer.task_pipeline import distill
+from gail_trainer.task_pipeline import distill, integrator
 from gail_trainer.task_pipeline.evaluate import TaskRollout
 
 
@@ -86,8 +86,7 @@ def train(
     """The ``kind`` distiller (``recurrent`` or ``memoryless``) on the bags' demos."""
     demo = demos_from_bags(task, expert, paths)
     ref = distill.reference(expert, task, cfg["demo_runs"], demo.actions.shape[0])
-    trainer = distill.train_recurrent if kind == "recurrent" else distill.train_memoryless
-    policy, report = trainer(task, demo, cfg, expert, ref)
+    policy, report = integrator.trainer(kind, cfg)(task, demo, cfg, expert, ref)
     policy.metadata["demos"] = {
         "bags": [str(p) for p in paths],
         "runs": int(demo.actions.shape[1]),
@@ -113,6 +112,7 @@ def main(argv: list[str] | None = None) -> None:
             raise ConfigError(f"{out}: exists (nothing is overwritten)")
         task = load_task(args.task, args.task_config)
         cfg = load_profile(config_dir() / "task_pipeline.yaml", args.profile, args.set)
+        integrator.trainer(args.kind, cfg)  # a distiller the profile does not name: here
         expert = load_task_policy(args.expert, task)
         policy, report = train(task, expert, [Path(b) for b in args.bags], args.kind, cfg)
     except (ConfigError, TaskError, TaskBagError, PolicyFileError, OSError) as exc:

@@ -45,7 +45,7 @@ from acrl_sim.tasks.gym_adapter import GymTask
 from acrl_sim.tasks.registry import load_task
 from acrl_sim.world import ConfigError
 from gail_trainer.pipeline.profiles import config_dir, content_hash, load_profile
-from gail_trainer.task_pipeline import distill, learners, report
+from gail_trainer.task_pipeline import distill, integrator, learners, report
 from gail_trainer.task_pipeline.evaluate import TaskRollout, evaluate
 
 #: the seed offset of the final evaluations (training's evaluations use others)
@@ -126,6 +126,7 @@ def parse(argv: list[str] | None) -> tuple[argparse.Namespace, Task, dict[str, A
     try:
         task = load_task(args.task, args.task_config)
         cfg = load_profile(config_dir() / "task_pipeline.yaml", args.profile, args.set)
+        integrator.trainer("recurrent", cfg)  # a distiller the profile does not name: here
     except (TaskError, ConfigError) as exc:
         print(f"task_job: error: {exc}", file=sys.stderr)
         sys.exit(2)
@@ -156,8 +157,9 @@ def _distil_stage(
 ) -> dict[str, Any]:
     """One lambda-free distiller from the saved demos (a stage; may run in a worker process)."""
     demo, ref = distill.load_demos(demo_path)
-    trainer = distill.train_recurrent if kind == "recurrent" else distill.train_memoryless
-    policy, rep = trainer(task, demo, cfg, load_task_policy(out / "expert.json", task), ref)
+    policy, rep = integrator.trainer(kind, cfg)(
+        task, demo, cfg, load_task_policy(out / "expert.json", task), ref
+    )
     save_policy(policy, out / f"{kind}.json")
     return {
         "wall_s": rep["wall_s"],
