@@ -11,17 +11,17 @@ the distance to each edge), so a policy with memory over the features alone can 
 expert does, and keep its per-run guarantee. A memoryless pi(s) can match it only in
 expectation.
 
-**Recurrent** (``gaussian_gru`` in the policy file): a GRU of ``recurrent_hidden`` units over the
-features, a linear head squashed by tanh onto the action box, fitted by mean squared error to the
-expert's actions (scaled to [-1, 1]). Every run is one sequence from its step 0 with a zero
-hidden state, as at execution; backpropagation is truncated to ``recurrent_chunk`` steps with the
-hidden state carried across windows, so the memory spans the whole run. Every
-``recurrent_eval_every`` epochs the policy is evaluated under the expert's own per-run
-criterion and, on a task with an objective, against the expert's objective less
-``objective_tolerance`` of it (a student that meets the requirements by giving up the
-objective, e.g. a HalfCheetah that stands still, is not where to stop); both are confirmed on
-fresh seeds. Training stops at the first confirmed evaluation (the one exported), else the
-last is exported.
+**Recurrent**, ``recurrent_memory: gru`` (``gaussian_gru`` in the policy file; the default
+memory is :mod:`integrator`'s units, which can hold lambda exactly where a GRU drifts): a GRU of
+``recurrent_hidden`` units over the features, a linear head squashed by tanh onto the action
+box, fitted by mean squared error to the expert's actions (scaled to [-1, 1]). Every run is one
+sequence from its step 0 with a zero hidden state, as at execution; backpropagation is truncated
+to ``recurrent_chunk`` steps with the hidden state carried across windows, so the memory spans
+the whole run. Every ``recurrent_eval_every`` epochs the policy is evaluated under the expert's
+own per-run criterion and, on a task with an objective, against the expert's objective less
+``objective_tolerance`` of it (a student that meets the requirements by giving up the objective,
+e.g. a HalfCheetah that stands still, is not where to stop); both are confirmed on fresh seeds.
+Training stops at the first confirmed evaluation (the one exported), else the last is exported.
 
 **Memoryless**: an MLP on the features with the same head and loss, judged in expectation
 after every block of ``memoryless_epochs / (memoryless_rounds + 1)`` epochs and stopped, as the

@@ -2,11 +2,12 @@
 
 Each stage's time is a probe's rate times the profile's budget: SAC's transitions per second
 (updates included) for the three learners, one evaluation run's step rate for the evaluations
-and the DAgger runs, and one GRU window's rate for the recurrent epochs. Stages that run side by
-side (``workers`` > 1) share the machine's cores evenly (:func:`side_by_side`), which is
-optimistic: three SAC learners on two cores here ran at 0.58 of one alone, not 0.67. The
-expert's budget is a maximum (it stops at its confirmed criterion); the baselines are counted
-at it (or at ``baseline_budget``, when the three run side by side).
+and the DAgger runs, one GRU window's rate for the recurrent epochs (or one batch of the
+integrator policy's head, for its epochs). Stages that run side by side (``workers`` > 1) share
+the machine's cores evenly (:func:`side_by_side`), which is optimistic: three SAC learners on
+two cores here ran at 0.58 of one alone, not 0.67. The expert's budget is a maximum (it stops at
+its confirmed criterion); the baselines are counted at it (or at ``baseline_budget``, when the
+three run side by side).
 """
 
 from __future__ import annotations
@@ -66,6 +67,22 @@ def _gru_rate(task: Task, cfg: dict[str, Any]) -> float:
     return w * b / (time.perf_counter() - t0)
 
 
+def _head_rate(task: Task, cfg: dict[str, Any]) -> float:
+    """Pairs per second of the integrator policy's MLP head (one BC batch)."""
+    from gail_trainer.task_pipeline.distill import _mlp
+
+    k = len(task.feature_names) + task.num_constraints
+    net = _mlp(k, list(cfg["integrator_hidden"]), task.action_dim)
+    opt = torch.optim.Adam(net.parameters())
+    x = torch.zeros(4096, k)
+    t0 = time.perf_counter()
+    for _ in range(4):
+        opt.zero_grad()
+        net(x).pow(2).mean().backward()
+        opt.step()
+    return 4 * 4096 / (time.perf_counter() - t0)
+
+
 def side_by_side(costs: list[float], workers: int, cores: int | None = None) -> float:
     """The wall time of independent stages of one-core ``costs`` (seconds) in up to
     ``workers`` processes on ``cores`` cores: no less than their work over the cores in use,
@@ -85,7 +102,15 @@ def estimate(task: Task, cfg: dict[str, Any]) -> dict[str, Any]:
     evals = cfg["expert_budget"] // cfg["eval_every"]
     eval_s = run / ev
     demo_steps = cfg["demo_steps"] or run
-    recurrent_evals = max(1, cfg["recurrent_epochs"] // cfg["recurrent_eval_every"])
+    demo_pairs = cfg["demo_runs"] * demo_steps
+    evaluation = 3 * eval_s + cfg["dagger_runs"] * demo_steps / ev / cfg["eval_runs"]
+    head = _head_rate(task, cfg) if cfg["recurrent_memory"] == "integrator" else None
+    if head is not None:
+        rounds = cfg["integrator_rounds"] + 1
+        recurrent = rounds * (cfg["integrator_epochs"] * demo_pairs / head + evaluation)
+    else:
+        evals = max(1, cfg["recurrent_epochs"] // cfg["recurrent_eval_every"])
+        recurrent = cfg["recurrent_epochs"] * demo_pairs / gru + evals * evaluation
     side = 1 if cfg["workers"] > 1 else 2  # the two distillers
     expert = cfg["expert_budget"] / sac + 2 * evals * eval_s
     baseline = budget / sac + budget // cfg["eval_every"] * eval_s
@@ -99,9 +124,7 @@ def estimate(task: Task, cfg: dict[str, Any]) -> dict[str, Any]:
         "demos": demo_steps / ev * cfg["demo_runs"] / cfg["eval_runs"],
         # the memoryless learner beside the recurrent one; one after it, at the GRU's rate (an
         # MLP step costs less: an upper bound)
-        "distillers": cfg["recurrent_epochs"] * cfg["demo_runs"] * demo_steps / gru
-        + recurrent_evals * (3 * eval_s + cfg["dagger_runs"] * demo_steps / ev / cfg["eval_runs"])
-        + (side - 1) * cfg["memoryless_epochs"] * cfg["demo_runs"] * demo_steps / gru,
+        "distillers": recurrent + (side - 1) * cfg["memoryless_epochs"] * demo_pairs / gru,
         "graph": 3 * (15.0 + cfg["graph_steps"] / 100.0) if cfg["graph_steps"] else 0.0,
     }
     return {
@@ -111,6 +134,7 @@ def estimate(task: Task, cfg: dict[str, Any]) -> dict[str, Any]:
             "sac_transitions_per_s": round(sac, 1),
             "eval_steps_per_s": round(ev, 1),
             "gru_steps_per_s": round(gru, 1),
+            **({} if head is None else {"head_pairs_per_s": round(head, 1)}),
         },
     }
 
