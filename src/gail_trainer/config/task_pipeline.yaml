@@ -103,6 +103,8 @@ benchmark:
   stop_on_criterion: false
   final_runs: 100
   demo_runs: 64
+  recurrent_memory: gru      # HalfCheetah's cost is 1[velocity > threshold], not linear in
+                             #   its features: integrator units cannot be Algorithm 2 there
   recurrent_epochs: 20
   recurrent_eval_every: 5
   recurrent_chunk: 250
