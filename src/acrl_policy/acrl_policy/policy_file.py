@@ -82,6 +82,12 @@ from typing import Any
 
 import numpy as np
 
+from acrl_policy.architectures import (
+    ARCHITECTURES,
+    KIND_ARCHITECTURES,
+    KINDS,
+    expected_shapes,
+)
 from acrl_policy.features import (
     position_tiles,
     sample_directions,
@@ -93,22 +99,6 @@ from acrl_policy.features import (
 
 FORMAT = "acrl-policy"
 VERSION = 1
-ARCHITECTURES = (
-    "squashed_gaussian_mlp",
-    "gaussian_mlp",
-    "categorical_direction_mlp",
-    "categorical_direction_gru",
-    "gaussian_gru",
-    "integrator_mlp",
-)
-#: expert: pi(s, lambda); distilled: memoryless pi(s); recurrent: pi(s_t | s_0..s_t)
-KINDS = ("expert", "distilled", "recurrent")
-#: the architecture a kind may have
-KIND_ARCHITECTURES = {
-    "expert": ARCHITECTURES[:3],
-    "distilled": ARCHITECTURES[:3],
-    "recurrent": ("categorical_direction_gru", "gaussian_gru", "integrator_mlp"),
-}
 ACTIVATIONS = {"relu": lambda x: np.maximum(x, 0.0), "tanh": np.tanh}
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 #: the most tile indicators a policy file may ask for (its input is dense)
@@ -444,69 +434,6 @@ def _read_arrays(npz: Path, blob: bytes) -> dict[str, np.ndarray]:
         ) from None
 
 
-def _expected_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
-    if arch["type"] == "gaussian_gru":
-        h, a = int(arch["hidden_size"]), int(arch["action_dim"])
-        width = int(arch.get("head_hidden") or 0)
-        shapes = {
-            "gru.weight_ih": (3 * h, arch["obs_dim"]),
-            "gru.weight_hh": (3 * h, h),
-            "gru.bias_ih": (3 * h,),
-            "gru.bias_hh": (3 * h,),
-            "mu.weight": (a, width or h),
-            "mu.bias": (a,),
-        }
-        if width:  # a tanh layer over [hidden state, input] before the mean
-            shapes["head.weight"] = (width, h + arch["obs_dim"])
-            shapes["head.bias"] = (width,)
-        return shapes
-    if arch["type"] == "integrator_mlp":
-        m, k, a = int(arch["memory_size"]), int(arch["obs_dim"]), int(arch["action_dim"])
-        sizes = [k + m, *arch["hidden"]]
-        shapes = {
-            "memory.weight_hh": (m, m),
-            "memory.weight_ih": (m, k),
-            "memory.bias": (m,),
-        }
-        for i in range(len(arch["hidden"])):
-            shapes[f"hidden.{i}.weight"] = (sizes[i + 1], sizes[i])
-            shapes[f"hidden.{i}.bias"] = (sizes[i + 1],)
-        shapes["mu.weight"], shapes["mu.bias"] = (a, sizes[-1]), (a,)
-        return shapes
-    if arch["type"] == "categorical_direction_gru":
-        h, k = int(arch["hidden_size"]), int(arch["directions"])
-        shapes = {
-            "gru.weight_ih": (3 * h, arch["obs_dim"]),
-            "gru.weight_hh": (3 * h, h),
-            "gru.bias_ih": (3 * h,),
-            "gru.bias_hh": (3 * h,),
-            "logits.weight": (k, h),
-            "logits.bias": (k,),
-        }
-        width = int(arch.get("head_hidden") or 0)
-        if width:  # a tanh layer over [hidden state, input] before the logits
-            shapes["head.weight"] = (width, h + arch["obs_dim"])
-            shapes["head.bias"] = (width,)
-            shapes["logits.weight"] = (k, width)
-        return shapes
-    sizes = [arch["obs_dim"], *arch["hidden"]]
-    shapes: dict[str, tuple[int, ...]] = {}
-    for k in range(len(arch["hidden"])):
-        shapes[f"hidden.{k}.weight"] = (sizes[k + 1], sizes[k])
-        shapes[f"hidden.{k}.bias"] = (sizes[k + 1],)
-    a = arch["action_dim"]
-    if arch["type"] == "categorical_direction_mlp":
-        k = int(arch["directions"])
-        shapes["logits.weight"], shapes["logits.bias"] = (k, sizes[-1]), (k,)
-        return shapes
-    shapes["mu.weight"], shapes["mu.bias"] = (a, sizes[-1]), (a,)
-    if arch["type"] == "squashed_gaussian_mlp":
-        shapes["log_std.weight"], shapes["log_std.bias"] = (a, sizes[-1]), (a,)
-    else:
-        shapes["log_std"] = (a,)
-    return shapes
-
-
 def _geometry(world: dict[str, Any]) -> dict[str, Any]:
     """What of a task's ``world`` a policy depends on: the square, the step, the discs."""
     return {
@@ -612,7 +539,7 @@ def load_policy(
         if hashlib.sha256(blob).hexdigest() != meta["weights"]["sha256"]:
             raise PolicyFileError(f"weights {npz.name} do not match their sha256 (truncated?)")
         weights = _read_arrays(npz, blob)
-        expected = _expected_shapes(arch)
+        expected = expected_shapes(arch)
         got = {k: tuple(v.shape) for k, v in weights.items()}
         if got != expected:
             raise PolicyFileError(f"weights {sorted(got.items())} do not match the architecture")

@@ -4,9 +4,9 @@ integrator units and an MLP head (``integrator_mlp`` in the policy file). No ROS
 **Why.** Under Algorithm 2 with T_0 = 1, lambda_(t+1) = max(0, lambda_t - eta (r_t - c)), and
 r_t is a function of s_(t+1). Where the task's constraint rewards are linear in its features
 (``diff_drive``: the dock and hazard indicators), lambda_t is exactly an integrator unit
-``m_t = max(0, U m_(t-1) + W x_t + b)`` over the features seen so far. A GRU can only
-approximate such a unit over a 3,000-step run: on ``diff_drive`` the GRU student's imitation
-JS stayed at 0.80 to 0.84 (``docs/experiments/2026-12-20-diff-drive-imitation-longer-dagger.md``).
+``m_t = max(0, U m_(t-1) + W x_t + b)`` over the features seen so far, where a GRU, whose
+gated state saturates, can only approximate it over a long run (the measurements:
+``docs/tasks.md``).
 
 **Memory** (one unit per constraint): fitted by least squares to the lambda the expert acted
 on in the demos (scaled by the task's ``lambda_scale``), a privileged target of training only:
