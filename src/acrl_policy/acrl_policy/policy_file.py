@@ -313,20 +313,15 @@ class Policy:
         recurrent policy takes its runs' ``memory`` (:meth:`initial_memory`) and advances it in
         place by this step, so call it exactly once per step of each run."""
         obs = self.observe(states, lambdas, dense_tiles=False)
+        if self._recurrent and (memory is None or memory.shape != (len(obs), self.hidden_size)):
+            raise ValueError(
+                f"{self.path}: a recurrent policy needs memory of shape "
+                f"({len(obs)}, {self.hidden_size}) (initial_memory)"
+            )
         if self._integrator:
-            if memory is None or memory.shape != (len(obs), self.hidden_size):
-                raise ValueError(
-                    f"{self.path}: a recurrent policy needs memory of shape "
-                    f"({len(obs)}, {self.hidden_size}) (initial_memory)"
-                )
             memory[...] = self.integrator_step(obs, memory)
             a = np.tanh(self._head(np.concatenate([obs, memory[:, :-1]], axis=-1))[1])
         elif self._recurrent:
-            if memory is None or memory.shape != (len(obs), self.hidden_size):
-                raise ValueError(
-                    f"{self.path}: a recurrent policy needs memory of shape "
-                    f"({len(obs)}, {self.hidden_size}) (initial_memory)"
-                )
             memory[...] = self.gru_step(obs, memory)
             if self._gaussian_gru:  # the fitted mean action, squashed into the box
                 a = np.tanh(self.memory_logits(obs, memory))
