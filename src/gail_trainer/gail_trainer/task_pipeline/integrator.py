@@ -21,10 +21,10 @@ T_0 > 1, the units are an approximation and these figures say how good.
 run (as at execution). After every ``integrator_epochs`` epochs, a round: the policy is judged
 under the expert's per-run criterion with the objective at its floor, confirmed on fresh seeds,
 and by its imitation JS against its limit (:func:`distill.imitation`). Training stops at the
-first round that meets all three; else, given the expert, ``dagger_runs`` runs of the student
-are labelled with the expert's action at Algorithm 2's lambda along them and added. After
-``integrator_rounds`` rounds, the confirmed round with the least imitation JS is exported (else
-the last).
+first round that meets all three (a task without a top view has no imitation JS: the first
+confirmed round); else, given the expert, ``dagger_runs`` runs of the student are labelled with
+the expert's action at Algorithm 2's lambda along them and added. After ``integrator_rounds``
+rounds, the confirmed round with the least imitation JS is exported (else the last).
 """
 
 from __future__ import annotations
