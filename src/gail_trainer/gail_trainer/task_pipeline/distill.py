@@ -193,22 +193,28 @@ def _mlp(k: int, hidden: list[int], a: int) -> torch.nn.Sequential:
     return torch.nn.Sequential(*layers, torch.nn.Linear(k, a))
 
 
-def _export_mlp(net: torch.nn.Sequential, task: Task, extra: dict[str, Any]) -> Policy:
+def mlp_weights(net: torch.nn.Sequential) -> tuple[dict[str, np.ndarray], list[int]]:
+    """An :func:`_mlp`'s weights under the policy file's names (``hidden.K.*``, ``mu.*``) and
+    its hidden widths."""
     lins = [m for m in net if isinstance(m, torch.nn.Linear)]
     weights: dict[str, np.ndarray] = {}
-    for i, lin in enumerate(lins[:-1]):
-        weights[f"hidden.{i}.weight"] = lin.weight.detach().numpy().astype(np.float64)
-        weights[f"hidden.{i}.bias"] = lin.bias.detach().numpy().astype(np.float64)
-    weights["mu.weight"] = lins[-1].weight.detach().numpy().astype(np.float64)
-    weights["mu.bias"] = lins[-1].bias.detach().numpy().astype(np.float64)
+    for i, lin in enumerate(lins):
+        name = f"hidden.{i}" if i < len(lins) - 1 else "mu"
+        weights[f"{name}.weight"] = lin.weight.detach().numpy().astype(np.float64)
+        weights[f"{name}.bias"] = lin.bias.detach().numpy().astype(np.float64)
+    return weights, [lin.out_features for lin in lins[:-1]]
+
+
+def _export_mlp(net: torch.nn.Sequential, task: Task, extra: dict[str, Any]) -> Policy:
+    weights, hidden = mlp_weights(net)
     # a squashed Gaussian at the smallest std: its mean is the fitted action
     weights["log_std.weight"] = np.zeros_like(weights["mu.weight"])
     weights["log_std.bias"] = np.full_like(weights["mu.bias"], LOG_STD_MIN)
     arch = {
         "type": "squashed_gaussian_mlp",
         "activation": "relu",
-        "hidden": [lin.out_features for lin in lins[:-1]],
-        "obs_dim": lins[0].in_features,
+        "hidden": hidden,
+        "obs_dim": net[0].in_features,
     }
     return make_task_policy("distilled", task, arch, weights, extra)
 

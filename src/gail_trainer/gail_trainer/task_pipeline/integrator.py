@@ -41,7 +41,7 @@ from acrl_policy.task_policy import make_task_policy
 from acrl_sim.tasks.api import Task
 from acrl_sim.world import ConfigError
 from gail_trainer.task_pipeline import distill
-from gail_trainer.task_pipeline.evaluate import TaskRollout, rollout
+from gail_trainer.task_pipeline.evaluate import TaskRollout
 from gail_trainer.threads import set_threads
 
 
@@ -80,21 +80,15 @@ def run_memory(weights: dict[str, np.ndarray], features: np.ndarray) -> np.ndarr
 
 
 def _export(memory: dict[str, np.ndarray], head: torch.nn.Sequential, task: Task) -> Policy:
-    lins = [mod for mod in head if isinstance(mod, torch.nn.Linear)]
-    weights = dict(memory)
-    for i, lin in enumerate(lins[:-1]):
-        weights[f"hidden.{i}.weight"] = lin.weight.detach().numpy().astype(np.float64)
-        weights[f"hidden.{i}.bias"] = lin.bias.detach().numpy().astype(np.float64)
-    weights["mu.weight"] = lins[-1].weight.detach().numpy().astype(np.float64)
-    weights["mu.bias"] = lins[-1].bias.detach().numpy().astype(np.float64)
+    weights, hidden = distill.mlp_weights(head)
     arch = {
         "type": "integrator_mlp",
         "activation": "relu",
         "memory_size": int(len(memory["memory.bias"])),
         "obs_dim": len(task.feature_names),
-        "hidden": [lin.out_features for lin in lins[:-1]],
+        "hidden": hidden,
     }
-    return make_task_policy("recurrent", task, arch, weights)
+    return make_task_policy("recurrent", task, arch, {**memory, **weights})
 
 
 def _pairs(memory: dict[str, np.ndarray], features: np.ndarray, labels: np.ndarray):
@@ -171,18 +165,12 @@ def train_integrator(
         if imitated:
             break
         if rnd < cfg["integrator_rounds"] and expert is not None and cfg["dagger_runs"]:
-            ro = rollout(
-                pol,
-                task,
-                cfg["dagger_runs"],
-                steps,
-                distill.DAGGER_SEED + 3000 + rnd,
-                True,
-                keep_states=False,
-                keep_demo=True,
-                labeller=expert,
+            fx, fy = _pairs(
+                memory,
+                *distill.dagger_round(
+                    pol, expert, task, cfg["dagger_runs"], steps, distill.DAGGER_SEED + 3000 + rnd
+                ),
             )
-            fx, fy = _pairs(memory, ro.features, distill.scaled_actions(task, ro.labels))
             x, y = torch.cat([x, fx]), torch.cat([y, fy])
     exported_round, exported = (best[1], best[2]) if best is not None else (rnd, pol)
     report = {
