@@ -32,11 +32,11 @@ default:
   demo_sampled: true         # demos execute the expert's sampled actions, labelled with its mean
   recurrent_memory: integrator  # integrator: units that can hold lambda exactly, an MLP head
                              #   (integrator_*); gru: a GRU over the features (recurrent_*)
-  integrator_hidden: [256, 256]
-  integrator_lr: 0.001
-  integrator_epochs: 5       # BC epochs of the head (each as many pairs as the demos) between
+  integrator_hidden: [128, 128]
+  integrator_lr: 0.003       # each round's start; a cosine down to 1 % of it within the round
+  integrator_epochs: 10      # BC epochs of the head (each as many pairs as the demos) between
                              #   two rounds (an evaluation, then a DAgger round)
-  integrator_rounds: 3       # DAgger rounds at most; stops once criterion and imitation are met
+  integrator_rounds: 5       # DAgger rounds at most; stops once criterion and imitation are met
   recurrent_hidden: 64
   recurrent_head: 128        # a tanh layer over [memory, features] before the action (0: none)
   recurrent_epochs: 60

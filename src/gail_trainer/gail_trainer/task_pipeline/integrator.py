@@ -18,7 +18,8 @@ T_0 > 1, the units are an approximation and these figures say how good.
 
 **Head**: an MLP over ``[x_t, m_t]`` fitted by mean squared error to the expert's mean action
 (scaled to [-1, 1]) at the demos' states, with ``m_t`` the fitted memory's own value along each
-run (as at execution). After every ``integrator_epochs`` epochs, a round: the policy is judged
+run (as at execution), by Adam with a cosine learning rate from ``integrator_lr`` to 1 % of it
+within every round. After every ``integrator_epochs`` epochs, a round: the policy is judged
 under the expert's per-run criterion with the objective at its floor, confirmed on fresh seeds,
 and by its imitation JS against its limit (:func:`distill.imitation`). Training stops at the
 first round that meets all three (a task without a top view has no imitation JS: the first
@@ -43,6 +44,9 @@ from acrl_sim.world import ConfigError
 from gail_trainer.task_pipeline import distill
 from gail_trainer.task_pipeline.evaluate import TaskRollout
 from gail_trainer.threads import set_threads
+
+#: pairs per gradient step of the head
+BATCH = 4096
 
 
 def fit_memory(
@@ -121,6 +125,12 @@ def train_integrator(
     steps, n = demo.features.shape[0], len(x)
     head = distill._mlp(x.shape[1], list(cfg["integrator_hidden"]), task.action_dim)
     opt = torch.optim.Adam(head.parameters(), lr=cfg["integrator_lr"])
+    # a cosine from integrator_lr to 1 % of it within every round, restarted at each round's
+    # new data (the measured recipe: docs/experiments/2026-12-21-diff-drive-head-recipe.md)
+    batches = cfg["integrator_epochs"] * -(-n // BATCH)
+    sched = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(
+        opt, T_0=batches, eta_min=0.01 * cfg["integrator_lr"]
+    )
     floor = distill.objective_floor(expert, task, cfg)
     gen = torch.Generator().manual_seed(cfg["seed"])
     history: list[dict[str, Any]] = []
@@ -132,12 +142,13 @@ def train_integrator(
         for _ in range(cfg["integrator_epochs"]):
             # an epoch: as many pairs as the demos have, drawn from all the data
             order, total = torch.randperm(len(x), generator=gen)[:n], 0.0
-            for start in range(0, n, 4096):
-                idx = order[start : start + 4096]
+            for start in range(0, n, BATCH):
+                idx = order[start : start + BATCH]
                 loss = ((torch.tanh(head(x[idx])) - y[idx]) ** 2).mean()
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
+                sched.step()
                 total += loss.item() * len(idx)
             epochs += 1
         pol = _export(memory, head, task)
