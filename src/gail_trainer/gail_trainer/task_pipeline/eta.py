@@ -116,6 +116,8 @@ def estimate(task: Task, cfg: dict[str, Any]) -> dict[str, Any]:
     baseline = budget / sac + budget // cfg["eval_every"] * eval_s
     if cfg["baseline_budget"]:  # the three learners side by side
         learners = {"learners": side_by_side([expert, baseline, baseline], cfg["workers"])}
+    elif cfg["workers"] > 1:  # the baselines beside the expert, paced by it (three processes)
+        learners = {"learners": side_by_side([expert, baseline, baseline], 3)}
     else:
         learners = {"expert": expert, "baselines": side_by_side([baseline] * 2, cfg["workers"])}
     stages = {

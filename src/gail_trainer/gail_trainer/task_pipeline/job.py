@@ -7,7 +7,8 @@
 config hash (``--force`` redoes them):
 
 1. ``expert``: A-CRL (SAC on (s, lambda), Algorithm 1), stopped at its confirmed criterion;
-2. ``primal_dual`` and ``unconstrained``: SAC-Lagrangian and SAC on r_0, at the expert's budget;
+2. ``primal_dual`` and ``unconstrained``: SAC-Lagrangian and SAC on r_0, at the expert's budget
+   (with ``workers`` > 1, side by side with the expert, paced by it: :mod:`pace`);
 3. ``evaluate``: the three under Algorithm 2 over ``final_runs`` runs (seeded, fresh seeds);
 4. ``demos``: the expert's runs, the distillers' data (``demos.npz``);
 5. ``recurrent`` and ``memoryless``: the two lambda-free policies, evaluated the same way;
@@ -45,7 +46,7 @@ from acrl_sim.tasks.gym_adapter import GymTask
 from acrl_sim.tasks.registry import load_task
 from acrl_sim.world import ConfigError
 from gail_trainer.pipeline.profiles import config_dir, content_hash, load_profile
-from gail_trainer.task_pipeline import distill, integrator, learners, report
+from gail_trainer.task_pipeline import distill, integrator, learners, pace, report
 from gail_trainer.task_pipeline.evaluate import TaskRollout, evaluate
 
 #: the seed offset of the final evaluations (training's evaluations use others)
@@ -64,11 +65,12 @@ class Stages:
     ) -> dict[str, dict[str, Any]]:
         """Stages ``(name, key, fn, args)`` that do not depend on each other; those not up to
         date run ``fn(*args)`` in up to ``workers`` processes at once (one torch thread
-        each), or here when ``workers`` is 1."""
+        each), or here when ``workers`` is 1. A key may be a function of the results of the
+        stages before it in ``items`` (a stage paced by an earlier one): such a stage runs."""
         results: dict[str, dict[str, Any]] = {}
         todo = []
         for name, key, fn, args in items:
-            held = self._held(name, key)
+            held = None if callable(key) else self._held(name, key)
             if held is not None:
                 results[name] = held
             else:
@@ -80,19 +82,24 @@ class Stages:
                 print(f"[{', '.join(n for n, *_ in todo)}] running side by side", flush=True)
                 futures = {n: (k, pool.submit(fn, *args)) for n, k, fn, args in todo}
                 for name, (key, fut) in futures.items():
+                    key = key(results) if callable(key) else key
                     results[name] = self._record(name, key, fut.result(), t0)
         else:
             for name, key, fn, args in todo:
                 results[name] = self.run(name, key, lambda f=fn, a=args: f(*a))
         return results
 
-    def _held(self, name: str, key: Any) -> dict[str, Any] | None:
+    def stale(self, name: str, key: Any) -> bool:
+        """Whether stage ``name`` must run (no record with ``key``'s hash, or ``--force``)."""
         record = self.out / f"{name}.stage.json"
         if self.force or not record.exists():
+            return True
+        return json.loads(record.read_text()).get("hash") != content_hash(key)
+
+    def _held(self, name: str, key: Any) -> dict[str, Any] | None:
+        if self.stale(name, key):
             return None
-        data = json.loads(record.read_text())
-        if data.get("hash") != content_hash(key):
-            return None
+        data = json.loads((self.out / f"{name}.stage.json").read_text())
         print(f"[{name}] up to date ({data['hash']})", flush=True)
         self.timings[name] = 0.0
         return data["result"]
@@ -136,9 +143,15 @@ def parse(argv: list[str] | None) -> tuple[argparse.Namespace, Task, dict[str, A
 
 
 def _train_stage(
-    task: Task, cfg: dict[str, Any], learner: str, budget: int, out: Path
+    task: Task,
+    cfg: dict[str, Any],
+    learner: str,
+    budget: int | None,
+    out: Path,
+    pace_file: Path | None = None,
 ) -> dict[str, Any]:
-    """One SAC learner (a stage; may run in a worker process)."""
+    """One SAC learner (a stage; may run in a worker process); paced by ``pace_file``: see
+    :func:`learners.train`."""
     _, rep = learners.train(
         task,
         cfg,
@@ -147,6 +160,7 @@ def _train_stage(
         out / f"{learner}.json",
         out / f"{learner}.train.csv",
         out / "tb" / learner,
+        pace_file,
     )
     keys = ("env_steps", "wall_s", "env_steps_per_s", "reached_criterion_at", "exported_env_steps")
     return {k: rep[k] for k in keys} | {"multiplier_final": rep.get("multiplier_final")}
@@ -198,15 +212,33 @@ def run(
     t_job = time.monotonic()
 
     expert_stage = ("expert", base, _train_stage, (task, cfg, "expert", cfg["expert_budget"], out))
+    baseline_names = ("primal_dual", "unconstrained")
 
     def baselines(budget: int) -> list[tuple]:
         return [
             (learner, [base, learner, budget], _train_stage, (task, cfg, learner, budget, out))
-            for learner in ("primal_dual", "unconstrained")
+            for learner in baseline_names
         ]
 
     if cfg["baseline_budget"]:  # a fixed budget: the baselines need not wait for the expert
         trained = st.run_many([expert_stage, *baselines(cfg["baseline_budget"])], cfg["workers"])
+    elif cfg["workers"] > 1 and st.stale("expert", base):
+        # the expert's own transitions, known once it stops: the baselines train beside it,
+        # paced by its progress, and stop where it stopped (exactly as if they had waited)
+        pace_file = out / "expert.pace.json"
+        pace.write(pace_file)
+        lead = (*expert_stage[:3], (*expert_stage[3], pace_file))
+        paced = [
+            (
+                learner,
+                lambda done, lr=learner: [base, lr, done["expert"]["env_steps"]],
+                _train_stage,
+                (task, cfg, learner, None, out, pace_file),
+            )
+            for learner in baseline_names
+        ]
+        trained = st.run_many([lead, *paced], 1 + len(paced))
+        pace_file.unlink()
     else:  # the expert's own transitions, once it has stopped
         trained = st.run_many([expert_stage], 1)
         trained |= st.run_many(baselines(trained["expert"]["env_steps"]), cfg["workers"])

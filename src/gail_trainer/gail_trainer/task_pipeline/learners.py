@@ -29,6 +29,7 @@ from acrl_policy.policy_file import Policy
 from acrl_sim.tasks.api import Task
 from gail_trainer.expert.train_expert import EvalLog, make_sac, tensorboard_logger
 from gail_trainer.pipeline.profiles import content_hash
+from gail_trainer.task_pipeline import pace
 from gail_trainer.task_pipeline.envs import PrimalDualVecEnv, TaskVecEnv
 from gail_trainer.task_pipeline.evaluate import evaluate, log_row
 from gail_trainer.task_pipeline.policy import sac_policy
@@ -106,14 +107,21 @@ def train(
     task: Task,
     cfg: dict[str, Any],
     learner: str,
-    budget: int,
+    budget: int | None,
     out: str | Path | None = None,
     log_path: str | Path | None = None,
     tensorboard: str | Path | None = None,
+    pace_file: str | Path | None = None,
 ) -> tuple[Policy, dict[str, Any]]:
-    """Train ``learner`` for at most ``budget`` transitions; the policy and a report."""
+    """Train ``learner`` for at most ``budget`` transitions; the policy and a report.
+
+    With ``pace_file`` the expert writes its progress there, and a baseline given no
+    ``budget`` trains beside it at its budget (:mod:`pace`)."""
     if learner not in LEARNERS:
         raise ValueError(f"learner {learner!r}: one of {', '.join(LEARNERS)}")
+    lead = learner == "expert"
+    if budget is None and (pace_file is None or lead):
+        raise ValueError("a budget, or for a baseline a pace file to follow the expert's")
     set_threads(cfg["torch_threads"])
     torch.manual_seed(cfg["seed"])
     mode = {"expert": "augmented", "unconstrained": "objective", "primal_dual": "plain"}[learner]
@@ -126,9 +134,23 @@ def train(
         model.set_logger(tb)
     log = EvalLog(log_path, tb)
     cb = TaskEvalCallback(cfg, task, learner, log)
+    callbacks: list[BaseCallback] = [cb]
+    if pace_file is not None:
+        pacer = pace.Lead if lead else pace.Follow
+        callbacks.append(pacer(Path(pace_file)))
     t0 = time.monotonic()
-    model.learn(budget, callback=cb)
+    try:
+        model.learn(budget or cfg["expert_budget"], callback=callbacks)
+    except pace.Stopped as stop:  # at the expert's count: as learn(budget) would have ended
+        budget = stop.env_steps
+        for c in callbacks:
+            c.on_training_end()
+    except BaseException as exc:
+        if pace_file is not None and lead:
+            pace.write(Path(pace_file), abort=f"{type(exc).__name__}: {exc}")
+        raise
     wall = time.monotonic() - t0
+    budget = budget or int(model.num_timesteps)  # a follower whose expert used its whole budget
     exported = cb.reached_policy
     report: dict[str, Any] = {
         "learner": learner,
