@@ -92,6 +92,32 @@ def test_the_integrator_student_learns_its_teacher_and_keeps_its_memory():
     assert error(policy) < 0.5 * error(untrained)
 
 
+@pytest.mark.parametrize("confirmed", [True, False])
+def test_rounds_outside_the_imitation_limit_are_judged_last_by_their_js(monkeypatch, confirmed):
+    """No round within its imitation limit: none is evaluated on the criterion until the end,
+    then the round of least JS that is confirmed is exported (else the last)."""
+    task = DiffDriveTask()
+    expert, demo = _wander(task, 16, 100, seed=4)
+    cfg = load_profile(config_dir() / "task_pipeline.yaml", "tiny")
+    cfg.update(integrator_rounds=2, integrator_epochs=1, dagger_runs=2, eval_runs=2)
+    js = iter([0.5, 0.2, 0.3])
+    monkeypatch.setattr(
+        distill, "imitation", lambda *a: {"js": next(js), "limit": 0.1, "met": False}
+    )
+    judged = []
+    monkeypatch.setattr(distill, "_good", lambda summary, floor: judged.append(1) or confirmed)
+    policy, report = integrator.train_integrator(task, demo, cfg, expert, np.zeros((101, 16, 3)))
+    rows = report["epochs"]
+    assert [r["imitation_js"] for r in rows] == [0.5, 0.2, 0.3]
+    assert not report["imitation_met"] and report["stopped_at_criterion"] is confirmed
+    if confirmed:  # round 1 (JS 0.2) judged first, confirmed: the others never evaluated
+        assert report["exported_round"] == 1 and len(judged) == 2  # evaluation + confirmation
+        assert [r.get("judged") for r in rows] == [False, None, False] and "margin" in rows[1]
+    else:  # every round judged, in order of JS, none confirmed: the last is exported
+        assert report["exported_round"] == 2 and len(judged) == 3
+        assert all("margin" in r and "judged" not in r for r in rows)
+
+
 def test_an_unknown_recurrent_memory_is_one_line_and_exit_2(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.run(

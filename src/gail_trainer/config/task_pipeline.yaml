@@ -36,7 +36,7 @@ default:
   integrator_lr: 0.003       # each round's start; a cosine down to 1 % of it within the round
   integrator_epochs: 10      # BC epochs of the head (each as many pairs as the demos) between
                              #   two rounds (an evaluation, then a DAgger round)
-  integrator_rounds: 5       # DAgger rounds at most; stops once criterion and imitation are met
+  integrator_rounds: 11      # DAgger rounds at most; stops once criterion and imitation are met
   recurrent_hidden: 64
   recurrent_head: 128        # a tanh layer over [memory, features] before the action (0: none)
   recurrent_epochs: 60

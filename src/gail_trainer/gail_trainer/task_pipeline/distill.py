@@ -246,9 +246,26 @@ def _judge(
     ref: np.ndarray | None,
     n: int,
     floor: float | None = None,
+    imitation_first: bool = False,
 ) -> dict[str, Any]:
     """One evaluation row: the criterion and the objective against ``floor``, their
-    confirmation on fresh seeds, the imitation JS."""
+    confirmation on fresh seeds, the imitation JS. With ``imitation_first``, a policy outside
+    its imitation limit is not evaluated further (``judged`` False); the seeds do not depend on
+    it, so a row it does judge is the one it would have been."""
+    imit = imitation(policy, task, ref, cfg["deterministic"], EVAL_SEED + 500 + n)
+    js = {} if imit is None else {"imitation_js": imit["js"], "imitation_limit": imit["limit"]}
+    if imitation_first and imit is not None and not imit["met"]:
+        return {"judged": False, "confirmed": False, **js}
+    row = criterion_row(policy, task, cfg, kind, n, floor)
+    row.update(js)
+    return row
+
+
+def criterion_row(
+    policy: Policy, task: Task, cfg: dict[str, Any], kind: str, n: int, floor: float | None
+) -> dict[str, Any]:
+    """The criterion and the objective against ``floor`` (seeds ``EVAL_SEED + n``), and their
+    confirmation on fresh seeds when they hold (``CONFIRM_SEED + n``)."""
     det = cfg["deterministic"]
     summary, _ = evaluate(
         policy, task, kind, cfg["eval_runs"], seed=EVAL_SEED + n, deterministic=det
@@ -256,9 +273,6 @@ def _judge(
     row: dict[str, Any] = {"margin": summary["margin"], **log_row(summary), "confirmed": False}
     if floor is not None:
         row["objective_floor"] = round(floor, 5)
-    imit = imitation(policy, task, ref, det, EVAL_SEED + 500 + n)
-    if imit is not None:
-        row.update(imitation_js=imit["js"], imitation_limit=imit["limit"])
     # the stop is the criterion with the objective at its floor, confirmed; imitation is
     # reported beside it (between two deterministic policies, each tracing a thin limit cycle,
     # occupancy JS is far stricter than the task: see the module)

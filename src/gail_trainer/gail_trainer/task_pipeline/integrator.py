@@ -24,8 +24,11 @@ under the expert's per-run criterion with the objective at its floor, confirmed 
 and by its imitation JS against its limit (:func:`distill.imitation`). Training stops at the
 first round that meets all three (a task without a top view has no imitation JS: the first
 confirmed round); else, given the expert, ``dagger_runs`` runs of the student are labelled with
-the expert's action at Algorithm 2's lambda along them and added. After ``integrator_rounds``
-rounds, the confirmed round with the least imitation JS is exported (else the last).
+the expert's action at Algorithm 2's lambda along them and added. A round outside its
+imitation limit is not evaluated further (the criterion's two evaluations, 2 x ``eval_runs``
+runs, cost about what the JS and a DAgger round cost together). If no round meets the limit
+within ``integrator_rounds`` rounds, the rounds are judged in order of their JS and the first
+confirmed one is exported (else the last): the confirmed round of least imitation JS.
 """
 
 from __future__ import annotations
@@ -134,8 +137,8 @@ def train_integrator(
     floor = distill.objective_floor(expert, task, cfg)
     gen = torch.Generator().manual_seed(cfg["seed"])
     history: list[dict[str, Any]] = []
-    best: tuple[float, int, Policy] | None = None  # the confirmed round of least JS
-    imitated = False
+    unjudged: list[tuple[float, int, Policy]] = []  # rounds outside the imitation limit
+    chosen: tuple[int, Policy] | None = None
     epochs = 0
     for rnd in range(cfg["integrator_rounds"] + 1):
         total = 0.0
@@ -157,24 +160,16 @@ def train_integrator(
             "epoch": epochs,
             "mse": round(total / n, 6),
             "pairs": len(x),
-            **distill._judge(pol, task, cfg, "recurrent", ref, 2000 + rnd, floor),
+            **distill._judge(pol, task, cfg, "recurrent", ref, 2000 + rnd, floor, True),
             "wall_s": round(time.monotonic() - t0, 1),
         }
-        imitated = row["confirmed"] and row.get("imitation_js", 0.0) <= row.get(
-            "imitation_limit", 0.0
-        )
-        print(
-            f"[integrator] round {rnd}: mse {row['mse']:.5f}, margin {row['margin']:+.4f}, "
-            f"imitation JS {row.get('imitation_js', float('nan')):.4f} / "
-            f"{row.get('imitation_limit', float('nan')):.4f}, confirmed {row['confirmed']} "
-            f"({row['wall_s']:.0f} s)",
-            flush=True,
-        )
+        _say(row)
         history.append(row)
-        if row["confirmed"] and (best is None or row.get("imitation_js", 0.0) < best[0]):
-            best = (row.get("imitation_js", 0.0), rnd, pol)
-        if imitated:
+        if row["confirmed"]:  # within its imitation limit (if any) and confirmed: the stop
+            chosen = (rnd, pol)
             break
+        if row.get("judged") is False:
+            unjudged.append((row["imitation_js"], rnd, pol))
         if rnd < cfg["integrator_rounds"] and expert is not None and cfg["dagger_runs"]:
             fx, fy = _pairs(
                 memory,
@@ -183,19 +178,42 @@ def train_integrator(
                 ),
             )
             x, y = torch.cat([x, fx]), torch.cat([y, fy])
-    exported_round, exported = (best[1], best[2]) if best is not None else (rnd, pol)
+    imitated = chosen is not None
+    # no round within the imitation limit: the round of least JS whose criterion is confirmed
+    for _, r, p in sorted(unjudged, key=lambda c: c[:2]) if chosen is None else ():
+        history[r].pop("judged")
+        history[r].update(distill.criterion_row(p, task, cfg, "recurrent", 2000 + r, floor))
+        _say(history[r])
+        if history[r]["confirmed"]:
+            chosen = (r, p)
+            break
+    exported_round, exported = chosen if chosen is not None else (rnd, pol)
     report = {
         "learner": "integrator memory (least squares) + MLP head (BC)"
         + (" with DAgger" if expert is not None and cfg["dagger_runs"] else ""),
         "memory_fit": {k: float(f"{v:.3e}") for k, v in fit.items()},
         "epochs": history,
-        "stopped_at_criterion": best is not None,
+        "stopped_at_criterion": chosen is not None,
         "imitation_met": imitated,
         "exported_round": exported_round,
         "wall_s": round(time.monotonic() - t0, 1),
     }
     exported.metadata["training"] = report
     return exported, report
+
+
+def _say(row: dict[str, Any]) -> None:
+    js = f"imitation JS {row.get('imitation_js', float('nan')):.4f} / "
+    js += f"{row.get('imitation_limit', float('nan')):.4f}"
+    if row.get("judged") is False:
+        judged = "criterion not judged (outside the imitation limit)"
+    else:
+        judged = f"margin {row['margin']:+.4f}, confirmed {row['confirmed']}"
+    print(
+        f"[integrator] round {row['round']}: mse {row['mse']:.5f}, {js}, {judged} "
+        f"({row['wall_s']:.0f} s)",
+        flush=True,
+    )
 
 
 #: the recurrent distillers a profile's ``recurrent_memory`` names
