@@ -129,7 +129,7 @@ def train_integrator(
     head = distill._mlp(x.shape[1], list(cfg["integrator_hidden"]), task.action_dim)
     opt = torch.optim.Adam(head.parameters(), lr=cfg["integrator_lr"])
     # a cosine from integrator_lr to 1 % of it within every round, restarted at each round's
-    # new data (the measured recipe: docs/experiments/2026-12-21-diff-drive-head-recipe.md)
+    # new data (the recipe measured against others: docs/tasks.md, stage 5)
     batches = cfg["integrator_epochs"] * -(-n // BATCH)
     sched = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(
         opt, T_0=batches, eta_min=0.01 * cfg["integrator_lr"]

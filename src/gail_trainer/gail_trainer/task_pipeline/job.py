@@ -227,7 +227,12 @@ def run(
         # paced by its progress, and stop where it stopped (exactly as if they had waited)
         pace_file = out / "expert.pace.json"
         pace.write(pace_file)
-        lead = (*expert_stage[:3], (*expert_stage[3], pace_file))
+        lead = (
+            "expert",
+            base,
+            _train_stage,
+            (task, cfg, "expert", cfg["expert_budget"], out, pace_file),
+        )
         paced = [
             (
                 learner,
