@@ -179,14 +179,14 @@ def train_integrator(
             )
             x, y = torch.cat([x, fx]), torch.cat([y, fy])
     imitated = chosen is not None
-    # no round within the imitation limit: the round of least JS whose criterion is confirmed
-    for _, r, p in sorted(unjudged, key=lambda c: c[:2]) if chosen is None else ():
-        history[r].pop("judged")
-        history[r].update(distill.criterion_row(p, task, cfg, "recurrent", 2000 + r, floor))
-        _say(history[r])
-        if history[r]["confirmed"]:
-            chosen = (r, p)
-            break
+    if not imitated:  # the round of least JS whose criterion is confirmed
+        for _, r, p in sorted(unjudged, key=lambda c: c[:2]):
+            history[r].pop("judged")
+            history[r].update(distill.criterion_row(p, task, cfg, "recurrent", 2000 + r, floor))
+            _say(history[r])
+            if history[r]["confirmed"]:
+                chosen = (r, p)
+                break
     exported_round, exported = chosen if chosen is not None else (rnd, pol)
     report = {
         "learner": "integrator memory (least squares) + MLP head (BC)"

@@ -49,11 +49,10 @@ class Lead(BaseCallback):
 
     def __init__(self, path: Path, every_steps: int = 16) -> None:
         super().__init__()
-        self.path, self.every_steps, self.next = Path(path), every_steps, 0
+        self.path, self.every_steps = Path(path), every_steps
 
     def _on_training_start(self) -> None:
-        self.every = self.every_steps * self.training_env.num_envs
-        self.next = self.every
+        self.every = self.next = self.every_steps * self.training_env.num_envs
 
     def _on_step(self) -> bool:
         if self.num_timesteps >= self.next:
