@@ -140,6 +140,9 @@ def main() -> None:
     epochs = args.epochs or cfg["integrator_epochs"]
     hidden = [int(h) for h in args.hidden.split("x")] if args.hidden else cfg["integrator_hidden"]
     out = Path(args.out)
+    missing = [n for n in ("expert.json", "demos.npz") if not (out / n).is_file()]
+    if missing:
+        ap.error(f"{out}: no {' or '.join(missing)} (run the task job first: ./run.sh --task …)")
     expert = load_task_policy(out / "expert.json", task)
     demo, ref = distill.load_demos(out / "demos.npz")
     memory, _ = integrator.fit_memory(task, demo.features, demo.lambdas)
