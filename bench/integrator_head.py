@@ -68,7 +68,7 @@ def merged(heads: list[torch.nn.Sequential]) -> torch.nn.Sequential:
 
 
 class Teacher:
-    """The expert's mean action (tanh scale) and its input Jacobian, in float64, at the head's
+    """The input Jacobian of the expert's mean action (tanh scale), in float64, at the head's
     inputs ``[features, lambda / lambda_scale]`` (lambda clipped as the labels clip it)."""
 
     def __init__(self, expert, task, k: int) -> None:
@@ -77,8 +77,8 @@ class Teacher:
         self.k = k
         self.lmax = torch.tensor(np.asarray(task.spec.lambda_max, float) / task.spec.lambda_scale)
 
-    def jacobians(self, x: torch.Tensor, chunk: int = 65536) -> tuple[torch.Tensor, torch.Tensor]:
-        outs, jacs = [], []
+    def jacobians(self, x: torch.Tensor, chunk: int = 65536) -> torch.Tensor:
+        jacs = []
         for s in range(0, len(x), chunk):
             z = x[s : s + chunk].double().clone()
             z[:, self.k :] = torch.minimum(z[:, self.k :], self.lmax)
@@ -91,9 +91,8 @@ class Teacher:
             j = self.mu[0].T.unsqueeze(0) * (1 - t * t).unsqueeze(-1)  # (N, actions, width)
             for (w, _), mask in zip(reversed(self.layers), reversed(masks), strict=True):
                 j = (j * mask.unsqueeze(1)) @ w.T
-            outs.append(t.float())
             jacs.append(j.float())
-        return torch.cat(outs), torch.cat(jacs)
+        return torch.cat(jacs)
 
 
 def value_and_tangent(head: torch.nn.Sequential, x: torch.Tensor, v: torch.Tensor):
@@ -149,7 +148,7 @@ def main() -> None:
     x, y = integrator._pairs(memory, demo.features, distill.targets(task, demo))
     k, steps, n = len(task.feature_names), demo.features.shape[0], len(x)
     teacher = Teacher(expert, task, k) if args.jacobian_weight else None
-    jac = teacher.jacobians(x)[1] if teacher else None
+    jac = teacher.jacobians(x) if teacher else None
     # the derivative is taken along the continuous inputs (not the region indicators)
     along = torch.tensor(
         [not f.startswith("in_") for f in task.feature_names] + [True] * (x.shape[1] - k)
@@ -209,7 +208,7 @@ def main() -> None:
         rows.append(row)
         x, y = torch.cat([x, dx]), torch.cat([y, dy])
         if jac is not None:
-            jac = torch.cat([jac, teacher.jacobians(dx)[1]])
+            jac = torch.cat([jac, teacher.jacobians(dx)])
         if args.start_runs:
             sx, sy = distill.dagger_round(
                 pol,
@@ -222,7 +221,7 @@ def main() -> None:
             sx, sy = integrator._pairs(memory, sx, sy)
             x, y = torch.cat([x, sx]), torch.cat([y, sy])
             if jac is not None:
-                jac = torch.cat([jac, teacher.jacobians(sx)[1]])
+                jac = torch.cat([jac, teacher.jacobians(sx)])
     best = min(rows, key=lambda r: r["imitation_js"])
     print(
         f"integrator head: best JS {best['imitation_js']:.4f} at round {best['round']} "
