@@ -19,7 +19,11 @@ from gail_trainer.pipeline.run_graph import run_graph
 pytestmark = pytest.mark.graph
 
 PERIOD_NS = 100_000_000
-STEPS, FIRST, LAST = 1500, 20, 1300
+#: the attacker forges steps [FIRST, LAST) of a STEPS-step run. It is a Python process racing
+#: the graph, so under load it falls behind; it must be done before the run ends, or what it
+#: sends after the graph stopped is not counted (LAST 1300 failed so, beside the test suite:
+#: 961 of 1,280 forged actions sent, 2,459 forged poses against 2,425 counted)
+STEPS, FIRST, LAST = 1500, 20, 700
 ATTACKER = Path(__file__).with_name("attacker.py")
 
 
