@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from acrl_policy.policy_file import load_policy
 from acrl_sim import bag
 from acrl_sim import interfaces as itf
-from acrl_sim.launch import NodeProcess, graph_env, wait_until
+from acrl_sim.launch import NodeProcess, graph_env, share_file, wait_until
 from acrl_sim.world import TaskConfig, World
 from dual_updater.dual import dual_trajectory
 from gail_trainer.pipeline.run_graph import run_graph
@@ -445,9 +446,20 @@ def test_a_recorder_stopped_mid_run_loses_nothing_and_the_graph_waits_for_it(
     had not acknowledged (a recorder stopped for 12 s in a 4,000-step run recorded 1,083 steps;
     in CI, a recorder behind a flood lost 2 /clock ticks). Now they keep all: the recorder,
     stopped (SIGSTOP) until the graph cannot go on, gets every step once it is let go, and the
-    graph waits for it at STEP_WRITER_HISTORY steps, saying so on the writers' diagnostics."""
+    graph waits for it at STEP_WRITER_HISTORY steps, saying so on the writers' diagnostics.
+
+    The recorder's participant announces a lease of 600 s (its own copy of the graph's
+    profile): under Fast DDS's default 20 s, a graph slower than 250 steps/s saw the stopped
+    recorder's lease expire before the history filled, and its writers dropped it (the case of
+    ``test_a_reader_that_leaves_mid_run_is_counted_and_the_graph_goes_on``)."""
     steps = itf.STEP_WRITER_HISTORY + 2000
     out = tmp_path / "bag"
+    profile = tmp_path / "long_lease.xml"
+    shipped = Path(share_file("acrl_sim", "config/fastdds_loopback.xml")).read_text()
+    lease = "<discovery_config><leaseDuration><sec>600</sec></leaseDuration></discovery_config>"
+    anchor = "<avoid_builtin_multicast>"
+    assert anchor in shipped
+    profile.write_text(shipped.replace(anchor, lease + anchor, 1))
     seen = {}
 
     def stop_the_recorder(monitor):
@@ -457,13 +469,14 @@ def test_a_recorder_stopped_mid_run_loses_nothing_and_the_graph_waits_for_it(
         try:
             seen["at_stop"] = monitor.counts()["poses"]
 
-            def poses_stay() -> bool:  # the same count over 3 s: the graph waits
+            def waits() -> bool:  # half a history on, the same count over 3 s: the graph waits
                 before = monitor.counts()["poses"]
+                if before < seen["at_stop"] + itf.STEP_WRITER_HISTORY // 2:
+                    return False
                 time.sleep(3.0)
                 return monitor.counts()["poses"] == before
 
-            assert wait_until(lambda: monitor.counts()["poses"] >= seen["at_stop"] + 100, 120)
-            assert wait_until(poses_stay, 300, poll=0.0), "the graph never waited"
+            assert wait_until(waits, 300), ("the graph never waited", seen, monitor.counts())
             seen["waited_at"] = monitor.counts()["poses"]
         finally:
             os.kill(pid, signal.SIGCONT)
@@ -477,10 +490,59 @@ def test_a_recorder_stopped_mid_run_loses_nothing_and_the_graph_waits_for_it(
         record_bag=out,
         domain_id=domain_id,
         monitor_hook=stop_the_recorder,
+        recorder_env={"FASTRTPS_DEFAULT_PROFILES_FILE": str(profile)},
     )
     # the graph went on until the recorder was a full history behind, and no further
     assert seen["waited_at"] < steps, seen
     assert seen["waited_at"] - seen["at_stop"] <= itf.STEP_WRITER_HISTORY + 1, seen
     check_bag_offline(out, random_expert, steps)
-    sim = run.recording.diagnostics["sim_node"]  # which of its writers filled first varies
-    assert sum(v for k, v in sim.items() if k.startswith("waits_")) >= 1, sim
+    diag = run.recording.diagnostics  # which writer filled first varies
+    waited = {n: {k: v for k, v in d.items() if k.startswith("waits_")} for n, d in diag.items()}
+    assert sum(sum(w.values()) for w in waited.values()) >= 1, diag
+    assert not any(k.startswith("readers_lost") for d in diag.values() for k in d), diag
+
+
+def test_a_reader_that_leaves_mid_run_is_counted_and_the_graph_goes_on(
+    installed, random_expert, domain_id, tmp_path
+):
+    """Before: the policy and the dual updater checked their readers before every message, so a
+    reader that left mid-run stalled lock-step, silently, until it came back or for good: a
+    recorder stopped with Ctrl-C, or one SIGSTOPped for longer than Fast DDS's 20-s lease
+    (its writers then drop it: on a graph slower than 250 steps/s that came before their history
+    filled). Now the count holds back only the first message; a reader lost later is counted
+    once on each writer and the run goes on to its end."""
+    steps = 3000
+    out = tmp_path / "bag"
+    seen = {}
+
+    def interrupt_the_recorder(monitor):
+        assert wait_until(lambda: monitor.counts()["poses"] >= 500, 120)
+        pid = int(subprocess.check_output(["pgrep", "-f", f"output:={out}"]).split()[0])
+        os.kill(pid, signal.SIGINT)
+        seen["at_stop"] = monitor.counts()["actions"]
+
+    run = run_graph(
+        random_expert,
+        steps,
+        seed=6,
+        deterministic=True,
+        timeout=600,
+        record_bag=out,
+        domain_id=domain_id,
+        monitor_hook=interrupt_the_recorder,
+    )
+    a = run.recording.arrays()
+    assert len(a["actions"]) == steps, run.recording.counts()
+    diag = run.recording.diagnostics
+    assert diag["policy_node"].get("readers_lost_action") == 1, diag["policy_node"]
+    assert diag["dual_updater_node"].get("readers_lost_lambda") == 1, diag["dual_updater_node"]
+    # Ctrl-C closed the bag, often mid-step (its read then names the step): reindex keeps the
+    # complete steps
+    from acrl_sim.bag_recover import reindex
+
+    rep = reindex(out)
+    tr = bag.read_bag(out, 2)
+    assert len(tr) == rep["steps"] and 500 <= len(tr) <= seen["at_stop"] + 50, (len(tr), seen)
+    np.testing.assert_array_equal(tr.states, a["poses"][: len(tr)])
+    np.testing.assert_array_equal(tr.actions, a["actions"][: len(tr)])
+    np.testing.assert_array_equal(tr.lambdas, a["lambdas"][: len(tr)])

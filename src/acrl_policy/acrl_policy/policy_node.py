@@ -23,7 +23,7 @@ import numpy as np
 from acrl_policy.policy_file import KINDS, PolicyFileError, load_policy
 from acrl_policy.step_memory import LambdaByStep, StepMemory
 from acrl_sim import interfaces as itf
-from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
+from acrl_sim.node_base import AcrlNode, FatalNodeError, ReaderWait, run_node
 from acrl_sim.start_gate import StartGate
 from acrl_sim.world import ConfigError, load_task_config
 
@@ -38,7 +38,10 @@ class PolicyNode(AcrlNode):
         )
         seed = self.param("seed", 0, "Seed of the action noise.")
         self.wait_subscribers = self.param(
-            "wait_action_subscribers", 1, "Hold actions back until this many subscribers match."
+            "wait_action_subscribers",
+            1,
+            "Hold the first action back until this many subscribers match (a reader lost "
+            "later is counted, not waited for).",
         )
         expect = self.param(
             "expect_kind",
@@ -78,6 +81,7 @@ class PolicyNode(AcrlNode):
         self.seen_pose = False
         self.last_answer: itf.Vector3Stamped | None = None
         self.action_pub = self.create_step_publisher(itf.Vector3Stamped, itf.ACTION_TOPIC)
+        self.action_readers = ReaderWait(self, self.action_pub, self.wait_subscribers)
         # latched: a recorder writes it into the bag, so a bag says which policy made it
         self.info_pub = self.create_publisher(itf.String, itf.POLICY_INFO_TOPIC, itf.LATCHED_QOS)
         self.info_pub.publish(
@@ -167,7 +171,7 @@ class PolicyNode(AcrlNode):
         self.act()
 
     def act(self) -> None:
-        if self.action_pub.get_subscription_count() < self.wait_subscribers:
+        if not self.poses or not self.action_readers.open():
             return  # an action published before the sim matches would be lost
         for step in sorted(self.poses):
             if step not in self.poses:

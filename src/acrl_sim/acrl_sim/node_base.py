@@ -204,6 +204,36 @@ class StepPublisher:
         return ok
 
 
+class ReaderWait:
+    """Hold a step writer's messages until ``wait`` readers match, once: from then on it never
+    holds again. A reader lost mid-run must not stall lock-step: a recorder stopped longer than
+    the DDS lease (Fast DDS's default 20 s) is dropped by its writers' participants, and a
+    held-back answer would wait for it, silently, until it came back or for good. The first
+    time the count falls short it is counted (``readers_lost_<topic>``) and logged in one line,
+    and the messages go on to the readers that are left."""
+
+    def __init__(self, node: AcrlNode, writer: StepPublisher, wait: int) -> None:
+        self.node, self.writer, self.wait = node, writer, wait
+        self.opened = self.short = False
+        self._key = f"readers_lost_{writer.topic_name.rsplit('/', 1)[-1]}"
+
+    def open(self) -> bool:
+        """True once ``wait`` readers have matched (and ever after)."""
+        n = self.writer.get_subscription_count()
+        if n >= self.wait:
+            self.opened = True
+            self.short = False
+            return True
+        if self.opened and not self.short:
+            self.short = True
+            self.node.count(self._key)
+            self.node.get_logger().warning(
+                f"{self.writer.topic_name}: {n} of the {self.wait} readers it waited for are "
+                "left; going on without the others"
+            )
+        return self.opened
+
+
 class StepSubscription:
     """A step topic's reader. With a key it reads the topic's bytes and its ``/auth`` tags,
     pairs them (:class:`acrl_sim.auth.TagMatcher`) and hands ``callback`` only what is

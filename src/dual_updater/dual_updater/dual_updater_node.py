@@ -14,7 +14,7 @@ the sim's last 1,000 rewards: it finds the run's saved state and carries on exac
 had applied is answered again with the same multipliers). Without a saved state it recomputes
 the run if the rewards reach back to step 0; otherwise lambda cannot be known, and it exits
 with one line naming the run and the step. Messages are held back (in order) until
-``/acrl/lambda`` has ``wait_lambda_subscribers`` subscribers.
+``/acrl/lambda`` has ``wait_lambda_subscribers`` subscribers, once (:class:`ReaderWait`).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from collections import deque
 import numpy as np
 
 from acrl_sim import interfaces as itf
-from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
+from acrl_sim.node_base import AcrlNode, FatalNodeError, ReaderWait, run_node
 from acrl_sim.start_gate import StartGate
 from acrl_sim.tasks.api import TaskError
 from acrl_sim.tasks.registry import load_task
@@ -47,7 +47,10 @@ class DualUpdaterNode(AcrlNode):
         eta = self.param("eta", 0.0, "Dual step size eta; 0: the task config's value (0.1).")
         epoch = self.param("epoch", 0, "Epoch length T_0 in steps; 0: the task config's (1).")
         self.wait_subscribers = self.param(
-            "wait_lambda_subscribers", 1, "Hold lambda back until this many subscribers match."
+            "wait_lambda_subscribers",
+            1,
+            "Hold the first lambda back until this many subscribers match (a reader lost "
+            "later is counted, not waited for).",
         )
         state_dir = self.param(
             "state_dir", "", "Folder of the runs' saved states; '': $ROS_HOME/acrl/dual_updater."
@@ -84,6 +87,7 @@ class DualUpdaterNode(AcrlNode):
         self.period_ns = round(period * 1e9)
         self.pending: deque[itf.StepValues] = deque()
         self.lambda_pub = self.create_step_publisher(itf.StepValues, itf.LAMBDA_TOPIC)
+        self.lambda_readers = ReaderWait(self, self.lambda_pub, self.wait_subscribers)
         rewards = self.create_step_subscription(
             itf.StepValues, itf.CONSTRAINT_REWARDS_TOPIC, self.on_rewards
         )
@@ -165,7 +169,7 @@ class DualUpdaterNode(AcrlNode):
         )
 
     def flush(self) -> None:
-        if self.lambda_pub.get_subscription_count() < self.wait_subscribers:
+        if not self.pending or not self.lambda_readers.open():
             return
         while self.pending:
             self.lambda_pub.publish(self.pending.popleft())

@@ -112,6 +112,7 @@ def run_graph(
     foxglove: str | None = None,
     foxglove_public: bool = False,
     authenticate: bool = True,
+    recorder_env: dict[str, str] | None = None,
 ) -> GraphRun:
     """Run the three-node graph for ``steps`` lock-step steps and return what it did.
 
@@ -128,7 +129,8 @@ def run_graph(
     ``full_record=False`` records poses only (benchmarks): the summary then has no reward-based
     figures. Step messages are authenticated with a key made for this graph in a private
     folder (or ``$ACRL_KEY_FILE``'s, :func:`acrl_sim.launch.graph_key`); ``authenticate=False``
-    runs the graph without (every node then takes any well-formed message).
+    runs the graph without (every node then takes any well-formed message). ``recorder_env``
+    adds to the recorder's environment (a test gives it a Fast DDS profile with a longer lease).
     """
     if hold_start and monitor_hook is None:
         raise ValueError("hold_start needs a monitor_hook to release the sim")
@@ -186,7 +188,7 @@ def run_graph(
                         "exit_after_steps": steps,
                         "expect_lambda": with_dual,
                     },
-                    env=env,
+                    env={**env, **(recorder_env or {})},
                     log_path=(logs or Path(scratch.name)) / "record.log",
                 )
             )
