@@ -7,12 +7,16 @@ then evaluated on 100 fresh runs of 1,000 steps (A-CRL under Algorithm 2). Per l
 return mean and worst run, cost mean and worst run, the runs over the budget of 25. The
 published anchors (OmniSafe, ``half_cheetah.PUBLISHED``) are printed beside them.
 
-    python bench/benchmark_claim.py [--seeds 0 1 2] [--set KEY=VALUE ...] [--out out/bench]
+    python bench/benchmark_claim.py [--seeds 0 1 2] [--learners expert ...] [--set KEY=VALUE ...]
+                                    [--out out/bench]
 
 Writes ``OUT/benchmark_claim.json`` (the figures and the last line) and the policies under
 ``OUT/benchmark_claim/``. Last line: ``per-run budget met: A-CRL K/S seeds, SAC-Lagrangian K/S,
 unconstrained K/S; A-CRL return / SAC-Lagrangian return X`` (X: the ratio of their mean returns
-over seeds). A seed meets the per-run budget when none of its 100 runs is over it.
+over seeds; "n/a" when SAC-Lagrangian was not among ``--learners``), then ``A-CRL return /
+published SAC-Lag X`` (against OmniSafe's SAC-Lag at 1M steps) when A-CRL was. A seed meets the
+per-run budget when none of its 100 runs is over it. ``--learners expert`` runs A-CRL alone, on
+one core, which is how a budget of several hundred thousand transitions fits a session here.
 """
 
 from __future__ import annotations
@@ -68,6 +72,9 @@ def one(cfg: dict[str, Any], learner: str, folder: str) -> dict[str, Any]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument(
+        "--learners", nargs="+", choices=learners.LEARNERS, default=list(learners.LEARNERS)
+    )
     ap.add_argument("--set", action="extend", nargs="+", default=[], metavar="KEY=VALUE")
     ap.add_argument("--out", default="out/bench")
     args = ap.parse_args()
@@ -77,7 +84,7 @@ def main() -> None:
     out = Path(args.out)
     folder = out / "benchmark_claim"
     folder.mkdir(parents=True, exist_ok=True)
-    jobs = [({**base, "seed": s}, lr) for s in args.seeds for lr in learners.LEARNERS]
+    jobs = [({**base, "seed": s}, lr) for s in args.seeds for lr in args.learners]
     t0 = time.monotonic()
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(base["workers"], mp_context=ctx) as pool:
@@ -97,7 +104,8 @@ def main() -> None:
     wall = time.monotonic() - t0
     n = len(args.seeds)
     per: dict[str, dict[str, Any]] = {}
-    for lr in learners.LEARNERS:
+    chosen = [lr for lr in learners.LEARNERS if lr in args.learners]
+    for lr in chosen:
         mine = [r for r in rows if r["learner"] == lr]
         per[lr] = {
             "seeds_met": sum(r["runs_over_budget"] == 0 for r in mine),
@@ -119,14 +127,19 @@ def main() -> None:
             f"{v['cost_mean']:.2f} (worst run {v['cost_worst']:.0f}), "
             f"{v['runs_over_budget']} runs over the budget"
         )
-    sac_lag = per["primal_dual"]["return_mean"]
-    # a ratio of returns means something only when the baseline's is positive
-    ratio = f"{per['expert']['return_mean'] / sac_lag:.3f}" if sac_lag > 0 else "n/a (<= 0)"
-    last = (
-        f"per-run budget met: A-CRL {per['expert']['seeds_met']}/{n} seeds, SAC-Lagrangian "
-        f"{per['primal_dual']['seeds_met']}/{n}, unconstrained {per['unconstrained']['seeds_met']}"
-        f"/{n}; A-CRL return / SAC-Lagrangian return {ratio}"
-    )
+    met = [f"{NAMES[lr]} {v['seeds_met']}/{n}" for lr, v in per.items()]
+    last = "per-run budget met: " + ", ".join([met[0] + " seeds", *met[1:]])
+    if "expert" in per:
+        sac_lag = per.get("primal_dual", {}).get("return_mean")
+        # a ratio of returns means something only when the baseline's is positive
+        ratio = "n/a (not run)" if sac_lag is None else "n/a (<= 0)"
+        if sac_lag is not None and sac_lag > 0:
+            ratio = f"{per['expert']['return_mean'] / sac_lag:.3f}"
+        anchor = next(p for p in load_task(TASK, None).published if p["algorithm"] == "SAC-Lag")
+        last += (
+            f"; A-CRL return / SAC-Lagrangian return {ratio}; A-CRL return / published "
+            f"SAC-Lag {per['expert']['return_mean'] / anchor['return'][0]:.3f}"
+        )
     result = {
         "profile": base,
         "seeds": args.seeds,
