@@ -439,6 +439,20 @@ def test_a_recorder_that_matches_late_is_served_every_step_and_every_tick(
         assert {c.topic: c.msgcount for c in r.connections}["/clock"] == steps
 
 
+def recorded_run(policy_file, steps, out, domain_id, hook, **kw):
+    """A deterministic lock-step run (seed 6) recorded into ``out``, ``hook`` on its monitor."""
+    return run_graph(
+        policy_file,
+        steps,
+        seed=6,
+        deterministic=True,
+        record_bag=out,
+        domain_id=domain_id,
+        monitor_hook=hook,
+        **kw,
+    )
+
+
 def test_a_recorder_stopped_mid_run_loses_nothing_and_the_graph_waits_for_it(
     installed, random_expert, domain_id, tmp_path
 ):
@@ -481,15 +495,13 @@ def test_a_recorder_stopped_mid_run_loses_nothing_and_the_graph_waits_for_it(
         finally:
             os.kill(pid, signal.SIGCONT)
 
-    run = run_graph(
+    run = recorded_run(
         random_expert,
         steps,
-        seed=6,
-        deterministic=True,
+        out,
+        domain_id,
+        stop_the_recorder,
         timeout=900,
-        record_bag=out,
-        domain_id=domain_id,
-        monitor_hook=stop_the_recorder,
         recorder_env={"FASTRTPS_DEFAULT_PROFILES_FILE": str(profile)},
     )
     # the graph went on until the recorder was a full history behind, and no further
@@ -521,16 +533,7 @@ def test_a_reader_that_leaves_mid_run_is_counted_and_the_graph_goes_on(
         os.kill(pid, signal.SIGINT)
         seen["at_stop"] = monitor.counts()["actions"]
 
-    run = run_graph(
-        random_expert,
-        steps,
-        seed=6,
-        deterministic=True,
-        timeout=600,
-        record_bag=out,
-        domain_id=domain_id,
-        monitor_hook=interrupt_the_recorder,
-    )
+    run = recorded_run(random_expert, steps, out, domain_id, interrupt_the_recorder, timeout=600)
     a = run.recording.arrays()
     assert len(a["actions"]) == steps, run.recording.counts()
     diag = run.recording.diagnostics
