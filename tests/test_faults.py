@@ -539,8 +539,12 @@ def test_a_reader_that_leaves_mid_run_is_counted_and_the_graph_goes_on(
     diag = run.recording.diagnostics
     assert diag["policy_node"].get("readers_lost_action") == 1, diag["policy_node"]
     assert diag["dual_updater_node"].get("readers_lost_lambda") == 1, diag["dual_updater_node"]
-    # Ctrl-C closed the bag, often mid-step (its read then names the step): reindex keeps the
-    # complete steps
+    # Ctrl-C closed the bag, often mid-step: its read then names the step and the mend,
+    # reindex, which keeps the complete steps
+    try:
+        bag.read_bag(out, 2)
+    except bag.BagError as exc:
+        assert "has no message for" in str(exc) and f"acrl_sim reindex {out}" in str(exc), exc
     from acrl_sim.bag_recover import reindex
 
     rep = reindex(out)

@@ -209,7 +209,10 @@ def _place(
             f"{p}: {topic} has two messages of {where(int(rows[differ[0]]))} that differ"
         )
     if not filled.all():
-        raise BagError(f"{p}: {topic} has no message for {where(int(np.flatnonzero(~filled)[0]))}")
+        r = int(np.flatnonzero(~filled)[0])
+        # the bag's last step alone: its recorder stopped mid-step (Ctrl-C), which reindex mends
+        mend = f"; `ros2run acrl_sim reindex {p}` keeps the complete steps" if r == n - 1 else ""
+        raise BagError(f"{p}: {topic} has no message for {where(r)}{mend}")
     return out
 
 
