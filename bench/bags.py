@@ -11,10 +11,14 @@ For each codec (``none``, ``lz4``, ``zstd``):
 
 1. ``generate_demos`` of the expert, R runs x T steps (thesis: 10,000 x 1,000), one process:
    wall time against the raw write of its bytes, bytes per transition, where the time went
-   (the rollout on the main thread; encoding and writing on the writer thread);
+   (the rollout, the encoding and the chunks on the main thread; the file's writes behind
+   them on a thread of their own);
 2. ``read_bag`` of that bag, warm (just written, so in the page cache), every chunk's CRC and
    every step checked: transitions/s;
-3. ``generate_demos --workers N`` of the same runs: against the bare rollout.
+3. ``generate_demos --workers N`` of the same runs: against the bare rollout. The call starts
+   a local Ray and stops it, which is part of what a user waits for; the default codec's is
+   also run inside a running Ray session whose workers are up (as in a sweep, or with
+   ``--address`` on a cluster), so that the two say what Ray's start costs.
 
 And the writer alone: :meth:`BagWriter.write_steps` of pre-encoded steps against a raw write of
 the bytes it wrote (what "a writer that costs its bytes" means), and a CRC-32 pass over the
@@ -24,9 +28,14 @@ uncompressed bag (what the chunk checksums add).
         [--workers 2] [--codecs none lz4 zstd]
 
 Last line: ``bags: generation Gx a raw write of its bytes (goal <= 1.2), sharded Sx the bare
-rollout (goal <= 1.5), reading R M transitions/s (goal >= 2), compressed Cx smaller, checksums
-K% of generation`` (G, S: the default codec; R: the slowest codec; C: the smallest codec's
-bytes against none's; K: none's).
+rollout (goal <= 1.5; W in a running Ray session), reading R M transitions/s (goal >= 2),
+compressed Cx smaller, checksums K% of generation``. G: uncompressed, the case "a writer that
+costs its bytes" is about (a compressed bag's raw write is a fraction of the rollout); S and W:
+the default codec; R: the slowest codec; C: the smallest codec's bytes against none's; K:
+none's. The line before it gives G's floor in one process: the bare rollout alone against the
+same raw write.
+
+The bare rollout keeps to one BLAS thread, as the generator does (why: its ``write_shard``).
 """
 
 from __future__ import annotations
@@ -40,6 +49,7 @@ from pathlib import Path
 
 import numpy as np
 from isal.isal_zlib import crc32  # the CRC-32 of zlib, as the bag writer computes it
+from threadpoolctl import threadpool_limits
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim import bag
@@ -77,11 +87,11 @@ def pre_encoded(policy, task, steps: int, total: int):
 
 
 def writer_alone(root: Path, msgs: dict, repeats: int) -> tuple[float, float, int]:
-    """``write_steps`` of ``msgs`` ``repeats`` times into a bag: its seconds, a raw write of its
-    bytes, the bytes."""
+    """``write_steps`` of ``msgs`` ``repeats`` times into an uncompressed bag (in turn, no
+    write-behind): its seconds, a raw write of its bytes, the bytes."""
     n = len(next(iter(msgs.values())))
     t0 = time.monotonic()
-    with bag.BagWriter(root / "writer") as w:
+    with bag.BagWriter(root / "writer", compression="none") as w:
         for r in range(repeats):
             w.write_steps(msgs, r * n)
     dt = time.monotonic() - t0
@@ -95,7 +105,7 @@ def rosbags_writer(root: Path, msgs: dict) -> float:
     order = [t for t, _ in sorted(bag.SCHEMA.items(), key=lambda kv: kv[1][1])]
     n = len(msgs[order[0]])
     rows = [[bytes(msgs[t][i]) for t in order] for i in range(n)]
-    w = bag.BagWriter(root / "baseline")
+    w = bag.BagWriter(root / "baseline", compression="none")
     t0 = time.monotonic()
     for i, row in enumerate(rows):
         for topic, raw in zip(order, row, strict=True):
@@ -113,6 +123,28 @@ def crc_pass(folder: Path) -> float:
             while chunk := fh.read(2**24):
                 crc32(chunk)
     return time.monotonic() - t0
+
+
+def warm_sharded(policy, task, path: Path, runs: int, steps: int, workers: int, codec) -> float:
+    """Seconds of ``generate_demos --workers`` inside a running Ray session whose workers
+    have imported the generator (the session's start is not timed)."""
+    import ray
+
+    from gail_trainer.cluster import ray_session
+
+    def up() -> str:
+        import gail_trainer.expert.generate_demos as g
+
+        return g.__name__
+
+    with ray_session(None, num_cpus=workers):
+        ray.get([ray.remote(num_cpus=1)(up).remote() for _ in range(workers)])
+        t0 = time.monotonic()
+        generate_demos(policy, task, path, runs, steps, 0, workers=workers, compression=codec)
+        dt = time.monotonic() - t0
+    assert len(bag.read_bag(path, task.num_regions)) == runs * steps
+    shutil.rmtree(path)
+    return dt
 
 
 def main() -> None:
@@ -136,8 +168,11 @@ def main() -> None:
     rows: dict[str, dict] = {}
     try:
         t0 = time.monotonic()
-        for b in plan_batches(task, args.runs, 0, 500):
-            rollout(policy, task, b.n, args.steps, seed=b.seed, starts=b.starts, keep_actions=True)
+        with threadpool_limits(limits=1, user_api="blas"):
+            for b in plan_batches(task, args.runs, 0, 500):
+                rollout(
+                    policy, task, b.n, args.steps, seed=b.seed, starts=b.starts, keep_actions=True
+                )
         bare = time.monotonic() - t0
         print(f"bare batched rollout of {n:,} transitions, one process: {bare:.1f} s")
         for codec in args.codecs:
@@ -201,15 +236,31 @@ def main() -> None:
             f"{(repeats * k / w) / base_rate:.1f}x slower"
         )
         default = rows.get(bag.DEFAULT_COMPRESSION) or next(iter(rows.values()))
+        plain = rows.get("none") or default
+        codec = bag.DEFAULT_COMPRESSION if bag.DEFAULT_COMPRESSION in rows else next(iter(rows))
+        warm = warm_sharded(policy, task, root / "warm", args.runs, args.steps, args.workers, codec)
+        default["warm_sharded_s"] = round(warm, 2)
+        default["warm_sharded_over_bare"] = round(warm / bare, 3)
+        print(
+            f"{codec}: sharded on {args.workers} workers in a running Ray session {warm:.1f} s = "
+            f"{warm / bare:.2f}x the bare rollout (started and stopped by the call: "
+            f"{default['sharded_s']:.1f} s)"
+        )
+        print(
+            f"generation's floor in one process: the bare rollout alone is "
+            f"{bare / plain['raw_write_s']:.2f}x the raw write of the "
+            f"{'uncompressed' if 'none' in rows else bag.DEFAULT_COMPRESSION} bytes"
+        )
         slowest = min(rows, key=lambda c: rows[c]["read_per_s"])
         smallest = min(rows, key=lambda c: rows[c]["bytes"])
         ratio = rows["none"]["bytes"] / rows[smallest]["bytes"] if "none" in rows else 1.0
         crc = rows.get("none", {}).get("crc_s")
         check = f"{crc / rows['none']['generation_s']:.1%}" if crc is not None else "n/a"
         summary = (
-            f"bags: generation {default['generation_over_raw']:.2f}x a raw write of its bytes "
+            f"bags: generation {plain['generation_over_raw']:.2f}x a raw write of its bytes "
             f"(goal <= 1.2), sharded {default['sharded_over_bare']:.2f}x the bare rollout "
-            f"(goal <= 1.5), reading {rows[slowest]['read_per_s'] / 1e6:.2f}M transitions/s "
+            f"(goal <= 1.5; {default['warm_sharded_over_bare']:.2f}x in a running Ray session), "
+            f"reading {rows[slowest]['read_per_s'] / 1e6:.2f}M transitions/s "
             f"(goal >= 2), compressed {ratio:.2f}x smaller, checksums {check} of generation"
         )
         out = Path(args.out)

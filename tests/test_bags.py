@@ -341,6 +341,41 @@ def test_finding_1_every_row_is_filled_from_the_step_its_message_carries(tmp_pat
         bag.read_bag(tmp_path / "twice", 2)
 
 
+@pytest.mark.parametrize("codec", ["none", "lz4"])
+def test_a_bag_written_behind_is_the_bytes_of_one_written_in_turn(tmp_path, codec):
+    """The write-behind thread (the demo generator's) writes the very bytes the caller's own
+    writes would: every chunk, index and summary, in order, over several batches."""
+    msgs, v = encoded_steps(6000, runs=3)
+    msgs.pop("lambda_T")
+    for behind in (False, True):  # the same folder name: the bag's metadata holds it
+        with bag.BagWriter(
+            tmp_path / str(behind) / "b", compression=codec, write_behind=behind
+        ) as w:
+            for k in range(3):
+                w.write_steps({t: m[k * 2000 : (k + 1) * 2000] for t, m in msgs.items()}, k * 2000)
+    a, b = (next((tmp_path / str(x) / "b").glob("*.mcap")).read_bytes() for x in (False, True))
+    assert len(a) > 2**20 and a == b
+    np.testing.assert_array_equal(bag.read_bag(tmp_path / "True" / "b", 2).states, v["states"])
+
+
+def test_a_failed_write_behind_is_one_line_naming_the_file(tmp_path):
+    """A write the kernel refuses (here /dev/full: no space left) is raised by the next write
+    and by close, in one line naming the bag, and close still closes the file."""
+    from acrl_sim.bag.write import WriteBehind
+
+    f = open("/dev/full", "wb", buffering=0)  # noqa: SIM115 - WriteBehind owns and closes it
+    wb = WriteBehind(f, tmp_path / "full")
+    wb.write(np.zeros(2**20, dtype=np.uint8))
+    assert wb.tell() == 2**20
+    with wb.cond:  # the thread has tried it
+        wb.cond.wait_for(lambda: not wb.items)
+    with pytest.raises(bag.BagError, match=r"full: writing the bag failed \(No space left on"):
+        wb.write(b"x" * 100)
+    with pytest.raises(bag.BagError, match=r"full: writing the bag failed \(No space left on"):
+        wb.close()
+    assert f.closed
+
+
 def write_like_ros2_bag_record(
     path, storage, msgs, n, order, same_instant=False, array_type=bag.SCHEMA[bag.LAMBDA_TOPIC][0]
 ):

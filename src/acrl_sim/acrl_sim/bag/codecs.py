@@ -2,9 +2,12 @@
 
 A chunk's records are compressed as one LZ4 frame (``lz4``) or one Zstandard frame (``zstd``),
 or stored as they are (MCAP's empty name); the CRC-32 in the chunk is over the records before
-compression. Both codecs come from wheels the reader of ``rosbags`` already needs (``lz4``,
-``backports.zstd``), so choosing one adds nothing to the set-up. Both release the GIL while
-they work, which is what lets :mod:`acrl_sim.bag.fast_mcap` decompress chunks on threads.
+compression. LZ4 comes from the wheel rosbags' reader already needs (``lz4``); Zstandard from
+``zstandard`` (python-zstandard), not from the ``backports.zstd`` that rosbags brings: that one
+holds the GIL while it decompresses, so two threads decompress no faster than one (1.1 GB/s
+here on one or two), where python-zstandard releases it (1.4 GB/s on one thread, 2.6 on two).
+That is what lets :mod:`acrl_sim.bag.fast_mcap` decompress chunks on threads. The frames are
+standard Zstandard frames either way: rosbags reads ours, and we read rosbags'.
 """
 
 from __future__ import annotations
@@ -12,11 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import lz4.frame
-
-try:  # Python >= 3.14
-    from compression import zstd
-except ImportError:  # pragma: no cover - the pinned interpreter is 3.11
-    from backports import zstd
+import zstandard
 
 #: the ``--compression`` choices: what the user names -> MCAP's name for the chunk
 COMPRESSIONS = {"none": "", "lz4": "lz4", "zstd": "zstd"}
@@ -42,8 +41,8 @@ def compressor(name: str) -> Callable[[bytes | memoryview], bytes]:
         return lambda data: data  # stored as they are, no copy
     if mcap == "lz4":
         return lz4.frame.compress
-    if mcap == "zstd":
-        return lambda data: zstd.compress(data, level=ZSTD_LEVEL)
+    if mcap == "zstd":  # one compressor per writer: a writer compresses on one thread
+        return zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress
     raise CodecError(f"compression {name!r} is not one of {sorted(COMPRESSIONS)}")
 
 
@@ -57,8 +56,8 @@ def decompress(mcap: str, data: bytes | memoryview, size: int) -> bytes | memory
             out = data
         elif mcap == "lz4":
             out = lz4.frame.decompress(data)
-        else:
-            out = zstd.decompress(data)
+        else:  # a decompressor per chunk: one is not to be shared by threads
+            out = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
     except Exception as exc:  # noqa: BLE001 - lz4 and zstd raise their own kinds
         raise CodecError(f"{mcap}: {exc}") from None
     if len(out) != size:

@@ -5,7 +5,8 @@ steps' messages at once (the demo generator's fast path)."""
 from __future__ import annotations
 
 import struct
-from collections import defaultdict
+import threading
+from collections import defaultdict, deque
 from collections.abc import Callable
 from io import BytesIO
 from pathlib import Path
@@ -44,7 +45,13 @@ class BagWriter:
         step_period_ns: int = DEFAULT_STEP_PERIOD_NS,
         custom_data: dict[str, str] | None = None,
         compression: str | None = None,
+        write_behind: bool = False,
     ) -> None:
+        """``write_behind``: an MCAP file's writes go to the disk on a thread of their own
+        (:class:`WriteBehind`), so that a caller with work between its writes (the demo
+        generator's rollout) is not held while the kernel takes the bytes. A process killed
+        mid-bag then loses what waits in the queue as well as the open chunk, so the recorder
+        keeps it off."""
         if compression is None:  # the default codec for MCAP; sqlite3 has no chunks
             compression = DEFAULT_COMPRESSION if storage == "mcap" else "none"
         if storage not in STORAGES:
@@ -65,6 +72,8 @@ class BagWriter:
         self.writer.open()
         storage = getattr(self.writer, "storage", None)
         if isinstance(storage, McapWriter):  # every chunk, the per-message ones too, is ours
+            if write_behind:
+                storage.bio = WriteBehind(storage.bio, self.path)
             storage.close_chunk = lambda: _write_chunk(
                 storage, _NO_RECORDS, [], 2**63 - 1, 0, self.codec
             )
@@ -152,6 +161,96 @@ class BagWriter:
 
     def __exit__(self, *_) -> None:
         self.close()
+
+
+class WriteBehind:
+    """A binary file whose writes are done in order on a thread of its own: :meth:`write`
+    queues the bytes and returns, :meth:`tell` counts what was queued, :meth:`close` waits for
+    the queue. The write system call releases the GIL, so the caller's thread runs meanwhile;
+    only the copy into the kernel's page cache is on the other thread.
+
+    Writes under :data:`SMALL` bytes are gathered into one. At most :data:`LIMIT` bytes wait:
+    about one batch of the demo generator (500 runs of 1,000 thesis steps, 260 MB), so that a
+    batch's writes overlap the next batch's rollout. A write that fails stops the writing;
+    the next call (or :meth:`close`) raises it as one :class:`BagError` naming the file. The
+    caller must not change a buffer after handing it over (the chunks are new arrays)."""
+
+    SMALL = 1 << 16
+    LIMIT = 256 << 20
+
+    def __init__(self, f, path: Path) -> None:
+        self.f, self.path = f, path
+        self.pos = f.tell()
+        self.small = bytearray()
+        self.error: OSError | None = None
+        self.items: deque = deque()  # (bytes-like or None to stop, its size)
+        self.queued = 0
+        self.cond = threading.Condition()
+        self.thread = threading.Thread(target=self._run, name="bag-write-behind", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while True:
+            with self.cond:
+                while not self.items:
+                    self.cond.wait()
+                item, n = self.items[0]
+            if item is None:
+                return
+            if self.error is None:
+                try:
+                    self.f.write(item)
+                except OSError as exc:
+                    self.error = exc  # what is queued after it is dropped unwritten
+            with self.cond:
+                self.items.popleft()
+                self.queued -= n
+                self.cond.notify_all()
+
+    def _put(self, item, n: int) -> None:
+        with self.cond:
+            while self.queued and self.queued + n > self.LIMIT:
+                self.cond.wait()
+            self.items.append((item, n))
+            self.queued += n
+            self.cond.notify_all()
+
+    def _raise(self) -> None:
+        if self.error is not None:
+            why = self.error.strerror or str(self.error)
+            raise BagError(f"{self.path}: writing the bag failed ({why})")
+
+    def _put_small(self) -> None:
+        if self.small:
+            self._put(bytes(self.small), len(self.small))
+            self.small.clear()
+
+    def write(self, data) -> int:
+        self._raise()
+        view = memoryview(data)  # a bytearray's += of a numpy array would be numpy's add
+        n = view.nbytes
+        if n < self.SMALL:
+            self.small += view
+            if len(self.small) >= self.SMALL:
+                self._put_small()
+        else:
+            self._put_small()
+            self._put(data, n)
+        self.pos += n
+        return n
+
+    def tell(self) -> int:
+        return self.pos
+
+    def close(self) -> None:
+        if self.thread.is_alive():
+            self._put_small()
+            self._put(None, 0)
+            self.thread.join()
+        try:
+            self._raise()
+        finally:
+            self.f.close()
 
 
 def merge_bags(shards: list[Path], out: Path) -> None:

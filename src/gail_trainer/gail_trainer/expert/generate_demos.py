@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from acrl_policy.policy_file import Policy, PolicyFileError, load_policy
 from acrl_sim import bag
@@ -71,12 +72,25 @@ def write_shard(
     """Roll out ``batches`` and write them to the bag folder ``path`` at their global steps;
     the seconds spent in the rollout, the CDR encoding and the writing.
 
-    One thread does all three in turn. Writing on a second thread while the next batch rolls
-    out was measured (``bench/bags.py``, 10M transitions on 2 cores): the rollout, a Python
-    loop of small array operations, then waited for the GIL and took 2.4x as long."""
+    One thread rolls out, encodes and builds the chunks; only the file's writes run on a
+    second (``write_behind``), since the write system call releases the GIL. Building the
+    chunks on the second thread as well was measured (``bench/bags.py``, 10M transitions on
+    2 cores): the rollout, a Python loop of small array operations, then waited for the GIL
+    and took 2.4x as long.
+
+    The rollout's matrix products keep to one BLAS thread, in every process: OpenBLAS's
+    results depend on its thread count (so the same seed would write other bytes on a machine
+    with more cores, or in a Ray worker, which has one), and its second thread gains nothing
+    for these small products but costs 10x when another process holds the other core
+    (``bench/bags.py``: docs/bags.md)."""
     enc = bag.StepEncoder(task.region_names)
     spent = {"rollout_s": 0.0, "encode_s": 0.0, "write_s": 0.0}
-    with bag.BagWriter(path, storage, custom_data=custom, compression=compression) as writer:
+    with (
+        threadpool_limits(limits=1, user_api="blas"),
+        bag.BagWriter(
+            path, storage, custom_data=custom, compression=compression, write_behind=True
+        ) as writer,
+    ):
         for b in batches:
             t0 = time.monotonic()
             ro = rollout(
