@@ -374,6 +374,19 @@ def test_a_failed_write_behind_is_one_line_naming_the_file(tmp_path):
     with pytest.raises(bag.BagError, match=r"full: writing the bag failed \(No space left on"):
         wb.close()
     assert f.closed
+    # the same inside a BagWriter: write_steps raises it, and close ends the thread and file
+    # though rosbags' own close stops at the failed write
+    msgs, _ = encoded_steps(6000, runs=3)
+    msgs.pop("lambda_T")
+    w = bag.BagWriter(tmp_path / "b", write_behind=True, compression="none")
+    w.behind.f.close()
+    w.behind.f = open("/dev/full", "wb")  # noqa: SIM115 - the writer closes it
+    with pytest.raises(bag.BagError, match=r"b: writing the bag failed \(No space left on"), w:
+        for k in range(3):
+            w.write_steps({t: m[k * 2000 : (k + 1) * 2000] for t, m in msgs.items()}, k * 2000)
+            with w.behind.cond:
+                w.behind.cond.wait_for(lambda: not w.behind.items)
+    assert w.behind.f.closed and not w.behind.thread.is_alive()
 
 
 def write_like_ros2_bag_record(

@@ -71,9 +71,10 @@ class BagWriter:
             self.writer.set_custom_data(key, value)
         self.writer.open()
         storage = getattr(self.writer, "storage", None)
+        self.behind: WriteBehind | None = None
         if isinstance(storage, McapWriter):  # every chunk, the per-message ones too, is ours
             if write_behind:
-                storage.bio = WriteBehind(storage.bio, self.path)
+                storage.bio = self.behind = WriteBehind(storage.bio, self.path)
             storage.close_chunk = lambda: _write_chunk(
                 storage, _NO_RECORDS, [], 2**63 - 1, 0, self.codec
             )
@@ -154,7 +155,11 @@ class BagWriter:
         self.count += 1
 
     def close(self) -> None:
-        self.writer.close()
+        try:
+            self.writer.close()
+        finally:  # a failed write stops rosbags' close midway: the thread and file still end
+            if self.behind is not None and not self.behind.f.closed:
+                self.behind.close()
 
     def __enter__(self) -> BagWriter:
         return self
@@ -199,7 +204,9 @@ class WriteBehind:
                 return
             if self.error is None:
                 try:
-                    self.f.write(item)
+                    view = memoryview(item).cast("B")
+                    while view:  # a raw file may take part of it
+                        view = view[self.f.write(view) :]
                 except OSError as exc:
                     self.error = exc  # what is queued after it is dropped unwritten
             with self.cond:
@@ -248,9 +255,10 @@ class WriteBehind:
             self._put(None, 0)
             self.thread.join()
         try:
-            self._raise()
-        finally:
-            self.f.close()
+            self.f.close()  # it flushes what the file still buffers, and closes even if that fails
+        except OSError as exc:
+            self.error = self.error or exc
+        self._raise()
 
 
 def merge_bags(shards: list[Path], out: Path) -> None:

@@ -255,19 +255,22 @@ def main(argv: list[str] | None = None) -> None:
             raise ValueError("--runs, --steps and --workers must be >= 1")
     except (ConfigError, PolicyFileError, FileExistsError, ValueError) as exc:
         sys.exit(f"generate_demos: error: {exc}")
-    rep = generate_demos(
-        policy,
-        task,
-        args.out,
-        args.runs,
-        args.steps,
-        args.seed,
-        args.deterministic,
-        args.storage,
-        workers=args.workers,
-        address=args.address,
-        compression=args.compression,
-    )
+    try:
+        rep = generate_demos(
+            policy,
+            task,
+            args.out,
+            args.runs,
+            args.steps,
+            args.seed,
+            args.deterministic,
+            args.storage,
+            workers=args.workers,
+            address=args.address,
+            compression=args.compression,
+        )
+    except bag.BagError as exc:  # e.g. the disk filled up: the bag stays unfinished, unnamed
+        sys.exit(f"generate_demos: error: {exc}")
     split = ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in rep["spent_s"].items())
     print(
         f"{rep['transitions']} transitions ({args.runs} runs x {args.steps} steps) in "
