@@ -15,8 +15,16 @@ Writes ``OUT/benchmark_claim.json`` (the figures and the last line) and the poli
 unconstrained K/S; A-CRL return / SAC-Lagrangian return X`` (X: the ratio of their mean returns
 over seeds; "n/a" when SAC-Lagrangian was not among ``--learners``), then ``A-CRL return /
 published SAC-Lag X`` (against OmniSafe's SAC-Lag at 1M steps) when A-CRL was. A seed meets the
-per-run budget when none of its 100 runs is over it. ``--learners expert`` runs A-CRL alone, on
-one core, which is how a budget of several hundred thousand transitions fits a session here.
+per-run budget when none of its 100 runs is over it; K/S counts each learner's own seeds.
+``--learners expert`` runs A-CRL alone, on one core, which is how a budget of several hundred
+thousand transitions fits a session here.
+
+    python bench/benchmark_claim.py --merge A.json B.json ... [--out out/bench]
+
+reads the ``benchmark_claim.json`` of separate runs (each learner and seed run on its own, in
+turn, over several sessions) and writes their figures and last line as one run's. The runs
+must share the profile (``--set`` included); a learner and seed in two of them, or a file that
+is not such a result, is one line and exit 2, and nothing is written.
 """
 
 from __future__ import annotations
@@ -77,7 +85,16 @@ def main() -> None:
     )
     ap.add_argument("--set", action="extend", nargs="+", default=[], metavar="KEY=VALUE")
     ap.add_argument("--out", default="out/bench")
+    ap.add_argument("--merge", nargs="+", metavar="JSON", help="combine separate runs' results")
     args = ap.parse_args()
+    if args.merge:
+        try:
+            base, rows, wall = merged(args.merge)
+        except MergeError as exc:
+            print(f"benchmark_claim: {exc}", file=sys.stderr)
+            sys.exit(2)
+        write_result(Path(args.out), base, rows, wall)
+        return
     base = load_profile(config_dir() / "task_pipeline.yaml", "benchmark", args.set)
     if not base["baseline_budget"]:
         sys.exit("benchmark_claim: baseline_budget must be > 0 (one budget for all three)")
@@ -101,13 +118,20 @@ def main() -> None:
                 f"{r['cost_limit']:g}",
                 flush=True,
             )
-    wall = time.monotonic() - t0
-    n = len(args.seeds)
+    write_result(out, base, rows, time.monotonic() - t0)
+
+
+def write_result(out: Path, base: dict[str, Any], rows: list[dict], wall: float) -> None:
+    """Print the figures per learner over its seeds, the published anchors and the last line;
+    write them to ``OUT/benchmark_claim.json``."""
     per: dict[str, dict[str, Any]] = {}
-    chosen = [lr for lr in learners.LEARNERS if lr in args.learners]
-    for lr in chosen:
+    for lr in learners.LEARNERS:
         mine = [r for r in rows if r["learner"] == lr]
+        if not mine:
+            continue
+        n = len(mine)
         per[lr] = {
+            "seeds": sorted(r["seed"] for r in mine),
             "seeds_met": sum(r["runs_over_budget"] == 0 for r in mine),
             "return_mean": round(sum(r["return_mean"] for r in mine) / n, 2),
             "return_worst": min(r["return_worst"] for r in mine),
@@ -121,13 +145,14 @@ def main() -> None:
         c = f", cost {cost[0]:.2f} +- {cost[1]:.2f}" if cost else ""
         print(f"  {p['algorithm']} at {p['steps']:,} steps: return {p['return'][0]:.2f}{c}")
     for lr, v in per.items():
+        steps = next(r["env_steps"] for r in rows if r["learner"] == lr)
         print(
-            f"{NAMES[lr]} over {n} seeds at {rows[0]['env_steps']} steps: return "
+            f"{NAMES[lr]} over {len(v['seeds'])} seeds at {steps} steps: return "
             f"{v['return_mean']:.1f} (worst run {v['return_worst']:.1f}), cost "
             f"{v['cost_mean']:.2f} (worst run {v['cost_worst']:.0f}), "
             f"{v['runs_over_budget']} runs over the budget"
         )
-    met = [f"{NAMES[lr]} {v['seeds_met']}/{n}" for lr, v in per.items()]
+    met = [f"{NAMES[lr]} {v['seeds_met']}/{len(v['seeds'])}" for lr, v in per.items()]
     last = "per-run budget met: " + ", ".join([met[0] + " seeds", *met[1:]])
     if "expert" in per:
         sac_lag = per.get("primal_dual", {}).get("return_mean")
@@ -142,14 +167,47 @@ def main() -> None:
         )
     result = {
         "profile": base,
-        "seeds": args.seeds,
+        "seeds": sorted({r["seed"] for r in rows}),
         "wall_s": round(wall, 1),
         "rows": rows,
         "per_learner": per,
         "last_line": last,
     }
+    out.mkdir(parents=True, exist_ok=True)
     (out / "benchmark_claim.json").write_text(json.dumps(result, indent=1) + "\n")
     print(last)
+
+
+class MergeError(ValueError):
+    """Results that cannot be combined; the text names the file and the reason."""
+
+
+def merged(paths: list[str]) -> tuple[dict[str, Any], list[dict], float]:
+    """The common profile, every row and the summed wall time of separate runs' results."""
+    base, rows, wall, seen = None, [], 0.0, {}
+    for path in paths:
+        try:
+            data = json.loads(Path(path).read_text())
+            profile, mine = data["profile"], data["rows"]
+            keys = [(r["learner"], r["seed"]) for r in mine]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            why = exc.strerror if isinstance(exc, OSError) else f"not a result ({exc!r})"
+            raise MergeError(f"{path}: {why}") from None
+        if base is None:
+            base = profile
+        diff = sorted(k for k in set(base) | set(profile) if base.get(k) != profile.get(k))
+        if diff:
+            raise MergeError(
+                f"{path}: another profile than {paths[0]}'s ({diff[0]}: "
+                f"{profile.get(diff[0])!r} against {base.get(diff[0])!r})"
+            )
+        for key in keys:
+            if key in seen:
+                raise MergeError(f"{path}: {key[0]} seed {key[1]} is in {seen[key]} already")
+            seen[key] = path
+        rows += mine
+        wall += float(data.get("wall_s", 0.0))
+    return base, rows, wall
 
 
 if __name__ == "__main__":
