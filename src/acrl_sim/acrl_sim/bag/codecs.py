@@ -4,8 +4,8 @@ A chunk's records are compressed as one LZ4 frame (``lz4``) or one Zstandard fra
 or stored as they are (MCAP's empty name); the CRC-32 in the chunk is over the records before
 compression. LZ4 comes from the wheel rosbags' reader already needs (``lz4``); Zstandard from
 ``zstandard`` (python-zstandard), not from the ``backports.zstd`` that rosbags brings: that one
-holds the GIL while it decompresses, so two threads decompress no faster than one (1.1 GB/s
-here on one or two), where python-zstandard releases it (1.4 GB/s on one thread, 2.6 on two).
+holds the GIL while it decompresses, so two threads decompress no faster than one (1,161 and
+1,109 MiB/s of 1-MiB chunks here), where python-zstandard releases it (1,424 and 2,558 MiB/s).
 That is what lets :mod:`acrl_sim.bag.fast_mcap` decompress chunks on threads. The frames are
 standard Zstandard frames either way: rosbags reads ours, and we read rosbags'.
 """
