@@ -49,13 +49,13 @@ from pathlib import Path
 
 import numpy as np
 from isal.isal_zlib import crc32  # the CRC-32 of zlib, as the bag writer computes it
-from threadpoolctl import threadpool_limits
 
 from acrl_policy.policy_file import load_policy
 from acrl_sim import bag
 from acrl_sim.world import load_task_config
 from gail_trainer.expert.generate_demos import generate_demos, plan_batches
 from gail_trainer.report.evaluation import rollout
+from gail_trainer.threads import one_blas_thread
 
 BLOCK = np.random.default_rng(0).integers(0, 256, 2**20, dtype=np.uint8).tobytes()
 
@@ -168,7 +168,7 @@ def main() -> None:
     rows: dict[str, dict] = {}
     try:
         t0 = time.monotonic()
-        with threadpool_limits(limits=1, user_api="blas"):
+        with one_blas_thread():
             for b in plan_batches(task, args.runs, 0, 500):
                 rollout(
                     policy, task, b.n, args.steps, seed=b.seed, starts=b.starts, keep_actions=True

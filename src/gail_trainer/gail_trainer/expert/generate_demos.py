@@ -23,13 +23,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from acrl_policy.policy_file import Policy, PolicyFileError, load_policy
 from acrl_sim import bag
 from acrl_sim.interfaces import provenance
 from acrl_sim.world import ConfigError, TaskConfig, World, load_task_config
 from gail_trainer.report.evaluation import rollout
+from gail_trainer.threads import one_blas_thread
 
 
 @dataclass
@@ -86,7 +86,7 @@ def write_shard(
     enc = bag.StepEncoder(task.region_names)
     spent = {"rollout_s": 0.0, "encode_s": 0.0, "write_s": 0.0}
     with (
-        threadpool_limits(limits=1, user_api="blas"),
+        one_blas_thread(),
         bag.BagWriter(
             path, storage, custom_data=custom, compression=compression, write_behind=True
         ) as writer,
