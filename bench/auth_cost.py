@@ -1,8 +1,10 @@
 """Where an authenticated step message's time goes, in one process: the Python work that
-authentication adds to a message (tagging it, building and reading its StepAuth, pairing and
-checking it) against the work every message costs anyway (building, serializing and
-deserializing it). Per-DDS-message costs (the second message on ``<topic>/auth``: its publish,
-its transport, its reader's callback) are what ``bench/graph_rate.py`` measures whole.
+authentication adds to a message against the work every message costs anyway (building,
+serializing and deserializing it). For a standard message (a PoseStamped) that is tagging it,
+building and reading its StepAuth, pairing and checking it; for a StepValues, which carries
+its tag inside, setting and checking the tag. Per-DDS-message costs (a standard message's
+second message on ``<topic>/auth``: its publish, its transport, its reader's callback) are
+what ``bench/graph_rate.py`` measures whole.
 
     python bench/auth_cost.py [--n 20000]
 """
@@ -59,11 +61,35 @@ def main() -> None:
     }
     if dropped:
         raise RuntimeError(f"dropped {len(dropped)} real messages")
-    print(f"per message (PoseStamped, {len(raw)} bytes), µs, mean of {n}")
+    print(f"per message (PoseStamped, {len(raw)} bytes, tag on /auth), µs, mean of {n}")
     for k, v in {**base, **added}.items():
         print(f"  {k:28s} {v:7.2f}")
     b, x = sum(base.values()), sum(added.values())
-    print(f"auth: {x:.1f} µs of Python work per message, {x / b:.2f}x a message's own {b:.1f} µs")
+
+    names = ["in_disc_0", "in_disc_1"]
+    values = itf.make_values([1.0, 0.0], names, 7, 5, period)
+    plain = serialize_message(values)
+    signed = auth.sign_inline(a, itf.LAMBDA_TOPIC, plain)
+    if auth.check_inline(a, itf.LAMBDA_TOPIC, signed) != (7, ""):
+        raise RuntimeError("a signed StepValues did not authenticate")
+    base_v = {
+        "build the message": us(lambda: itf.make_values([1.0, 0.0], names, 7, 5, period)),
+        "serialize": us(lambda: serialize_message(values)),
+        "deserialize": us(lambda: deserialize_message(signed, itf.StepValues)),
+    }
+    added_v = {
+        "set the tag (writer)": us(lambda: auth.sign_inline(a, itf.LAMBDA_TOPIC, plain)),
+        "check the tag (reader)": us(lambda: auth.check_inline(a, itf.LAMBDA_TOPIC, signed)),
+    }
+    print(f"per message (StepValues, {len(signed)} bytes, tag inside), µs, mean of {n}")
+    for k, v in {**base_v, **added_v}.items():
+        print(f"  {k:28s} {v:7.2f}")
+    bv, xv = sum(base_v.values()), sum(added_v.values())
+    print(
+        f"auth: {x:.1f} µs of Python work per message with its tag on /auth, {x / b:.2f}x a "
+        f"message's own {b:.1f} µs; {xv:.1f} µs with its tag inside, {xv / bv:.2f}x its own "
+        f"{bv:.1f} µs"
+    )
 
 
 if __name__ == "__main__":

@@ -11,9 +11,10 @@ It listens to the graph (nothing is encrypted) and, for every step t of the run 
   topic), and the real pose of step t with its stamp moved to step t + 10**6, sent with its
   real tag moved along (another step).
 
-Each forged message goes with a tag on the topic's ``/auth``: random bytes, or a real tag
-replayed. On SIGINT it prints what it sent, per topic, as JSON: ``{"data": {name: n},
-"tags": {name: n}}``.
+A forged pose or action goes with a tag on the topic's ``/auth``: random bytes, or a real tag
+replayed. Forged rewards and lambda carry a random tag inside (``StepValues.tag``); the
+hijack carries none, as a plain ROS 2 node would send it. On SIGINT it prints what it sent,
+per topic, as JSON: ``{"data": {name: n}, "tags": {name: n}}``.
 
     python tests/attacker.py FIRST LAST STEP_PERIOD_NS
 """
@@ -33,9 +34,10 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from acrl_interfaces.msg import StepAuth
 from acrl_sim import interfaces as itf
-from acrl_sim.auth import auth_topic, cdr_stamp_ns, decode_auth, encode_auth
+from acrl_sim.auth import TAG_BYTES, auth_topic, cdr_stamp_ns, decode_auth, encode_auth, untagged
 
 FAR = 10**6  # steps
+VALUES = (itf.CONSTRAINT_REWARDS_TOPIC, itf.LAMBDA_TOPIC)  # tagged inside
 TOPICS = {
     itf.POSE_TOPIC: itf.PoseStamped,
     itf.CONSTRAINT_REWARDS_TOPIC: itf.StepValues,
@@ -54,7 +56,11 @@ def main() -> None:
     rclpy.init()
     node = rclpy.create_node("not_the_graph")
     pubs = {t: node.create_publisher(k, t, itf.STEP_QOS) for t, k in TOPICS.items()}
-    tag_pubs = {t: node.create_publisher(StepAuth, auth_topic(t), itf.STEP_QOS) for t in TOPICS}
+    tag_pubs = {
+        t: node.create_publisher(StepAuth, auth_topic(t), itf.STEP_QOS)
+        for t in TOPICS
+        if t not in VALUES
+    }
     sent = {"data": Counter(), "tags": Counter()}
     seen: dict = {"run": None, "names": None, "hijacked": False}
     real_tags: dict[tuple[str, int], bytes] = {}  # (topic, stamp) -> the real StepAuth bytes
@@ -63,6 +69,11 @@ def main() -> None:
     def send(topic: str, raw: bytes, tag: bytes | None = None) -> None:
         """Forged bytes, then a tag: ``tag`` (a real StepAuth replayed) or random bytes."""
         name = topic.rsplit("/", 1)[-1]
+        if topic in VALUES:
+            pubs[topic].publish(raw)
+            ours.add(raw)
+            sent["data"][name] += 1
+            return
         stamp = cdr_stamp_ns(raw)
         tag = tag or encode_auth(stamp, seen["run"], secrets.token_bytes(32))
         tag_pubs[topic].publish(tag)
@@ -72,9 +83,13 @@ def main() -> None:
         sent["data"][name] += 1
         sent["tags"][name] += 1
 
-    def values(run: int, step: int, v: float) -> bytes:
+    def values(run: int, step: int, v: float, tagged: bool = True) -> bytes:
+        """Values of ``run`` at ``step``, with a random tag inside (or none)."""
         n = len(seen["names"])
-        return serialize_message(itf.make_values([v] * n, seen["names"], run, step, period))
+        raw = serialize_message(itf.make_values([v] * n, seen["names"], run, step, period))
+        if not tagged:
+            return raw
+        return untagged(raw) + struct.pack("<I", TAG_BYTES) + secrets.token_bytes(TAG_BYTES)
 
     def on_rewards(raw: bytes) -> None:
         if bytes(raw) in ours:
@@ -89,10 +104,9 @@ def main() -> None:
         send(itf.POSE_TOPIC, serialize_message(itf.make_pose(9.0, 9.0, stamp0)))
         if not seen["hijacked"]:
             seen["hijacked"] = True
-            send(itf.CONSTRAINT_REWARDS_TOPIC, values((msg.run + 1) % 2**53, 0, 1.0))
-        tag = real_tags.get((itf.CONSTRAINT_REWARDS_TOPIC, t * period))
-        if tag is not None:  # a valid message and its valid tag, on another topic
-            send(itf.LAMBDA_TOPIC, bytes(raw), tag)
+            send(itf.CONSTRAINT_REWARDS_TOPIC, values((msg.run + 1) % 2**53, 0, 1.0, False))
+        if len(msg.tag) == TAG_BYTES:  # a valid message and its valid tag, on another topic
+            send(itf.LAMBDA_TOPIC, bytes(raw))
 
     def on_pose(raw: bytes) -> None:
         raw = bytes(raw)
@@ -118,10 +132,13 @@ def main() -> None:
 
         return on_tag
 
-    for topic in (itf.POSE_TOPIC, itf.CONSTRAINT_REWARDS_TOPIC):
-        node.create_subscription(
-            StepAuth, auth_topic(topic), keep_tag(topic), itf.STEP_READER_QOS, raw=True
-        )
+    node.create_subscription(
+        StepAuth,
+        auth_topic(itf.POSE_TOPIC),
+        keep_tag(itf.POSE_TOPIC),
+        itf.STEP_READER_QOS,
+        raw=True,
+    )
     node.create_subscription(
         itf.StepValues, itf.CONSTRAINT_REWARDS_TOPIC, on_rewards, itf.STEP_READER_QOS, raw=True
     )

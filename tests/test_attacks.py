@@ -79,11 +79,14 @@ def test_a_foreign_process_forging_every_step_topic_changes_nothing_and_is_count
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     assert len(b) == STEPS and b.custom_data[AUTHENTICATED_KEY] == "true"
     assert clean.summary["steps"] == attacked.summary["steps"] == STEPS
-    # every forged message and every forged or misplaced tag is counted, exactly
+    # every forged message and every forged or misplaced tag is counted, exactly (the rewards
+    # and lambda carry their tags inside: no tags of their own to count)
     rejected = attacked.summary["rejected"]
     for name in ("pose", "constraint_rewards", "lambda", "action"):
         assert rejected.get(f"unauthenticated_{name}", 0) == sent["data"][name], (name, rejected)
-        assert rejected.get(f"unmatched_tag_{name}", 0) == sent["tags"][name], (name, rejected)
+        tags = sent["tags"].get(name, 0)
+        assert rejected.get(f"unmatched_tag_{name}", 0) == tags, (name, rejected)
+    assert set(sent["tags"]) == {"pose", "action"}, sent
     assert not clean.summary["rejected"]
     # and each node dropped what was aimed at it (its /diagnostics counters)
     diag = attacked.summary["diagnostics"]

@@ -7,7 +7,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 
 from acrl_interfaces.msg import StepAuth
 from acrl_sim import auth
@@ -61,6 +61,42 @@ def test_a_tag_binds_the_bytes_the_topic_the_run_and_the_step():
     flipped[-1] ^= 1
     assert not a.check(itf.POSE_TOPIC, 7, 5 * PERIOD, bytes(flipped), tag)  # other bytes
     assert not auth.Authenticator(bytes(32)).check(itf.POSE_TOPIC, 7, 5 * PERIOD, raw, tag)
+
+
+@pytest.mark.parametrize("names", [[], ["dock"], ["in_disc_0", "in_disc_1", "safe"]])
+def test_a_step_values_carries_its_tag_inside_bound_to_its_bytes_topic_run_and_step(names):
+    """A StepValues is tagged in its own last field: rclpy reads the signed bytes as the same
+    message, and only its bytes on its topic authenticate (its run and stamp are in them)."""
+    a = auth.Authenticator(bytes(range(32)))
+    msg = itf.make_values([0.5] * len(names), names, 2**53 - 3, 12, PERIOD)
+    plain = serialize_message(msg)
+    signed = auth.sign_inline(a, itf.LAMBDA_TOPIC, plain)
+    got = deserialize_message(signed, itf.StepValues)
+    assert (got.run, got.step, list(got.names), list(got.values)) == (
+        msg.run,
+        msg.step,
+        names,
+        [0.5] * len(names),
+    )
+    assert len(got.tag) == auth.TAG_BYTES
+    assert auth.check_inline(a, itf.LAMBDA_TOPIC, signed) == (msg.run, "")
+    assert auth.sign_inline(a, itf.LAMBDA_TOPIC, signed) == signed  # re-signing: the same
+    assert auth.check_inline(a, itf.CONSTRAINT_REWARDS_TOPIC, signed)[0] is None  # replayed
+    assert auth.check_inline(a, itf.LAMBDA_TOPIC, plain) == (None, "no tag")  # a plain node's
+    assert auth.check_inline(auth.Authenticator(bytes(32)), itf.LAMBDA_TOPIC, signed)[0] is None
+    restamped = serialize_message(itf.make_values([0.5] * len(names), names, msg.run, 13, PERIOD))
+    body = auth.untagged(restamped)
+    assert auth.check_inline(a, itf.LAMBDA_TOPIC, body + signed[len(body) :])[0] is None
+    for at in range(4, len(signed)):  # every byte, header to tag, is covered
+        flipped = bytearray(signed)
+        flipped[at] ^= 0x10
+        assert auth.check_inline(a, itf.LAMBDA_TOPIC, bytes(flipped))[0] is None, at
+    assert auth.check_inline(a, itf.LAMBDA_TOPIC, signed + b"\0\0\0\0")[0] is None
+    assert auth.with_empty_tag(signed) == auth.untagged(signed) + b"\0\0\0\0"
+    assert deserialize_message(auth.with_empty_tag(signed), itf.StepValues).tag.tolist() == []
+    assert auth.untagged(signed[:-1]) is None and auth.untagged(b"\0\1\0\0") is None
+    with pytest.raises(ValueError, match="not a serialized StepValues"):
+        auth.sign_inline(a, itf.LAMBDA_TOPIC, serialize_message(itf.make_clock(msg.header.stamp)))
 
 
 def test_the_tag_message_is_built_as_rclpy_serializes_it():

@@ -11,6 +11,7 @@ from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, Writer
 from acrl_policy.policy_file import load_policy
 from acrl_sim import bag
 from acrl_sim.bag import read
+from acrl_sim.bag.codecs import CodecError, decompress
 from acrl_sim.bag_recover import reindex
 from acrl_sim.world import TaskConfig
 from gail_trainer.expert.generate_demos import generate_demos
@@ -133,7 +134,23 @@ def test_a_flipped_byte_in_a_compressed_chunk_fails_in_one_line_naming_its_offse
     data = bytearray(mcap.read_bytes())
     name_len = struct.unpack_from("<I", data, start + 37)[0]
     assert bytes(data[start + 41 : start + 41 + name_len]).decode() == codec
-    data[start + 41 + name_len + 8 + (length - 49 - name_len) // 2] ^= 0x01  # mid-records
+    (stored_len,) = struct.unpack_from("<Q", data, start + 41 + name_len)
+    at = start + 41 + name_len + 8  # the compressed records
+    (size,) = struct.unpack_from("<Q", data, start + 25)  # their uncompressed size
+    records = bytes(decompress(codec, bytes(data[at : at + stored_len]), size))
+    mid = at + stored_len // 2
+    for flip in range(mid, at + stored_len):  # mid-records, on a byte the codec reads (zstd
+        # leaves some bits of its entropy-coded streams unread: a flip there changes nothing)
+        data[flip] ^= 0x01
+        try:
+            if bytes(decompress(codec, bytes(data[at : at + stored_len]), size)) != records:
+                break
+        except CodecError:
+            break
+        data[flip] ^= 0x01
+    else:
+        raise AssertionError("no flipped byte changed the chunk")
+    assert flip - mid < 64, flip - mid
     mcap.write_bytes(bytes(data))
     with pytest.raises(bag.BagError, match=f"chunk at byte {start} ") as err:
         bag.read_bag(path, 2)

@@ -493,6 +493,57 @@ def test_bags_from_before_acrl_interfaces_read_as_the_typed_bag_of_the_same_step
     assert before.region_labels == new.region_labels == TASK.region_names
 
 
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_bags_from_before_step_values_carried_a_tag_read_as_today_and_play_as_today(
+    tmp_path, storage
+):
+    """A bag written before StepValues had its ``tag`` field stores that definition: it reads
+    exactly as today's bag of the same steps (on the fast MCAP path and message by message),
+    and its values are sent as today's type (an empty tag appended). Values unlike their
+    stored definition fail the read in one line."""
+    from rosbags.rosbag2 import Writer
+
+    from acrl_sim.bag.schema import untagged_typestore, untagged_values, with_tag_field
+
+    n, old_store = 60, untagged_typestore()
+    task = TaskConfig()
+    msgs, v = encoded_steps(n, runs=3, seed=4)
+    steps_in_run = np.tile(np.arange(n // 3), 3)
+    args = (steps_in_run, v["states"], v["actions"], v["rewards"], v["lambdas"][:n])
+    old = bag.StepEncoder(task.region_names, typestore=old_store).encode(*args)
+    assert old[bag.LAMBDA_TOPIC].shape[1] == msgs[bag.LAMBDA_TOPIC].shape[1] - 4
+
+    def write(path, stores):
+        with Writer(path, version=9, storage_plugin=bag.STORAGES[storage]) as w:
+            conns = {
+                t: w.add_connection(t, k[0], typestore=stores.get(t, bag.TYPESTORE))
+                for t, k in bag.SCHEMA.items()
+            }
+            for i in range(n):
+                for t in bag.SCHEMA:
+                    m = old if t in stores else msgs
+                    w.write(conns[t], bag.log_time(i, t), m[t][i].tobytes())
+
+    values = (bag.REWARDS_TOPIC, bag.LAMBDA_TOPIC)
+    write(tmp_path / "new", {})
+    write(tmp_path / "old", dict.fromkeys(values, old_store))
+    new, before = (bag.read_bag(tmp_path / name, 2) for name in ("new", "old"))
+    for name in ("states", "actions", "rewards", "lambdas", "run", "step", "done"):
+        np.testing.assert_array_equal(getattr(before, name), getattr(new, name), err_msg=name)
+    np.testing.assert_array_equal(before.lambdas, v["lambdas"][:n])
+    from rosbags.rosbag2 import Reader
+
+    with Reader(tmp_path / "old") as r:  # what the player sends: today's bytes
+        conns = [c for c in r.connections if c.topic in values]
+        assert all(untagged_values(c) for c in conns)
+        sent = [with_tag_field(raw) for _, _, raw in r.messages(connections=conns)]
+    assert sorted(sent) == sorted(bytes(m) for t in values for m in msgs[t])
+    # values unlike the definition stored for them (a writer keeps one schema per type)
+    write(tmp_path / "mixed", {bag.LAMBDA_TOPIC: old_store})
+    with pytest.raises(bag.BagError, match="mixed: corrupt bag .*StepValues"):
+        bag.read_bag(tmp_path / "mixed", 2)
+
+
 def test_a_bag_decodes_with_rosbags_alone_from_the_definitions_it_stores(tmp_path):
     """The MCAP bag stores acrl_interfaces' definitions: rosbags alone decodes its values, in a
     process where acrl_interfaces cannot be imported (no ROS environment)."""

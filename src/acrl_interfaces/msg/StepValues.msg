@@ -14,3 +14,8 @@ uint64 step
 # The task's region (constraint) names, in the task config's order: names[i] names values[i].
 string[] names
 float64[] values
+
+# The message's authentication tag (acrl_sim.auth): HMAC-SHA256 with the graph's key over the
+# message's serialized bytes up to this field, its topic, its run and its stamp; 32 bytes. Empty
+# on a graph with authentication off, and in bags (the recorder keeps the bag free of keys).
+uint8[] tag

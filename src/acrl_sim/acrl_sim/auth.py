@@ -1,18 +1,27 @@
 """Authenticated step messages: the graph's key, HMAC-SHA256 tags, and a message's pairing
 with its tag. Free of rclpy; :mod:`acrl_sim.node_base` puts it on the graph.
 
-Every message of a step topic (the pose or state, the rewards, lambda, the action, /clock) is
-sent with a tag on the topic's companion ``<topic>/auth`` (``acrl_interfaces/StepAuth``: the
-stamp of the message it authenticates, the run, the tag). The tag is
+Every message of a step topic that acrl nodes read (the pose or state, the rewards, lambda,
+the action) carries a tag. Our own ``acrl_interfaces/StepValues`` carries it inside, in its
+last field ``tag`` (:func:`sign_inline`, :func:`check_inline`): one DDS message a step
+message. A standard message (PoseStamped, Odometry, Vector3Stamped, ...) has no field for it
+and stays unchanged for other software; its tag travels on the topic's companion
+``<topic>/auth``
+(``acrl_interfaces/StepAuth``: the stamp of the message it authenticates, the run, the tag),
+sent just before it, and our readers pair the two (:class:`TagMatcher`). The tag is
 
-    HMAC-SHA256(key, "acrl-step-v1" 0 topic 0 run stamp_ns bytes)
+    HMAC-SHA256(key, domain 0 topic 0 run stamp_ns bytes)
 
-over the message's serialized bytes exactly as they travel (CDR), its topic, the run it
-belongs to and its step (as its sim-time stamp, ``step * step_period``). So a message is
-accepted only if a holder of the key sent these very bytes on this topic for this run and
-step: a forged message, a tag copied to other bytes, and a valid message replayed on another
-topic, for another run or as another step are all refused. The standard messages (PoseStamped,
-Odometry, ...) stay unchanged on their topics for other software; only our readers pair.
+over the message's serialized bytes exactly as they travel (CDR; for an inline tag, the bytes
+before the tag field), its topic, the run it belongs to and its step (as its sim-time stamp,
+``step * step_period``); the domain is ``acrl-step-v1`` for a companion's tag and
+``acrl-inline-v1`` for an inline one. So a message is accepted only if a holder of the key sent
+these very bytes on this topic for this run and step: a forged message, a tag copied to other
+bytes, and a valid message replayed on another topic, for another run or as another step are
+all refused.
+
+``/clock`` carries no tag: no acrl node reads it (the recorder writes a bag's clock from the
+authenticated poses), and the software that does, for its sim time, checks no tags.
 
 What it does not do: it does not hide the data (a reader on the network still sees every
 message), and whoever holds the key is trusted. A valid message replayed as itself (same
@@ -47,6 +56,7 @@ KEY_BYTES = 32
 TAG_BYTES = 32
 AUTH_SUFFIX = "/auth"
 _DOMAIN = b"acrl-step-v1\0"
+_INLINE_DOMAIN = b"acrl-inline-v1\0"
 #: stamps kept per topic (messages awaiting a tag, tags kept for re-sends): a reader that
 #: joins late is served a writer's whole history on both topics, in any interleaving; beyond
 #: it, the stamp kept longest goes. Candidates per stamp are capped too (then the newcomer goes).
@@ -118,8 +128,10 @@ class Authenticator:
             raise AuthError(f"a graph key is {KEY_BYTES} bytes, got {len(key)}")
         self._key = key
 
-    def tag(self, topic: str, run: int, stamp_ns: int, payload: bytes) -> bytes:
-        head = _DOMAIN + topic.encode() + b"\0" + struct.pack("<QQ", run, stamp_ns)
+    def tag(
+        self, topic: str, run: int, stamp_ns: int, payload: bytes, domain: bytes = _DOMAIN
+    ) -> bytes:
+        head = domain + topic.encode() + b"\0" + struct.pack("<QQ", run, stamp_ns)
         return hmac.digest(self._key, head + payload, "sha256")
 
     def check(self, topic: str, run: int, stamp_ns: int, payload: bytes, tag: bytes) -> bool:
@@ -153,6 +165,92 @@ def cdr_stamp_ns(raw: bytes) -> int | None:
     if sec < 0 or nanosec >= 1_000_000_000:
         return None
     return sec * 1_000_000_000 + nanosec
+
+
+#: the tag field of a ``StepValues`` as CDR: an empty one, and the length of a full one
+_EMPTY_TAG = b"\x00\x00\x00\x00"
+_FULL_TAG = struct.pack("<I", TAG_BYTES)
+
+
+def _values_layout(raw: bytes) -> tuple[int, int] | None:
+    """(the run, the offset of the tag field) of a serialized ``StepValues``, parsed forward
+    field by field (header, run, step, names, values); None unless its bytes hold them all."""
+
+    def align(at: int, n: int) -> int:  # CDR aligns from the end of the encapsulation header
+        return at + (-(at - 4) % n)
+
+    try:
+        (n,) = struct.unpack_from("<I", raw, 12)  # frame_id, after the stamp
+        at = align(16 + n, 8)
+        run, _step = struct.unpack_from("<QQ", raw, at)
+        at += 16
+        (k,) = struct.unpack_from("<I", raw, at)
+        at += 4
+        for _ in range(k):  # the names
+            (n,) = struct.unpack_from("<I", raw, align(at, 4))
+            at = align(at, 4) + 4 + n
+        at = align(at, 4)
+        (k,) = struct.unpack_from("<I", raw, at)
+        at += 4
+        if k:
+            at = align(at, 8) + 8 * k
+        at = align(at, 4)
+    except struct.error:
+        return None
+    return (run, at) if at + 4 <= len(raw) else None
+
+
+def _body(raw: bytes) -> tuple[int, bytes] | None:
+    """(the run, the bytes before the tag field) of a serialized ``StepValues``: its fields in
+    order, then an empty tag or a full one, and nothing else; None unless it is one."""
+    layout = _values_layout(raw)
+    if layout is None:
+        return None
+    run, at = layout
+    tag = raw[at : at + 4]
+    if (tag == _EMPTY_TAG and len(raw) == at + 4) or (
+        tag == _FULL_TAG and len(raw) == at + 4 + TAG_BYTES
+    ):
+        return run, raw[:at]
+    return None
+
+
+def untagged(raw: bytes) -> bytes | None:
+    """A serialized ``StepValues`` without its tag field (the bytes a tag covers), or None
+    unless it is one."""
+    body = _body(raw)
+    return None if body is None else body[1]
+
+
+def with_empty_tag(raw: bytes) -> bytes | None:
+    """A serialized ``StepValues`` with its tag emptied (how bags hold them); None as above."""
+    body = untagged(raw)
+    return None if body is None else body + _EMPTY_TAG
+
+
+def sign_inline(auth: Authenticator, topic: str, raw: bytes) -> bytes:
+    """``raw`` (a serialized ``StepValues``, its tag empty or full) with its tag set for
+    ``topic``: the message's run and stamp are in the tag."""
+    body, stamp = _body(raw), cdr_stamp_ns(raw)
+    if body is None or stamp is None:
+        raise ValueError(f"{topic}: not a serialized StepValues, so it cannot be tagged")
+    run, body = body
+    return body + _FULL_TAG + auth.tag(topic, run, stamp, body, _INLINE_DOMAIN)
+
+
+def check_inline(auth: Authenticator, topic: str, raw: bytes) -> tuple[int | None, str]:
+    """(the run, "") of a ``StepValues`` whose own tag authenticates it on ``topic``, else
+    (None, why not)."""
+    layout = _values_layout(raw)
+    if layout is None or cdr_stamp_ns(raw) is None:
+        return None, "not a StepValues"
+    run, at = layout
+    if raw[at : at + 4] != _FULL_TAG or len(raw) != at + 4 + TAG_BYTES:
+        return None, "no tag"
+    expected = auth.tag(topic, run, cdr_stamp_ns(raw), raw[:at], _INLINE_DOMAIN)
+    if not hmac.compare_digest(expected, raw[at + 4 :]):
+        return None, "a tag that does not authenticate it"
+    return run, ""
 
 
 #: ``acrl_interfaces/StepAuth`` in little-endian CDR, as rclpy serializes it (checked by the

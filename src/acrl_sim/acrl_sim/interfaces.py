@@ -18,9 +18,10 @@ topic                       type                            content
 ``/clock``                  rosgraph_msgs/Clock             sim time, one tick per step
 ``/diagnostics``            diagnostic_msgs/DiagnosticArray per-node counters of dropped input
 ``<step topic>/auth``       acrl_interfaces/StepAuth        the tag of each message of a step topic
-                                                            (pose, rewards, lambda, action,
-                                                            /clock), sent just before it
-                                                            (:mod:`acrl_sim.auth`)
+                                                            of a standard type (pose, action,
+                                                            /clock), sent just before it; a
+                                                            StepValues carries its tag in its
+                                                            ``tag`` (:mod:`acrl_sim.auth`)
 ``/acrl/policy_info``       std_msgs/String (latched)       the running policy's provenance, JSON:
                                                             ``acrl.policy_kind``,
                                                             ``acrl.policy_sha256``, ``acrl.task``

@@ -92,10 +92,13 @@ class AcrlNode(Node):
                 f"dropped {key} message: {reason} (further ones are counted on /diagnostics)"
             )
 
-    def create_step_publisher(self, msg_type: Any, topic: str) -> StepPublisher:
+    def create_step_publisher(
+        self, msg_type: Any, topic: str, tagged: bool = True
+    ) -> StepPublisher:
         """A writer of a step topic (:data:`acrl_sim.interfaces.STEP_QOS`, keep-all), which
-        tags what it sends when the graph has a key."""
-        return StepPublisher(self, msg_type, topic, self.authenticator)
+        tags what it sends when the graph has a key (``tagged``: /clock is not, see
+        :mod:`acrl_sim.auth`)."""
+        return StepPublisher(self, msg_type, topic, self.authenticator if tagged else None)
 
     def create_step_subscription(
         self, msg_type: Any, topic: str, callback: Callable, qos: Any = None, raw: bool = False
@@ -131,7 +134,8 @@ class AcrlNode(Node):
 
 class StepPublisher:
     """A step topic's keep-all writer, which waits for a reader instead of losing a message,
-    and, with a key, sends each message's tag on ``<topic>/auth`` just before it.
+    and, with a key, tags each message: a ``StepValues`` in its own ``tag`` field, any other
+    type on ``<topic>/auth`` just before it.
 
     Its history holds what some reader has not acknowledged, up to Fast DDS's 5000 samples. A
     reader that far behind (a recorder the OS starved, a process stopped in a debugger) makes
@@ -147,7 +151,7 @@ class StepPublisher:
         self.topic_name = self.publisher.topic_name
         self.is_values = msg_type is itf.StepValues
         self.auth_publisher: Publisher | None = None
-        if auth is not None:
+        if auth is not None and not self.is_values:
             _require_stamp(msg_type, topic)
             self.auth_publisher = node.create_publisher(
                 StepAuth, au.auth_topic(self.topic_name), itf.STEP_QOS
@@ -161,9 +165,12 @@ class StepPublisher:
         self.publish_raw(serialize_message(msg), msg.run if self.is_values else run)
 
     def publish_raw(self, raw: bytes, run: int = 0) -> None:
-        """Send serialized bytes as they are (a bag's), tagged for ``run``."""
+        """Send serialized bytes as they are (a bag's), tagged for ``run`` (a StepValues is
+        tagged for its own run)."""
         if self.auth is None:
             return self._send(self.publisher, raw)
+        if self.is_values:
+            return self._send(self.publisher, au.sign_inline(self.auth, self.topic_name, raw))
         stamp = au.cdr_stamp_ns(raw)
         if stamp is None:
             raise ValueError(f"{self.topic_name}: a message without a stamp cannot be tagged")
@@ -235,12 +242,13 @@ class ReaderWait:
 
 
 class StepSubscription:
-    """A step topic's reader. With a key it reads the topic's bytes and its ``/auth`` tags,
-    pairs them (:class:`acrl_sim.auth.TagMatcher`) and hands ``callback`` only what is
-    authenticated, deserialized (or the bytes, ``raw``); the rest goes to ``on_drop(kind,
-    reason)`` as ``unauthenticated_<topic>`` / ``unmatched_tag_<topic>``. ``last_run`` is the
-    run of the last message handed on (0 without a key). Without a key it is a plain reader.
-    Works on any rclpy node (a launcher's monitor)."""
+    """A step topic's reader. With a key it hands ``callback`` only what is authenticated,
+    deserialized (or the bytes, ``raw``): a ``StepValues`` by its own tag; any other type by
+    its ``/auth`` tags, paired with the messages (:class:`acrl_sim.auth.TagMatcher`). The rest
+    goes to ``on_drop(kind, reason)`` as ``unauthenticated_<topic>`` /
+    ``unmatched_tag_<topic>``. ``last_run`` is the run of the last message handed on (0
+    without a key). Without a key it is a plain reader. Works on any rclpy node (a launcher's
+    monitor)."""
 
     def __init__(
         self,
@@ -262,17 +270,29 @@ class StepSubscription:
             self.topic_name = self.sub.topic_name
             return
         _require_stamp(msg_type, topic)
+        report = on_drop or (lambda kind, reason: None)
+        self._report, self.auth = report, auth
+        if msg_type is itf.StepValues:
+            self.sub = node.create_subscription(msg_type, topic, self._on_inline, qos, raw=True)
+            self.topic_name = self.sub.topic_name
+            self._unauthenticated = f"unauthenticated_{self.topic_name.rsplit('/', 1)[-1]}"
+            return
         self.sub = node.create_subscription(msg_type, topic, self._on_data, qos, raw=True)
         self.topic_name = self.sub.topic_name
         name = self.topic_name.rsplit("/", 1)[-1]
-        report = on_drop or (lambda kind, reason: None)
         self.matcher = au.TagMatcher(
             auth, self.topic_name, lambda kind, reason: report(f"{kind}_{name}", reason)
         )
         self.auth_sub = node.create_subscription(
             StepAuth, au.auth_topic(self.topic_name), self._on_tag, qos, raw=True
         )
-        self._report = report
+
+    def _on_inline(self, raw: bytes) -> None:
+        raw = bytes(raw)
+        run, why = au.check_inline(self.auth, self.topic_name, raw)
+        if run is None:
+            return self._report(self._unauthenticated, why)
+        self._deliver([(run, raw)])
 
     def _on_data(self, raw: bytes) -> None:
         self._deliver(self.matcher.message(bytes(raw)))

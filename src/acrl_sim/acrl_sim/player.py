@@ -13,7 +13,8 @@ Pacing:
   acknowledgement is not a processed message).
 
 ``topics`` selects (default: all in the bag); ``remap`` renames, ``["/acrl/action:=/rec/action"]``.
-Before the first message it waits until every published topic has ``wait_subscribers``, and
+Before the first message it waits until every published topic but ``/clock`` (which no acrl
+node reads) has ``wait_subscribers``, and
 until ``wait_ready_subscribers`` followers hear every writer (:mod:`acrl_sim.start_gate`).
 
     ros2run acrl_sim play --ros-args -p bag:=out/run1 -p topics:="['/acrl/pose','/acrl/lambda']"
@@ -29,7 +30,7 @@ from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader
 
 from acrl_sim import interfaces as itf
-from acrl_sim.bag.schema import SCHEMA
+from acrl_sim.bag.schema import SCHEMA, untagged_values, with_tag_field
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
 from acrl_sim.start_gate import ready_publisher
 
@@ -72,10 +73,14 @@ class Player(AcrlNode):
                     f"{path}: {c.topic} holds {c.msgtype}, the graph's nodes take {want} (a bag "
                     "from before acrl_interfaces: read_bag reads it, play does not send it)"
                 )
+        #: connections of StepValues as defined before the tag field: sent as the type is now
+        self._untagged = {c.id for c in self.conns if untagged_values(c)}
         self.pubs = {}
-        for c in self.conns:
-            self.pubs[c.topic] = self.create_step_publisher(  # /clock included
-                itf.TOPIC_TYPES[c.topic], rename.get(c.topic, c.topic)
+        for c in self.conns:  # /clock included, untagged as the sim's (acrl_sim.auth)
+            self.pubs[c.topic] = self.create_step_publisher(
+                itf.TOPIC_TYPES[c.topic],
+                rename.get(c.topic, c.topic),
+                tagged=c.topic != itf.CLOCK_TOPIC,
             )
         self._ranks = dict.fromkeys(self.pubs, 0)  # the k-th message of a topic is step k
         self._waiting_for: bytes | None = None
@@ -103,7 +108,8 @@ class Player(AcrlNode):
     def _start(self) -> None:
         if self._started:
             return
-        if any(p.get_subscription_count() < self.wait_subscribers for p in self.pubs.values()):
+        read = [p for t, p in self.pubs.items() if t != itf.CLOCK_TOPIC]  # no acrl node reads it
+        if any(p.get_subscription_count() < self.wait_subscribers for p in read):
             return
         if self.ready_pub.get_subscription_count() < self.wait_ready:
             return
@@ -151,9 +157,10 @@ class Player(AcrlNode):
                     self._pending = item
                     return
             pub = self.pubs[conn.topic]
+            raw = with_tag_field(raw) if conn.id in self._untagged else bytes(raw)
             if pub.auth is not None and pub.is_values:  # the run the next tags name
-                self._run = deserialize_message(bytes(raw), itf.StepValues).run
-            pub.publish_raw(bytes(raw), self._run)
+                self._run = deserialize_message(raw, itf.StepValues).run
+            pub.publish_raw(raw, self._run)
             self._n += 1
             if self.lockstep and conn.topic == itf.POSE_TOPIC:
                 self._asked_stamp, self._asked_step = bytes(raw[4:12]), step

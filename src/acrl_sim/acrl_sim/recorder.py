@@ -1,13 +1,16 @@
 """record: write the graph's topics to a bag as they arrive (ros2bag is not available here).
 
-Subscriptions are raw: each message is written as the bytes received, logged at the sim time
-of its step (see :mod:`acrl_sim.bag`), once: a message of a step already written (a lock-step
+Subscriptions are raw: each message is written as the bytes received (the values with their
+tag emptied, so a bag is the same under any key), logged at the sim time of its step (see
+:mod:`acrl_sim.bag`), once: a message of a step already written (a lock-step
 re-send, a restarted node's answers to old steps) is counted as ``repeated_<topic>`` and not
 written again. Poses are keyed by the step in their stamp, the arrays by their run and step; an
 array of another run than the current one is a new run's only at step 0. Actions carry no run:
 an action is written once the pose it answers is (:class:`ActionPlacer`). A message
 that breaks the contract (the checks the nodes apply) is dropped and counted, so bad input
-injected into a run does not spoil its recording. SIGINT/SIGTERM close the bag
+injected into a run does not spoil its recording. ``/clock`` carries no tag (no acrl node
+reads it), so it is not read: each written pose writes its step's clock, the pose's stamp.
+SIGINT/SIGTERM close the bag
 completely (metadata.yaml written). With ``exit_after_steps`` N it also closes and exits by
 itself once it holds N steps (and lambda_0 .. lambda_N when ``expect_lambda``), so a launcher
 can wait for a complete bag. The counts go to the log, and ``/diagnostics`` says how many
@@ -30,6 +33,7 @@ from typing import NamedTuple
 
 from rclpy.serialization import deserialize_message
 
+from acrl_sim import auth as au
 from acrl_sim import bag
 from acrl_sim import interfaces as itf
 from acrl_sim.node_base import AcrlNode, FatalNodeError, run_node
@@ -180,13 +184,13 @@ class Recorder(AcrlNode):
         self.runs: dict[str, int | None] = dict.fromkeys(
             (itf.CONSTRAINT_REWARDS_TOPIC, itf.LAMBDA_TOPIC)
         )
-        self.run_base = 0  # global step of the current run's step 0 (for /clock)
         self.answers = ActionPlacer()
         readers = {
-            topic: self.create_step_subscription(  # keep-all for /clock too (rclpy's keeps 1)
+            topic: self.create_step_subscription(
                 itf.TOPIC_TYPES[topic], topic, self._callback(topic), raw=True
             )
             for topic in bag.SCHEMA
+            if topic != itf.CLOCK_TOPIC  # written from the poses
         }
         # whether every message in the bag was checked against the graph's key
         self.writer.set_custom_data(
@@ -223,14 +227,16 @@ class Recorder(AcrlNode):
 
     def _receive(self, topic: str, raw: bytes) -> None:
         name = topic.rsplit("/", 1)[-1]
-        if topic == itf.CLOCK_TOPIC:
-            return self._write(topic, self.run_base + bag.stamp_step(raw, self.period_ns), raw)
         try:
             key = self._check(topic, raw)
         except itf.BadMessage as exc:
             return self.drop(name, str(exc))
         if topic == itf.ACTION_TOPIC:
             return self._place(self.answers.action(key[1], raw))
+        if topic in self.runs:  # the bag keeps no tags: its values are those of any key
+            raw = au.with_empty_tag(raw)
+            if raw is None:
+                return self.drop(name, "a StepValues whose tag field is not its last")
         if topic in self.runs and key[0] != self.runs[topic]:
             # an array of another run belongs to a new run only at its step 0 (a bag holds
             # whole runs); anything else of another run is not the graph's
@@ -256,10 +262,10 @@ class Recorder(AcrlNode):
         if not new_run and key[1] > last[1] + 1:
             self._gap(topic, key[1], last[1])
         self.last[topic] = key
-        if topic == itf.POSE_TOPIC and key[1] == 0:
-            self.run_base = self.counts[topic]
-        self._write(topic, self.counts[topic], raw)
+        at = self.counts[topic]
+        self._write(topic, at, raw)
         if topic == itf.POSE_TOPIC:
+            self._write(itf.CLOCK_TOPIC, at, _CDR_LE + raw[4:12])  # the Clock of its stamp
             self._place(self.answers.pose(key[1], new_run))
             if self.counts[topic] == self.exit_after:  # the last pose this bag will hold
                 self._place(self.answers.end())
@@ -317,6 +323,10 @@ class Recorder(AcrlNode):
         self._place(self.answers.end())
         self.writer.close()
         self.get_logger().info(f"closed {self.output}: {self.counts}")
+
+
+#: the encapsulation header of little-endian CDR (a Clock is it and a Time: sec, nanosec)
+_CDR_LE = b"\x00\x01\x00\x00"
 
 
 def main(args: list[str] | None = None) -> None:

@@ -93,7 +93,8 @@ class SimNode(AcrlNode):
 
         self.pose_pub = self.create_step_publisher(itf.PoseStamped, itf.POSE_TOPIC)
         self.reward_pub = self.create_step_publisher(itf.StepValues, itf.CONSTRAINT_REWARDS_TOPIC)
-        self.clock_pub = self.create_step_publisher(itf.Clock, itf.CLOCK_TOPIC)
+        # for other software's sim time; no acrl node reads it, so it carries no tag
+        self.clock_pub = self.create_step_publisher(itf.Clock, itf.CLOCK_TOPIC, tagged=False)
         self.action_sub = self.create_step_subscription(
             itf.Vector3Stamped, itf.ACTION_TOPIC, self.on_action, itf.ACTION_READER_QOS
         )

@@ -26,7 +26,7 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from acrl_sim import interfaces as itf
 from acrl_sim import task_messages as tm
-from acrl_sim.auth import load_authenticator
+from acrl_sim.auth import load_authenticator, with_empty_tag
 from acrl_sim.bag.schema import AUTHENTICATED_KEY, TYPESTORE  # Jazzy's and acrl_interfaces'
 from acrl_sim.launch import loopback_here
 from acrl_sim.monitor import spin_in_background, stop_in_background
@@ -134,7 +134,9 @@ class TaskRecorder:
         return [deserialize_message(r, kind) for r in raws]
 
     def write_bag(self, path: str | Path, custom: dict[str, str]) -> Path:
-        """The recorded messages, as received, into an MCAP bag at ``path`` (a new folder)."""
+        """The recorded messages, as received, into an MCAP bag at ``path`` (a new folder);
+        a StepValues with its tag emptied (a bag holds no tags, so it is the same under any
+        key)."""
         writer = Writer(Path(path), version=9, storage_plugin=StoragePlugin.MCAP)
         custom = {AUTHENTICATED_KEY: "true" if self.authenticated else "false", **custom}
         for key, value in custom.items():
@@ -146,7 +148,10 @@ class TaskRecorder:
             }
             with self.lock:
                 msgs = list(self.messages)
+            values = {t for t, k in self.topics.items() if k == tm.GENERIC}
             for topic, raw, ns in msgs:
+                if topic in values:
+                    raw = with_empty_tag(raw) or raw  # else as received: its read names it
                 writer.write(conns[topic], ns, raw)
         return Path(path)
 

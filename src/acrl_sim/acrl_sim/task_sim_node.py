@@ -77,7 +77,8 @@ class TaskSimNode(AcrlNode):
         msg_type = tm.message_type(tm.state_type(self.task))
         self.state_pub = self.create_step_publisher(msg_type, self.state_topic)
         self.reward_pub = self.create_step_publisher(itf.StepValues, itf.CONSTRAINT_REWARDS_TOPIC)
-        self.clock_pub = self.create_step_publisher(itf.Clock, itf.CLOCK_TOPIC)
+        # for other software's sim time; no acrl node reads it, so it carries no tag
+        self.clock_pub = self.create_step_publisher(itf.Clock, itf.CLOCK_TOPIC, tagged=False)
         self.action_sub = self.create_step_subscription(
             tm.message_type(tm.action_type(self.task)),
             self.action_topic,

@@ -18,8 +18,11 @@ Poses and actions: the k-th message of the topic, in log-time order, belongs to 
 per-region values carry their run and step (see :mod:`acrl_sim.interfaces`) and are placed by
 them: the i-th run identity to appear is the bag's i-th run, a re-sent copy is read once, and a
 copy with other values, a step outside its run or a step without its message fails the read
-naming the topic and the step. Bags written before ``acrl_interfaces`` hold them as
-``std_msgs/msg/Float64MultiArray``, ``data = [run, step, values]``, or the values alone
+naming the topic and the step. A bag holds them with an empty ``tag`` (a recording's are
+emptied), so it is the same under any graph key; bags written before StepValues had that
+field store the definition without it and read the same. Bags written before
+``acrl_interfaces`` hold them as ``std_msgs/msg/Float64MultiArray``, ``data = [run, step,
+values]``, or the values alone
 (``data_offset = 0``, placed by rank); they read as the typed bag of the same steps. The reader
 takes the steps from that alone, so a bag of ``ros2 bag record`` (wall-clock receive times, a
 step's messages in any order, extra topics, other QoS) reads like one of ours. Ours log at ``k

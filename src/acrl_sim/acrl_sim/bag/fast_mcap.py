@@ -33,7 +33,7 @@ from acrl_sim.bag.write import StepEncoder
 THREADS = 2
 
 
-def read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
+def read_fast(reader, topics, n, m, step_period_ns, p, store=TYPESTORE) -> dict | None:
     """Vectorised decoding of MCAP chunks through their message indexes.
 
     Each topic's messages have one fixed size in this schema, so a field sits at a fixed offset
@@ -60,7 +60,7 @@ def read_fast(reader, topics, n, m, step_period_ns, p) -> dict | None:
                 size = struct.unpack_from("<Q", records, at + 1)[0] - 22
                 first[topic] = bytes(records[at + 31 : at + 31 + size])
         if set(first) == set(STEP_TOPICS):
-            enc, m = _template(first, topics[LAMBDA_TOPIC].msgtype, m, p)
+            enc, m = _template(first, topics[LAMBDA_TOPIC].msgtype, m, p, store)
             break
     if enc is None:
         return None
@@ -137,12 +137,13 @@ class Output:
 
 
 def _template(
-    first: dict[str, bytes], array_type: str, m: int | None, p
+    first: dict[str, bytes], array_type: str, m: int | None, p, store=TYPESTORE
 ) -> tuple[StepEncoder | None, int | None]:
     """The encoder whose templates give the field offsets, from every topic's first message
-    (the per-region values typed, or an array of a bag written before the type)."""
-    pose0 = TYPESTORE.deserialize_cdr(first[POSE_TOPIC], SCHEMA[POSE_TOPIC][0])
-    lam0 = TYPESTORE.deserialize_cdr(first[LAMBDA_TOPIC], array_type)
+    (the per-region values typed, with or without their tag field, or an array of a bag
+    written before the type), decoded with the bag's typestore."""
+    pose0 = store.deserialize_cdr(first[POSE_TOPIC], SCHEMA[POSE_TOPIC][0])
+    lam0 = store.deserialize_cdr(first[LAMBDA_TOPIC], array_type)
     if array_type == VALUES_TYPE:
         names, values, form = list(lam0.names), lam0.values, "typed"
     else:
@@ -158,7 +159,7 @@ def _template(
     m = len(values)
     if len(names) != m:
         return None, m
-    return StepEncoder(names, pose0.header.frame_id, arrays=form), m
+    return StepEncoder(names, pose0.header.frame_id, arrays=form, typestore=store), m
 
 
 def _records_of(view: np.ndarray, chunk, p) -> np.ndarray:

@@ -20,10 +20,10 @@ from acrl_sim.bag.schema import (
     REWARDS_TOPIC,
     SCHEMA,
     STEP_TOPICS,
-    TYPESTORE,
     VALUES_TYPE,
     BagError,
     region_names,
+    typestore_of,
 )
 
 
@@ -74,14 +74,15 @@ def read_bag(
                 f"{p}: {REWARDS_TOPIC} is {topics[REWARDS_TOPIC].msgtype} but {LAMBDA_TOPIC} "
                 f"is {topics[LAMBDA_TOPIC].msgtype}"
             )
+        store = typestore_of(reader.connections)  # a bag from before StepValues' tag: its own
         counts = {t: topics[t].msgcount for t in needed}
         n = counts[POSE_TOPIC]
         if n == 0:
             raise BagError(f"{p}: no poses")
         custom = dict(reader.storage.metadata.custom or {})  # metadata.yaml custom_data
-        fields = read_fast(reader, topics, n, num_regions, step_period_ns, p)
+        fields = read_fast(reader, topics, n, num_regions, step_period_ns, p, store)
         if fields is None:  # sqlite3, compressed or variable-size messages
-            fields = _read_slow(reader, topics, n, num_regions, step_period_ns, p)
+            fields = _read_slow(reader, topics, n, num_regions, step_period_ns, p, store)
     except BagError:
         raise
     except Exception as exc:  # noqa: BLE001 - a truncated or corrupt storage file
@@ -216,15 +217,15 @@ def _place(
     return out
 
 
-def _read_slow(reader, topics, n, m, step_period_ns, p) -> dict:
-    """Decode message by message (any storage)."""
+def _read_slow(reader, topics, n, m, step_period_ns, p, store) -> dict:
+    """Decode message by message (any storage), with the bag's typestore."""
     stamped: dict[str, list[tuple[float, float, int]]] = {POSE_TOPIC: [], ACTION_TOPIC: []}
     arrays: dict[str, list[np.ndarray]] = {REWARDS_TOPIC: [], LAMBDA_TOPIC: []}
     labels: list[str] = []
     header: bool | None = None
     for conn, _, raw in reader.messages(connections=[topics[t] for t in STEP_TOPICS]):
         topic = conn.topic
-        msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
+        msg = store.deserialize_cdr(raw, conn.msgtype)
         if topic in (POSE_TOPIC, ACTION_TOPIC):
             st = msg.header.stamp
             step = round((st.sec * 1_000_000_000 + st.nanosec) / step_period_ns)

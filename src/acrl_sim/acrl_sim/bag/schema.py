@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import json
 import struct
+from functools import lru_cache
 from pathlib import Path
 
 from rosbags.interfaces import (
+    MessageDefinitionFormat,
     Qos,
     QosDurability,
     QosHistory,
@@ -81,6 +83,43 @@ def _acrl_types() -> dict:
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 TYPESTORE.register(_acrl_types())
+#: the CDR of an empty ``uint8[]``: the tag field of a StepValues in a bag
+EMPTY_TAG = b"\x00\x00\x00\x00"
+
+
+def untagged_values(conn) -> bool:
+    """Whether a bag's connection holds StepValues as defined before the type carried its
+    ``tag`` (the definition the bag stores says so; a bag that stores none holds ours)."""
+    if conn.msgtype != VALUES_TYPE or conn.msgdef.format != MessageDefinitionFormat.MSG:
+        return False
+    return not _has_tag(conn.msgdef.data)
+
+
+@lru_cache(maxsize=8)
+def _has_tag(definition: str) -> bool:
+    fields = get_types_from_msg(definition, VALUES_TYPE)[VALUES_TYPE][1]
+    return any(name == "tag" for name, _ in fields)
+
+
+@lru_cache(maxsize=1)
+def untagged_typestore():
+    """Jazzy's types and StepValues without its tag field (its last): the definitions of bags
+    written before the field (to read them, and to write one in a test)."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    fields = TYPESTORE.fielddefs[VALUES_TYPE]
+    store.register({VALUES_TYPE: (fields[0], [f for f in fields[1] if f[0] != "tag"])})
+    return store
+
+
+def typestore_of(connections) -> object:
+    """The typestore that decodes a bag's step messages: :data:`TYPESTORE`, or for a bag
+    written before StepValues carried its tag, one with the type as that bag defines it."""
+    return untagged_typestore() if any(untagged_values(c) for c in connections) else TYPESTORE
+
+
+def with_tag_field(raw: bytes | memoryview) -> bytes:
+    """A StepValues of an older bag as the type is now: its tag, the last field, empty."""
+    return bytes(raw) + EMPTY_TAG
 
 
 class BagError(ValueError):

@@ -372,12 +372,12 @@ def _write_chunk(
     storage.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
 
 
-def _template(msgtype: str, fill) -> tuple[bytes, dict[str, tuple[int, str]]]:
+def _template(msgtype: str, fill, store=TYPESTORE) -> tuple[bytes, dict[str, tuple[int, str]]]:
     """Serialise a message with sentinel values; return it and each field's byte offset and
     struct format."""
     sentinels = {}
     msg = fill(sentinels)
-    raw = bytes(TYPESTORE.serialize_cdr(msg, msgtype))
+    raw = bytes(store.serialize_cdr(msg, msgtype))
     offsets = {}
     for name, (value, fmt) in sentinels.items():
         at = raw.find(struct.pack(fmt, value))
@@ -397,11 +397,16 @@ class StepEncoder:
     ARRAY_FORMS = ("typed", "header", "bare")
 
     def __init__(
-        self, region_names: list[str], frame_id: str = "map", arrays: str = "typed"
+        self,
+        region_names: list[str],
+        frame_id: str = "map",
+        arrays: str = "typed",
+        typestore=TYPESTORE,
     ) -> None:
+        """``typestore``: the message definitions to encode (a bag's own, to read it)."""
         if arrays not in self.ARRAY_FORMS:
             raise ValueError(f"arrays {arrays!r}: one of {', '.join(self.ARRAY_FORMS)}")
-        t = TYPESTORE.types
+        t = typestore.types
         self.arrays = arrays
         #: the values carry their run and step
         self.array_header = arrays != "bare"
@@ -445,12 +450,15 @@ class StepEncoder:
                 s[f"v{i}"] = (v, "<d")
             s["run"], s["step"] = (0x7A5A_5A5A_5A5A_5A01, "<Q"), (0x7B5B_5B5B_5B5B_5B02, "<Q")
             h.frame_id = ""
+            tagged = {"tag": np.zeros(0, dtype=np.uint8)}  # empty in a bag
+            fields = {f for f, _ in typestore.fielddefs[VALUES_TYPE][1]}
             return t[VALUES_TYPE](
                 header=h,
                 run=s["run"][0],
                 step=s["step"][0],
                 names=list(region_names),
                 values=np.array(vals, dtype=np.float64),
+                **(tagged if "tag" in fields else {}),
             )
 
         def array(s):
@@ -469,11 +477,11 @@ class StepEncoder:
         self.array_type = VALUES_TYPE if arrays == "typed" else LEGACY_ARRAY_TYPE
         fill = values if arrays == "typed" else array
         self.templates = {
-            POSE_TOPIC: _template(SCHEMA[POSE_TOPIC][0], pose),
-            ACTION_TOPIC: _template(SCHEMA[ACTION_TOPIC][0], action),
-            CLOCK_TOPIC: _template(SCHEMA[CLOCK_TOPIC][0], clock),
-            REWARDS_TOPIC: _template(self.array_type, fill),
-            LAMBDA_TOPIC: _template(self.array_type, fill),
+            POSE_TOPIC: _template(SCHEMA[POSE_TOPIC][0], pose, typestore),
+            ACTION_TOPIC: _template(SCHEMA[ACTION_TOPIC][0], action, typestore),
+            CLOCK_TOPIC: _template(SCHEMA[CLOCK_TOPIC][0], clock, typestore),
+            REWARDS_TOPIC: _template(self.array_type, fill, typestore),
+            LAMBDA_TOPIC: _template(self.array_type, fill, typestore),
         }
 
     def _batch(self, topic: str, n: int) -> tuple[np.ndarray, dict[str, int]]:
