@@ -3,7 +3,8 @@
 The ring is the least a 3-process lock-step loop can do: A -> B -> C -> A, each hop one
 std_msgs/Int64 on the same reliable QoS, the next message sent when the previous returned
 (3 hops a step). The graph moves five messages a step (rewards, pose, /clock, lambda, action),
-and, authenticated, each one's tag on its ``/auth`` topic;
+and, authenticated, the pose's and the action's tags on their ``/auth`` topics (the rewards
+and lambda carry theirs inside; /clock carries none);
 its critical path is sim -> policy -> sim, the dual updater sending lambda one step ahead. The
 ring is measured with both rclpy executors; the graph's nodes use EventsExecutor. The graph's
 rate is the one sim_node logs between step 0 and its last step (no monitor attached).
