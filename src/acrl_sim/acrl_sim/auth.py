@@ -241,13 +241,13 @@ def sign_inline(auth: Authenticator, topic: str, raw: bytes) -> bytes:
 def check_inline(auth: Authenticator, topic: str, raw: bytes) -> tuple[int | None, str]:
     """(the run, "") of a ``StepValues`` whose own tag authenticates it on ``topic``, else
     (None, why not)."""
-    layout = _values_layout(raw)
-    if layout is None or cdr_stamp_ns(raw) is None:
+    layout, stamp = _values_layout(raw), cdr_stamp_ns(raw)
+    if layout is None or stamp is None:
         return None, "not a StepValues"
     run, at = layout
     if raw[at : at + 4] != _FULL_TAG or len(raw) != at + 4 + TAG_BYTES:
         return None, "no tag"
-    expected = auth.tag(topic, run, cdr_stamp_ns(raw), raw[:at], _INLINE_DOMAIN)
+    expected = auth.tag(topic, run, stamp, raw[:at], _INLINE_DOMAIN)
     if not hmac.compare_digest(expected, raw[at + 4 :]):
         return None, "a tag that does not authenticate it"
     return run, ""
